@@ -1,0 +1,10 @@
+#!/usr/bin/env bash
+# Set up a virtual environment in .venv (if needed) and run the whole test suite.
+# This is the README's test command; .ci/run calls this very script.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+[ -x .venv/bin/python ] || "$PY" -m venv .venv
+.venv/bin/python -m pip install -q --upgrade pip
+.venv/bin/python -m pip install -q -e '.[test]'
+exec .venv/bin/python -m pytest -q "$@"

@@ -1,0 +1,363 @@
+"""The RGBZ ray tree (paper §3.2, DESIGN §3): data model and its OpenEXR file.
+
+Nodes are named by their path of events from the root: ``D`` (root: the first surface hit),
+``R``/``T`` (reflection/refraction at the D hit), ``RR``, ``RT``, ``TR``, ``TT``, ... Each node has
+
+* ``rgb``:   (H, W, 3) float32, linear radiance arriving along the node's ray, with the view-independent
+             filter colours multiplied in and **without** the Fresnel weight;
+* ``z``:     (H, W) float32, ray length from the parent hit (for ``D``: from the eye, Euclidean),
+             ``+inf`` = the ray left the scene (environment);
+* ``valid``: (H, W) bool.
+
+Every internal (non-leaf) node has a per-pixel material index ``material[path]`` (H, W) int32 into
+the :class:`~specwarp.materials.MaterialTable`: the material of the surface that node's ray hit, which
+decides its children and their Fresnel weights. Invalid pixels hold zeros after validation.
+
+File layout (one single-part OpenEXR, float32 channels): ``<node>.R``, ``<node>.G``, ``<node>.B``,
+``<node>.Z``, ``<node>.valid`` for every node; ``material`` for the root's material index and
+``<node>.material`` for deeper internal nodes; a header string attribute ``specwarp`` holding JSON
+``{"format": "specwarp-raytree", "version": 1, "camera": {...}, "materials": [...],
+"nodes": [...], "depth_kind": "ray_length_from_eye", "meta": {...}}``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import dataclass, field
+from typing import Any, Iterable
+
+import numpy as np
+
+from .camera import Camera
+from .errors import CameraError, RayTreeError
+from .materials import CHILDREN, KINDS, MaterialTable
+
+FORMAT = "specwarp-raytree"
+VERSION = 1
+DEPTH_KIND = "ray_length_from_eye"
+HEADER_KEY = "specwarp"
+_PATH_RE = re.compile(r"^(D|[RT]{1,8})$")
+MAX_PIXELS = 8192 * 8192
+
+
+def parent_of(path: str) -> str | None:
+    """Parent node path: ``R -> D``, ``RT -> R``, ``D -> None``."""
+    if path == "D":
+        return None
+    return "D" if len(path) == 1 else path[:-1]
+
+
+def child_path(parent: str, event: str) -> str:
+    """Path of the ``event`` (``R`` or ``T``) child of ``parent``."""
+    return event if parent == "D" else parent + event
+
+
+def node_depth(path: str) -> int:
+    """Number of specular events on the path (``D`` = 0)."""
+    return 0 if path == "D" else len(path)
+
+
+def all_paths(depth: int) -> list[str]:
+    """Every node path of a full tree of ``depth`` in pre-order: depth 1 -> D, R, T."""
+    out = ["D"]
+
+    def rec(p: str, d: int) -> None:
+        if d >= depth:
+            return
+        for e in "RT":
+            c = child_path(p, e)
+            out.append(c)
+            rec(c, d + 1)
+
+    rec("D", 0)
+    return out
+
+
+def preorder(paths: Iterable[str]) -> list[str]:
+    """Sort node paths in pre-order (parents before children; R before T)."""
+    full = all_paths(max((node_depth(p) for p in paths), default=0))
+    s = set(paths)
+    return [p for p in full if p in s]
+
+
+@dataclass
+class Node:
+    """One node image: ``rgb`` (H, W, 3) float32, ``z`` (H, W) float32, ``valid`` (H, W) bool."""
+
+    rgb: np.ndarray
+    z: np.ndarray
+    valid: np.ndarray
+
+    @classmethod
+    def empty(cls, h: int, w: int) -> "Node":
+        return cls(np.zeros((h, w, 3), np.float32), np.full((h, w), np.inf, np.float32), np.zeros((h, w), bool))
+
+
+@dataclass
+class RayTree:
+    """An RGBZ ray tree: nodes, material indices and table, and the camera it was rendered with.
+
+    Args:
+        camera: the camera of the frame (its size is the size of every image).
+        nodes: {path: Node}, at least ``D``; every node's parent present.
+        material: {path: (H, W) int32} material index per internal node (``D`` required).
+        materials: the material table.
+        meta: free-form JSON-serialisable metadata (scene, spp, render time, ...).
+    """
+
+    camera: Camera
+    nodes: dict[str, Node]
+    material: dict[str, np.ndarray]
+    materials: MaterialTable = field(default_factory=MaterialTable)
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    # ------------------------------------------------------------------ structure
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.camera.shape
+
+    @property
+    def paths(self) -> list[str]:
+        return preorder(self.nodes)
+
+    @property
+    def depth(self) -> int:
+        return max(node_depth(p) for p in self.nodes)
+
+    def children(self, path: str) -> list[str]:
+        return [c for c in (child_path(path, "R"), child_path(path, "T")) if c in self.nodes]
+
+    def root_specular_mask(self) -> np.ndarray:
+        """(H, W) bool: pixels whose root has a valid R or T child (the 'specular pixels')."""
+        m = np.zeros(self.shape, bool)
+        for c in ("R", "T"):
+            if c in self.nodes:
+                m |= self.nodes[c].valid
+        return m
+
+    # ------------------------------------------------------------------ validation
+    def validate(self) -> None:
+        """Check shapes, dtypes, ranges and consistency; zero invalid pixels. Raises RayTreeError."""
+        if not isinstance(self.camera, Camera):
+            raise RayTreeError(f"camera: expected a Camera, got {type(self.camera).__name__}")
+        if not isinstance(self.materials, MaterialTable):
+            raise RayTreeError("materials: expected a MaterialTable")
+        h, w = self.shape
+        if not self.nodes or "D" not in self.nodes:
+            raise RayTreeError(f"nodes: the root node D is required, got {sorted(self.nodes)}")
+        for p, n in self.nodes.items():
+            if not isinstance(p, str) or not _PATH_RE.match(p):
+                raise RayTreeError(f"node {p!r}: expected a path D, R, T, RR, RT, ... (at most 8 events)")
+            par = parent_of(p)
+            if par is not None and par not in self.nodes:
+                raise RayTreeError(f"node {p}: its parent {par} is missing")
+            if not isinstance(n, Node):
+                raise RayTreeError(f"node {p}: expected a Node")
+            rgb = np.asarray(n.rgb)
+            z = np.asarray(n.z)
+            valid = np.asarray(n.valid)
+            if rgb.shape != (h, w, 3):
+                raise RayTreeError(f"node {p} rgb: expected shape {(h, w, 3)}, got {rgb.shape}")
+            if z.shape != (h, w):
+                raise RayTreeError(f"node {p} z: expected shape {(h, w)}, got {z.shape}")
+            if valid.shape != (h, w):
+                raise RayTreeError(f"node {p} valid: expected shape {(h, w)}, got {valid.shape}")
+            rgb = rgb.astype(np.float32, copy=True)
+            z = z.astype(np.float32, copy=True)
+            valid = valid.astype(bool, copy=True)
+            if par is not None:
+                bad = valid & ~self.nodes[par].valid
+                if bad.any():
+                    raise RayTreeError(f"node {p} valid: {int(bad.sum())} pixels valid where parent {par} is not")
+            vz = z[valid]
+            if np.isnan(vz).any() or (vz < 0).any() or np.isneginf(vz).any():
+                raise RayTreeError(f"node {p} z: expected ray lengths >= 0 or +inf on valid pixels, got NaN/negative values")
+            if p == "D" and (vz <= 0).any():
+                raise RayTreeError("node D z: expected ray lengths > 0 on valid pixels")
+            vc = rgb[valid]
+            if not np.isfinite(vc).all() or (vc < 0).any():
+                raise RayTreeError(f"node {p} rgb: expected finite non-negative radiance on valid pixels")
+            rgb[~valid] = 0.0
+            z[~valid] = np.inf
+            n.rgb, n.z, n.valid = rgb, z, valid
+        for p in list(self.material):
+            if p not in self.nodes:
+                raise RayTreeError(f"material {p}: no such node")
+        for p in self.nodes:
+            has_children = bool(self.children(p))
+            if p not in self.material:
+                if p == "D" or has_children:
+                    raise RayTreeError(f"material {p}: a material index is required for internal node {p}")
+                continue
+            m = np.asarray(self.material[p])
+            if m.shape != (h, w):
+                raise RayTreeError(f"material {p}: expected shape {(h, w)}, got {m.shape}")
+            if not np.issubdtype(m.dtype, np.integer):
+                if not np.all(np.isfinite(m)) or not np.all(m == np.round(m)):
+                    raise RayTreeError(f"material {p}: expected integer indices")
+            m = m.astype(np.int64)
+            valid = self.nodes[p].valid
+            m = np.where(valid, m, 0)
+            if (m < 0).any() or (m >= len(self.materials)).any():
+                raise RayTreeError(
+                    f"material {p}: expected indices in [0, {len(self.materials) - 1}], got range [{m.min()}, {m.max()}]"
+                )
+            kinds = np.array([KINDS.index(x.kind) for x in self.materials])[m]
+            for c in self.children(p):
+                event = c[-1]
+                allowed = np.array([event in CHILDREN[k] for k in KINDS])[kinds]
+                bad = self.nodes[c].valid & ~allowed
+                if bad.any():
+                    raise RayTreeError(f"node {c} valid: {int(bad.sum())} pixels where the material of {p} has no {event} child")
+            self.material[p] = m.astype(np.int32)
+        try:
+            json.dumps(self.meta)
+        except (TypeError, ValueError):
+            raise RayTreeError("meta: expected JSON-serialisable metadata") from None
+
+    # ------------------------------------------------------------------ file I/O
+    def header_json(self) -> dict:
+        return {
+            "format": FORMAT,
+            "version": VERSION,
+            "camera": self.camera.to_dict(),
+            "materials": self.materials.to_list(),
+            "nodes": self.paths,
+            "depth_kind": DEPTH_KIND,
+            "meta": self.meta,
+        }
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write one multi-layer float32 OpenEXR (see module doc)."""
+        import OpenEXR
+
+        ch: dict[str, np.ndarray] = {}
+        for p in self.paths:
+            n = self.nodes[p]
+            for i, c in enumerate("RGB"):
+                ch[f"{p}.{c}"] = np.ascontiguousarray(n.rgb[..., i], np.float32)
+            ch[f"{p}.Z"] = np.ascontiguousarray(n.z, np.float32)
+            ch[f"{p}.valid"] = n.valid.astype(np.float32)
+        for p, m in self.material.items():
+            ch["material" if p == "D" else f"{p}.material"] = m.astype(np.float32)
+        header = {
+            "compression": OpenEXR.ZIP_COMPRESSION,
+            "type": OpenEXR.scanlineimage,
+            HEADER_KEY: json.dumps(self.header_json()),
+        }
+        try:
+            with OpenEXR.File(header, ch) as f:
+                f.write(str(path))
+        except Exception as e:  # OpenEXR raises plain RuntimeError
+            raise RayTreeError(f"{path}: cannot write ray tree ({e})") from None
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "RayTree":
+        """Read and validate a ray tree file; anything wrong is a :class:`RayTreeError` naming it."""
+        import OpenEXR
+
+        path = str(path)
+        if not os.path.isfile(path):
+            raise RayTreeError(f"{path}: no such file")
+        try:
+            with open(path, "rb") as fh:
+                magic = fh.read(4)
+        except OSError as e:
+            raise RayTreeError(f"{path}: cannot read ({e.strerror})") from None
+        if magic != b"\x76\x2f\x31\x01":
+            raise RayTreeError(f"{path}: not an OpenEXR file (bad magic number)")
+        try:
+            with OpenEXR.File(path, separate_channels=True, header_only=True) as f:
+                hdr = dict(f.header())
+        except Exception as e:
+            raise RayTreeError(f"{path}: unreadable OpenEXR header ({e})") from None
+        raw = hdr.get(HEADER_KEY)
+        if raw is None:
+            raise RayTreeError(f"{path}: not a specwarp ray tree (no '{HEADER_KEY}' header attribute)")
+        if isinstance(raw, bytes):
+            raw = raw.decode("utf-8", "replace")
+        try:
+            meta = json.loads(str(raw))
+        except json.JSONDecodeError as e:
+            raise RayTreeError(f"{path}: header '{HEADER_KEY}' is not valid JSON ({e.msg})") from None
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+            raise RayTreeError(f"{path}: header '{HEADER_KEY}': expected format {FORMAT!r}")
+        if meta.get("version") != VERSION:
+            raise RayTreeError(f"{path}: header version: expected {VERSION}, got {meta.get('version')!r}")
+        try:
+            camera = Camera.from_dict(meta.get("camera"), source="header camera")
+        except CameraError as e:
+            raise RayTreeError(f"{path}: {e}") from None
+        materials = MaterialTable.from_list(meta.get("materials"))
+        node_list = meta.get("nodes")
+        if not isinstance(node_list, list) or not all(isinstance(p, str) and _PATH_RE.match(p) for p in node_list):
+            raise RayTreeError(f"{path}: header nodes: expected a list of node paths, got {node_list!r}")
+        if meta.get("depth_kind") != DEPTH_KIND:
+            raise RayTreeError(f"{path}: header depth_kind: expected {DEPTH_KIND!r}, got {meta.get('depth_kind')!r}")
+        h, w = camera.shape
+        if h * w > MAX_PIXELS:
+            raise RayTreeError(f"{path}: image size {w}x{h} exceeds the limit of {MAX_PIXELS} pixels")
+        dw = hdr.get("dataWindow")
+        if dw is not None:
+            try:
+                (x0, y0), (x1, y1) = dw
+                if (x1 - x0 + 1, y1 - y0 + 1) != (w, h):
+                    raise RayTreeError(
+                        f"{path}: data window {x1 - x0 + 1}x{y1 - y0 + 1} does not match camera size {w}x{h}"
+                    )
+            except (TypeError, ValueError):
+                pass
+        try:
+            with OpenEXR.File(path, separate_channels=True) as f:
+                chans = {k: np.asarray(v.pixels) for k, v in f.channels().items()}
+        except Exception as e:
+            raise RayTreeError(f"{path}: unreadable OpenEXR pixel data (truncated or corrupt: {e})") from None
+        expected = set()
+        for p in node_list:
+            expected |= {f"{p}.{c}" for c in ("R", "G", "B", "Z", "valid")}
+        missing = sorted(expected - set(chans))
+        if missing:
+            raise RayTreeError(f"{path}: missing channels {missing[:6]}{' ...' if len(missing) > 6 else ''}")
+
+        def get(name: str) -> np.ndarray:
+            a = chans[name]
+            if a.shape != (h, w):
+                raise RayTreeError(f"{path}: channel {name}: expected shape {(h, w)}, got {a.shape}")
+            return a.astype(np.float32)
+
+        nodes = {}
+        for p in node_list:
+            rgb = np.stack([get(f"{p}.{c}") for c in "RGB"], axis=-1)
+            v = get(f"{p}.valid")
+            if not np.isin(v, (0.0, 1.0)).all():
+                raise RayTreeError(f"{path}: channel {p}.valid: expected 0 or 1")
+            nodes[p] = Node(rgb, get(f"{p}.Z"), v > 0.5)
+        material = {}
+        for p in node_list:
+            name = "material" if p == "D" else f"{p}.material"
+            if name in chans:
+                material[p] = get(name)
+        unknown = set(chans) - expected - {"material"} - {f"{p}.material" for p in node_list}
+        if unknown:
+            raise RayTreeError(f"{path}: unexpected channels {sorted(unknown)[:6]}")
+        mm = meta.get("meta", {})
+        return cls(camera=camera, nodes=nodes, material=material, materials=materials, meta=mm if isinstance(mm, dict) else {})
+
+    # ------------------------------------------------------------------ helpers
+    def copy(self) -> "RayTree":
+        return RayTree(
+            camera=self.camera,
+            nodes={p: Node(n.rgb.copy(), n.z.copy(), n.valid.copy()) for p, n in self.nodes.items()},
+            material={p: m.copy() for p, m in self.material.items()},
+            materials=self.materials,
+            meta=json.loads(json.dumps(self.meta)),
+        )
+
+    def nbytes(self) -> int:
+        return sum(n.rgb.nbytes + n.z.nbytes + n.valid.nbytes for n in self.nodes.values()) + sum(
+            m.nbytes for m in self.material.values()
+        )
