@@ -96,3 +96,19 @@ def test_bad_view_matrix(tmp_path):
     f.write_text('{"width": 8, "height": 4, "fov_y_deg": NaN, "eye": [0,0,1], "target": [0,0,0]}')
     with pytest.raises(CameraError, match="fov_y_deg"):
         Camera.load(f)
+
+
+def test_principal_point_shift_and_projection_matrix():
+    c = cam()
+    s = c.with_principal_point(90.0, 40.0)
+    x, y, _ = s.project([0.0, 0.5, 0.0])
+    assert abs(x - 90) < 1e-9 and abs(y - 40) < 1e-9
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-2, 2, (50, 3))
+    q = s.project(pts)
+    clip = (s.projection_matrix() @ np.c_[s.to_camera(pts), np.ones(50)].T).T
+    ndc = clip[:, :2] / clip[:, 3:4]
+    assert np.allclose((ndc[:, 0] + 1) * 0.5 * s.width, q[:, 0], atol=1e-6)
+    assert np.allclose((1 - ndc[:, 1]) * 0.5 * s.height, q[:, 1], atol=1e-6)
+    assert Camera.from_dict(s.to_dict()) == s
+    assert s.with_size(320, 180).principal_point == (180.0, 80.0)

@@ -5,6 +5,9 @@
 * Pixels: ``x`` to the right, ``y`` **down**, origin at the top-left corner of the image; pixel
   ``(i, j)`` (column, row) has its centre at continuous coordinates ``(i + 0.5, j + 0.5)``.
 * ``fov_y_deg``: vertical field of view; square pixels (aspect = width / height).
+* ``principal_point``: optional ``(cx, cy)`` in pixels where the optical axis meets the image
+  (default the centre ``(W/2, H/2)``); an off-centre one gives the sheared frusta of thin-lens
+  samples and stereo rigs. ``x = cx + f·X/(−Z)``, ``y = cy − f·Y/(−Z)`` with ``f = (H/2)/tan(fov_y/2)``.
 * Depth of a root node: Euclidean ray length from the eye, not view-space z.
 
 The camera file (``camera.json``) is
@@ -70,6 +73,7 @@ class Camera:
     world_to_cam: np.ndarray = field(repr=False)
     near: float = 0.01
     far: float = 1000.0
+    principal_point: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "width", _positive_int("width", self.width))
@@ -107,6 +111,11 @@ class Camera:
         m = m.copy()
         m.setflags(write=False)
         object.__setattr__(self, "world_to_cam", m)
+        if self.principal_point is None:
+            pp = (self.width / 2.0, self.height / 2.0)
+        else:
+            pp = tuple(_finite_vec("principal_point", self.principal_point, 2).tolist())
+        object.__setattr__(self, "principal_point", (float(pp[0]), float(pp[1])))
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -121,6 +130,7 @@ class Camera:
         fov_y_deg: float,
         near: float = 0.01,
         far: float = 1000.0,
+        principal_point: tuple[float, float] | None = None,
     ) -> "Camera":
         """A camera at ``eye`` looking at ``target`` with ``up`` as the approximate up vector."""
         e = _finite_vec("eye", eye, 3)
@@ -142,15 +152,17 @@ class Camera:
         cam_to_world[:3, 1] = true_up
         cam_to_world[:3, 2] = -fwd
         cam_to_world[:3, 3] = e
-        return cls.from_cam_to_world(cam_to_world, width=width, height=height, fov_y_deg=fov_y_deg, near=near, far=far)
+        return cls.from_cam_to_world(
+            cam_to_world, width=width, height=height, fov_y_deg=fov_y_deg, near=near, far=far, principal_point=principal_point
+        )
 
     @classmethod
-    def from_view_matrix(cls, world_to_cam, *, width: int, height: int, fov_y_deg: float, near: float = 0.01, far: float = 1000.0) -> "Camera":
+    def from_view_matrix(cls, world_to_cam, *, width: int, height: int, fov_y_deg: float, near: float = 0.01, far: float = 1000.0, principal_point=None) -> "Camera":
         """A camera from an OpenGL view matrix (4x4, world -> camera)."""
-        return cls(width, height, fov_y_deg, np.asarray(world_to_cam, dtype=np.float64), near, far)
+        return cls(width, height, fov_y_deg, np.asarray(world_to_cam, dtype=np.float64), near, far, principal_point)
 
     @classmethod
-    def from_cam_to_world(cls, cam_to_world, *, width: int, height: int, fov_y_deg: float, near: float = 0.01, far: float = 1000.0) -> "Camera":
+    def from_cam_to_world(cls, cam_to_world, *, width: int, height: int, fov_y_deg: float, near: float = 0.01, far: float = 1000.0, principal_point=None) -> "Camera":
         """A camera from its camera -> world transform (columns: right, up, back, eye)."""
         c2w = np.asarray(cam_to_world, dtype=np.float64)
         if c2w.shape != (4, 4) or not np.all(np.isfinite(c2w)):
@@ -159,7 +171,7 @@ class Camera:
         r = c2w[:3, :3]
         w2c[:3, :3] = r.T
         w2c[:3, 3] = -r.T @ c2w[:3, 3]
-        return cls(width, height, fov_y_deg, w2c, near, far)
+        return cls(width, height, fov_y_deg, w2c, near, far, principal_point)
 
     # ------------------------------------------------------------------ derived quantities
     @property
@@ -209,24 +221,42 @@ class Camera:
         """(H, W)."""
         return (self.height, self.width)
 
+    @property
+    def is_centred(self) -> bool:
+        return self.principal_point == (self.width / 2.0, self.height / 2.0)
+
     def projection_matrix(self) -> np.ndarray:
-        """(4, 4) OpenGL perspective projection (camera -> clip) with this camera's near/far."""
+        """(4, 4) OpenGL perspective projection (camera -> clip) with this camera's near/far
+        and principal point."""
         f = 1.0 / self.tan_half_fov_y
         n, fa = self.near, self.far
+        cx, cy = self.principal_point
         p = np.zeros((4, 4))
         p[0, 0] = f / self.aspect
         p[1, 1] = f
+        p[0, 2] = -(2.0 * cx / self.width - 1.0)
+        p[1, 2] = 1.0 - 2.0 * cy / self.height
         p[2, 2] = (fa + n) / (n - fa)
         p[2, 3] = 2 * fa * n / (n - fa)
         p[3, 2] = -1.0
         return p
 
     def with_size(self, width: int, height: int) -> "Camera":
-        """The same pose and vertical fov at another image size."""
-        return Camera(width, height, self.fov_y_deg, self.world_to_cam, self.near, self.far)
+        """The same pose and vertical fov at another image size (principal point scaled)."""
+        cx, cy = self.principal_point
+        pp = (cx * width / self.width, cy * height / self.height)
+        return Camera(width, height, self.fov_y_deg, self.world_to_cam, self.near, self.far, pp)
 
     def with_pose(self, world_to_cam) -> "Camera":
-        return Camera(self.width, self.height, self.fov_y_deg, np.asarray(world_to_cam, dtype=np.float64), self.near, self.far)
+        """The same intrinsics with another world -> camera matrix."""
+        return Camera(self.width, self.height, self.fov_y_deg, np.asarray(world_to_cam, dtype=np.float64), self.near, self.far, self.principal_point)
+
+    def with_principal_point(self, cx: float, cy: float) -> "Camera":
+        return Camera(self.width, self.height, self.fov_y_deg, self.world_to_cam, self.near, self.far, (cx, cy))
+
+    def intrinsics(self) -> tuple[float, float, float]:
+        """``(f, cx, cy)`` in pixels: ``x = cx + f·X/(−Z)``, ``y = cy − f·Y/(−Z)`` (camera space)."""
+        return (self.focal_px, self.principal_point[0], self.principal_point[1])
 
     # ------------------------------------------------------------------ rays and projection
     def pixel_grid(self) -> tuple[np.ndarray, np.ndarray]:
@@ -239,9 +269,9 @@ class Camera:
         """Unit camera-space directions through continuous pixel coordinates x, y: (..., 3)."""
         x = np.asarray(x, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
-        t = self.tan_half_fov_y
-        xc = (2.0 * x / self.width - 1.0) * t * self.aspect
-        yc = (1.0 - 2.0 * y / self.height) * t
+        f, cx, cy = self.intrinsics()
+        xc = (x - cx) / f
+        yc = (cy - y) / f
         d = np.stack([xc, yc, -np.ones_like(xc)], axis=-1)
         return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
@@ -272,12 +302,10 @@ class Camera:
         """
         pc = self.to_camera(points)
         zc = -pc[..., 2]
+        f, cx, cy = self.intrinsics()
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = self.tan_half_fov_y
-            xn = pc[..., 0] / (zc * t * self.aspect)
-            yn = pc[..., 1] / (zc * t)
-            x = (xn + 1.0) * 0.5 * self.width
-            y = (1.0 - yn) * 0.5 * self.height
+            x = cx + f * pc[..., 0] / zc
+            y = cy - f * pc[..., 1] / zc
         behind = zc <= 0
         x = np.where(behind, np.nan, x)
         y = np.where(behind, np.nan, y)
@@ -287,10 +315,10 @@ class Camera:
         """World directions (..., 3) (points at infinity) -> (..., 2) continuous pixel coordinates."""
         dc = np.asarray(dirs, dtype=np.float64) @ self.world_to_cam[:3, :3].T
         zc = -dc[..., 2]
+        f, cx, cy = self.intrinsics()
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = self.tan_half_fov_y
-            x = (dc[..., 0] / (zc * t * self.aspect) + 1.0) * 0.5 * self.width
-            y = (1.0 - dc[..., 1] / (zc * t)) * 0.5 * self.height
+            x = cx + f * dc[..., 0] / zc
+            y = cy - f * dc[..., 1] / zc
         return np.stack([np.where(zc > 0, x, np.nan), np.where(zc > 0, y, np.nan)], axis=-1)
 
     # ------------------------------------------------------------------ files
@@ -303,6 +331,7 @@ class Camera:
             "near": self.near,
             "far": self.far,
             "view_matrix": self.world_to_cam.tolist(),
+            **({} if self.is_centred else {"principal_point": list(self.principal_point)}),
         }
 
     @classmethod
@@ -315,7 +344,7 @@ class Camera:
                 if k not in d:
                     raise CameraError(f"{k}: missing (required fields: {', '.join(_REQUIRED)})")
             kw = dict(width=d["width"], height=d["height"], fov_y_deg=d["fov_y_deg"])
-            for k in ("near", "far"):
+            for k in ("near", "far", "principal_point"):
                 if k in d:
                     kw[k] = d[k]
             if "view_matrix" in d:
@@ -362,6 +391,7 @@ class Camera:
             and self.near == other.near
             and self.far == other.far
             and np.array_equal(self.world_to_cam, other.world_to_cam)
+            and self.principal_point == other.principal_point
         )
 
     def __hash__(self) -> int:
