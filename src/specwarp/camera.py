@@ -235,7 +235,7 @@ class Camera:
         p[0, 0] = f / self.aspect
         p[1, 1] = f
         p[0, 2] = -(2.0 * cx / self.width - 1.0)
-        p[1, 2] = 1.0 - 2.0 * cy / self.height
+        p[1, 2] = 2.0 * cy / self.height - 1.0
         p[2, 2] = (fa + n) / (n - fa)
         p[2, 3] = 2 * fa * n / (n - fa)
         p[3, 2] = -1.0
