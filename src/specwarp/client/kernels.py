@@ -1,0 +1,265 @@
+"""Low-level Dr.Jit building blocks of the client: camera as data, pixel grids, image fetches,
+reflect/refract, Fresnel. Conventions: DESIGN §3 (OpenGL camera, y-down pixels, centres at +0.5).
+
+Every image is a flat Dr.Jit array of ``N = H·W`` entries in row-major order (index ``y·W + x``).
+Nothing here knows about ray trees; :mod:`specwarp.client.stages` composes these functions.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import drjit as dr
+import numpy as np
+
+from ..camera import Camera
+from ..materials import KINDS
+
+KIND_DIFFUSE = KINDS.index("diffuse")
+KIND_CONDUCTOR = KINDS.index("conductor")
+KIND_DIELECTRIC = KINDS.index("dielectric")
+KIND_THIN = KINDS.index("thindielectric")
+KIND_PLASTIC = KINDS.index("plastic")
+
+
+# ---------------------------------------------------------------------------------- camera as data
+@dataclass
+class CamParams:
+    """A camera uploaded as opaque Dr.Jit values (DESIGN §3), so that a new pose is new *data* and
+    never new kernel code (STYLE 9).
+
+    Attributes:
+        eye: Array3f (size 1), camera position in world space.
+        rx, ry, rz: Array3f (size 1), rows of the world -> camera rotation (right, up, back).
+        f, cx, cy: Float (size 1), focal length and principal point in pixels.
+    """
+
+    eye: object
+    rx: object
+    ry: object
+    rz: object
+    f: object
+    cx: object
+    cy: object
+
+    @classmethod
+    def upload(cls, m, cam: Camera) -> "CamParams":
+        def vec(v):
+            return m.Array3f(*(dr.opaque(m.Float, float(c)) for c in v))
+
+        r = cam.world_to_cam[:3, :3]
+        f, cx, cy = cam.intrinsics()
+        return cls(
+            eye=vec(cam.eye),
+            rx=vec(r[0]),
+            ry=vec(r[1]),
+            rz=vec(r[2]),
+            f=dr.opaque(m.Float, float(f)),
+            cx=dr.opaque(m.Float, float(cx)),
+            cy=dr.opaque(m.Float, float(cy)),
+        )
+
+    # world <-> camera
+    def to_cam_dir(self, d):
+        return type(d)(dr.dot(self.rx, d), dr.dot(self.ry, d), dr.dot(self.rz, d))
+
+    def to_world_dir(self, dc):
+        return self.rx * dc.x + self.ry * dc.y + self.rz * dc.z
+
+    def ray_dir(self, x, y):
+        """Unit world direction through continuous pixel coordinates ``(x, y)``."""
+        dc = type(self.eye)((x - self.cx) / self.f, (self.cy - y) / self.f, -1.0)
+        return dr.normalize(self.to_world_dir(dc))
+
+    def project(self, p):
+        """World points -> ``(x, y, dist, in_front)``: pixel coords, ray length, ``z_view < 0``."""
+        pc = self.to_cam_dir(p - self.eye)
+        zc = -pc.z
+        inv = dr.rcp(dr.maximum(zc, 1e-12))
+        x = self.cx + self.f * pc.x * inv
+        y = self.cy - self.f * pc.y * inv
+        return x, y, dr.norm(pc), zc > 1e-9
+
+    def project_dir(self, d):
+        """World directions (points at infinity) -> ``(x, y, in_front)``."""
+        dc = self.to_cam_dir(d)
+        zc = -dc.z
+        inv = dr.rcp(dr.maximum(zc, 1e-12))
+        return self.cx + self.f * dc.x * inv, self.cy - self.f * dc.y * inv, zc > 1e-9
+
+
+def pixel_grid(m, width: int, height: int):
+    """``(idx, x, y)``: flat index (UInt32) and pixel-centre coordinates (Float) of every pixel."""
+    idx = dr.arange(m.UInt32, width * height)
+    yi = idx // width
+    xi = idx - yi * width
+    return idx, m.Float(xi) + 0.5, m.Float(yi) + 0.5
+
+
+# ---------------------------------------------------------------------------------- vector helpers
+def reflect(v, n):
+    """Mirror the incident direction ``v`` about the normal ``n`` (GLSL ``reflect``)."""
+    return v - 2.0 * dr.dot(v, n) * n
+
+
+def refract(v, n, eta_rel):
+    """GLSL ``refract(v, n, eta_rel)``: ``v`` unit incident direction, ``n`` unit normal facing
+    against ``v``, ``eta_rel = n1 / n2``. Returns ``(direction, ok)``; ``ok`` is False under total
+    internal reflection (direction then zero)."""
+    c = dr.dot(n, v)
+    k = 1.0 - eta_rel * eta_rel * (1.0 - c * c)
+    ok = k >= 0.0
+    t = eta_rel * v - (eta_rel * c + dr.safe_sqrt(k)) * n
+    return dr.select(ok, dr.normalize(t), 0.0), ok
+
+
+def angle_deg(a, b):
+    """Angle in degrees between unit vectors (robust ``2·asin(|a−b|/2)``)."""
+    return dr.rad2deg(2.0 * dr.safe_asin(dr.minimum(dr.norm(a - b) * 0.5, 1.0)))
+
+
+# ---------------------------------------------------------------------------------- image fetches
+class Taps:
+    """The four bilinear taps of an image around continuous pixel coordinates ``(x, y)``.
+
+    ``key``: (N) Float per pixel; ``< 0`` marks an invalid pixel, otherwise a depth used to detect
+    discontinuities: the four taps are *continuous* when all are valid and
+    ``max − min <= tau · min`` (or all are ``+inf``). Continuous -> bilinear weights; otherwise the
+    nearest valid tap alone (so that no value is interpolated across an edge or a hole).
+    ``valid``: at least one valid tap. ``cont``: the four taps were continuous.
+    """
+
+    def __init__(self, m, width: int, height: int, key, x, y, tau: float, active=True):
+        x = dr.clip(x, -4.0, width + 4.0)
+        y = dr.clip(y, -4.0, height + 4.0)
+        xf, yf = x - 0.5, y - 0.5
+        x0, y0 = dr.floor(xf), dr.floor(yf)
+        fx, fy = xf - x0, yf - y0
+        xi, yi = m.Int32(x0), m.Int32(y0)
+        self.m = m
+        self.idx, self.ok, w, zs = [], [], [], []
+        for dx, dy, wt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
+            xx, yy = xi + dx, yi + dy
+            inb = (xx >= 0) & (xx < width) & (yy >= 0) & (yy < height) & active
+            i = m.UInt32(dr.clip(yy, 0, height - 1) * width + dr.clip(xx, 0, width - 1))
+            z = dr.gather(m.Float, key, i, inb)
+            ok = inb & (z >= 0.0)
+            self.idx.append(i)
+            self.ok.append(ok)
+            w.append(wt)
+            zs.append(dr.select(ok, z, 0.0))
+        all_ok = self.ok[0] & self.ok[1] & self.ok[2] & self.ok[3]
+        zmin = dr.minimum(dr.minimum(zs[0], zs[1]), dr.minimum(zs[2], zs[3]))
+        zmax = dr.maximum(dr.maximum(zs[0], zs[1]), dr.maximum(zs[2], zs[3]))
+        all_inf = dr.isinf(zmin)
+        self.cont = all_ok & ((zmax - zmin <= tau * zmin) | all_inf)
+        self.valid = self.ok[0] | self.ok[1] | self.ok[2] | self.ok[3]
+        # nearest valid tap: largest bilinear weight among the valid ones
+        best_w = m.Float(-1.0)
+        best = m.UInt32(0)
+        for k in range(4):
+            better = self.ok[k] & (w[k] > best_w)
+            best_w = dr.select(better, w[k], best_w)
+            best = dr.select(better, k, best)
+        self.w = [dr.select(self.cont, w[k], dr.select(best == k, 1.0, 0.0)) for k in range(4)]
+        self.best_idx = dr.select(best == 0, self.idx[0], dr.select(best == 1, self.idx[1], dr.select(best == 2, self.idx[2], self.idx[3])))
+
+    def lerp(self, tp, source):
+        """The fetched value of ``source`` (an image of type ``tp``): bilinear or nearest."""
+        out = dr.zeros(tp)
+        for k in range(4):
+            out += self.w[k] * dr.gather(tp, source, self.idx[k], self.ok[k] & (self.w[k] > 0.0))
+        return out
+
+    def nearest(self, tp, source):
+        """The value of ``source`` at the nearest valid tap (for integer attributes)."""
+        return dr.gather(tp, source, self.best_idx, self.valid)
+
+
+# ---------------------------------------------------------------------------------- Fresnel
+def fresnel_dielectric(m, cos_i, eta):
+    """Unpolarised dielectric Fresnel reflectance (same formula as
+    :func:`specwarp.materials.fresnel_dielectric`); ``cos_i < 0``: viewer inside, IOR 1/eta."""
+    outside = cos_i >= 0.0
+    eta_it = dr.select(outside, eta, dr.rcp(eta))
+    c = dr.abs(cos_i)
+    sin2_t = (1.0 - c * c) / (eta_it * eta_it)
+    tir = sin2_t >= 1.0
+    cos_t = dr.safe_sqrt(1.0 - sin2_t)
+    rs = (c - eta_it * cos_t) / dr.maximum(c + eta_it * cos_t, 1e-12)
+    rp = (eta_it * c - cos_t) / dr.maximum(eta_it * c + cos_t, 1e-12)
+    return dr.select(tir, 1.0, 0.5 * (rs * rs + rp * rp))
+
+
+def fresnel_conductor(m, cos_i, n, k):
+    """Conductor Fresnel for complex IOR ``n + i k`` (one channel; as
+    :func:`specwarp.materials.fresnel_conductor`)."""
+    c = dr.clip(dr.abs(cos_i), 0.0, 1.0)
+    c2 = c * c
+    s2 = 1.0 - c2
+    n2, k2 = n * n, k * k
+    t0 = n2 - k2 - s2
+    a2b2 = dr.safe_sqrt(t0 * t0 + 4.0 * n2 * k2)
+    t1 = a2b2 + c2
+    a = dr.safe_sqrt(0.5 * (a2b2 + t0))
+    t2 = 2.0 * c * a
+    rs = (t1 - t2) / dr.maximum(t1 + t2, 1e-12)
+    t3 = c2 * a2b2 + s2 * s2
+    t4 = t2 * s2
+    rp = rs * (t3 - t4) / dr.maximum(t3 + t4, 1e-12)
+    return 0.5 * (rp + rs)
+
+
+class MaterialArrays:
+    """The material table as small Dr.Jit arrays (``MaterialTable.arrays()``), gathered per pixel."""
+
+    def __init__(self, m, table):
+        a = table.arrays()
+        self.m = m
+        self.count = len(table)
+        self.kind = m.UInt32(a["kind"].astype(np.uint32))
+        self.eta = m.Float(a["eta"])
+        self.cond_eta = m.Array3f(*(m.Float(a["cond_eta"][:, c]) for c in range(3)))
+        self.cond_k = m.Array3f(*(m.Float(a["cond_k"][:, c]) for c in range(3)))
+        self.perfect = m.Bool(a["perfect"].astype(bool))
+        dr.eval(self.kind, self.eta, self.cond_eta, self.cond_k, self.perfect)
+
+    def kind_of(self, mat, active=True):
+        return dr.gather(self.m.UInt32, self.kind, mat, active)
+
+    def eta_of(self, mat, active=True):
+        return dr.gather(self.m.Float, self.eta, mat, active)
+
+    def has_child(self, mat, event: str, active=True):
+        """Whether a surface of material ``mat`` spawns the ``event`` child (``R`` or ``T``)."""
+        k = self.kind_of(mat, active)
+        if event == "R":
+            return active & ((k == KIND_CONDUCTOR) | (k == KIND_DIELECTRIC) | (k == KIND_THIN) | (k == KIND_PLASTIC))
+        return active & ((k == KIND_DIELECTRIC) | (k == KIND_THIN))
+
+    def weights(self, mat, cos_i, active=True):
+        """Composite weights ``(w_R, w_T)`` (Array3f each) of a surface of material ``mat`` seen at
+        ``cos_i`` (DESIGN §3 table; the formulas of :func:`specwarp.materials.child_weights`)."""
+        m = self.m
+        k = self.kind_of(mat, active)
+        eta = dr.select(active, self.eta_of(mat, active), 1.0)
+        f = fresnel_dielectric(m, cos_i, eta)
+        f_thin = fresnel_dielectric(m, dr.abs(cos_i), eta)
+        r_thin = f_thin + (1.0 - f_thin) ** 2 * f_thin / dr.maximum(1.0 - f_thin * f_thin, 1e-12)
+        ce = dr.gather(m.Array3f, self.cond_eta, mat, active)
+        ck = dr.gather(m.Array3f, self.cond_k, mat, active)
+        perfect = dr.gather(m.Bool, self.perfect, mat, active)
+        fc = m.Array3f(*(fresnel_conductor(m, cos_i, ce[c], ck[c]) for c in range(3)))
+        fc = dr.select(perfect, 1.0, fc)
+        w_r = dr.select(k == KIND_CONDUCTOR, fc, m.Array3f(dr.select(k == KIND_THIN, r_thin, f)))
+        w_r = dr.select(active & (k != KIND_DIFFUSE), w_r, 0.0)
+        w_t = m.Array3f(dr.select(k == KIND_THIN, 1.0 - r_thin, 1.0 - f))
+        w_t = dr.select(active & ((k == KIND_DIELECTRIC) | (k == KIND_THIN)), w_t, 0.0)
+        return w_r, w_t
+
+
+def gaussian_kernel(radius: int = 3, sigma: float = 1.5) -> list[float]:
+    """Normalised 1-D Gaussian taps ``[-radius, radius]`` (7 taps: the paper's 7×7, separable)."""
+    w = [math.exp(-0.5 * (k / sigma) ** 2) for k in range(-radius, radius + 1)]
+    s = sum(w)
+    return [v / s for v in w]

@@ -1,0 +1,665 @@
+"""The client pipeline stages (paper §3.3–3.5, DESIGN §4), each a function of Dr.Jit arrays.
+
+Every image is a flat array of ``N = H·W`` pixels (row-major). The stages, in order:
+
+1. :func:`decode_positions` — ``Wd = eye + Z·dir(pixel)`` (direction only where ``Z = +inf``).
+2. :func:`reconstruct_normals` — screen-space cross products + separable 7×7 Gaussian that skips
+   invalid neighbours and depth discontinuities.
+3. :func:`specular_positions` — ``Ws = W_parent + Z_s·reflect/refract(v, n, η)``.
+4. :func:`diffuse_flow` — forward projection, depth-tested 64-bit scatter-min splat, 3×3 nearest
+   hole closing, fixed-point iterations with a convergence test (Bowles et al. 2012).
+5. :func:`specular_flow` — per child node, blended initial guesses, then ``gd`` (the paper's
+   finite-difference gradient descent) or ``gn`` (Gauss–Newton/Levenberg–Marquardt) on compacted lanes.
+6. :func:`push_pull` — hierarchical hole filling (Gortler et al. 1996) skipping invalid pixels.
+7. :func:`composite` — ``I = D + w_R·R + w_T·T`` (recursively) with Fresnel weights at the new view.
+
+Old-view quantities live in :class:`OldNode`, warped ones in :class:`NewNode`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import drjit as dr
+
+from .kernels import (
+    KIND_DIELECTRIC,
+    KIND_THIN,
+    CamParams,
+    MaterialArrays,
+    Taps,
+    angle_deg,
+    gaussian_kernel,
+    pixel_grid,
+    reflect,
+    refract,
+)
+
+U64_MAX = 0xFFFF_FFFF_FFFF_FFFF
+#: relative depth spread beyond which four bilinear taps are treated as a discontinuity
+TAU_DIFFUSE = 0.10
+TAU_SPECULAR = 0.15
+
+
+@dataclass
+class OldNode:
+    """One decoded node of the transmitted (old) frame. All arrays have N entries.
+
+    Attributes:
+        valid: Bool. key: Float, the node's Z where valid and -1 elsewhere (fetch guard).
+        z: Float, ray length from the parent hit (+inf = environment).
+        inf: Bool, ``z == +inf``. P: Array3f, world position of the hit, or the unit ray direction
+            where ``inf``. dir_in: Array3f, unit direction of the ray that hit it.
+        rgb: Array3f radiance. material: UInt32 (internal nodes, else None).
+        normal: Array3f unit normal facing against ``dir_in`` (internal nodes, else None).
+        inside: Bool, the node's ray travels inside a dielectric (odd number of refractions).
+    """
+
+    valid: object
+    key: object
+    z: object
+    inf: object
+    P: object
+    dir_in: object
+    rgb: object
+    material: object = None
+    normal: object = None
+    inside: object = None
+
+
+@dataclass
+class NewNode:
+    """One node warped to the new view (N entries each).
+
+    Attributes:
+        valid: Bool, the warp found this node here (before hole filling).
+        needed: Bool, the node contributes here (parent valid and its material has this child).
+        loc: Array2f, old-image pixel coordinates the node was read from.
+        P, inf, dir_in, normal, material, inside, rgb: as :class:`OldNode`, at the new pixel.
+        delta: Float, final angular error Δ in degrees (specular nodes; 0 for D).
+        iterations: mean solver iterations over the solved lanes (specular nodes).
+        solved: number of solved (compacted) lanes.
+    """
+
+    valid: object
+    needed: object
+    loc: object
+    P: object
+    inf: object
+    dir_in: object
+    rgb: object
+    material: object = None
+    normal: object = None
+    inside: object = None
+    delta: object = None
+    iterations: float = 0.0
+    solved: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+# =================================================================================== 1. decode
+def decode_positions(m, cam: CamParams, width: int, height: int, z, valid):
+    """Root positions (paper §3.3, "Diffuse position"): ``Wd = eye + Z·dir(pixel centre)``.
+
+    Args:
+        z: (N) Float ray length from the eye, +inf = environment. valid: (N) Bool.
+    Returns:
+        ``(P, dir, inf)``: Array3f position (or unit direction where ``inf``), Array3f unit ray
+        direction, Bool.
+    """
+    _, x, y = pixel_grid(m, width, height)
+    d = cam.ray_dir(x, y)
+    inf = valid & dr.isinf(z)
+    zz = dr.select(valid & ~inf, z, 0.0)
+    P = dr.select(inf, d, cam.eye + zz * d)
+    return P, d, inf
+
+
+# =================================================================================== 2. normals
+def raw_normals(m, width: int, height: int, P, valid, inf, material, dir_in):
+    """Screen-space normals ``(W(l+(0,1)) − W(l)) × (W(l+(1,0)) − W(l))`` (paper §3.3), using on
+    each axis the valid, same-material neighbour with the smaller depth jump (forward or backward
+    difference), oriented to face against ``dir_in``. Returns ``(n, ok)``; ``n = 0`` where no
+    neighbour pair exists."""
+    idx, _, _ = pixel_grid(m, width, height)
+    yi = idx // width
+    xi = idx - yi * width
+    good = valid & ~inf
+    mat = material if material is not None else m.UInt32(0)
+
+    def side(di: int, inb):
+        j = m.UInt32(m.Int32(idx) + di)
+        ok = inb & good & dr.gather(m.Bool, good, j, inb & good)
+        ok &= dr.gather(m.UInt32, mat, j, ok) == mat if material is not None else ok
+        q = dr.gather(m.Array3f, P, j, ok)
+        return q, ok
+
+    def tangent(step: int, lo_ok, hi_ok):
+        qf, okf = side(step, hi_ok)
+        qb, okb = side(-step, lo_ok)
+        tf, tb = qf - P, P - qb
+        use_f = okf & (~okb | (dr.squared_norm(tf) <= dr.squared_norm(tb)))
+        return dr.select(use_f, tf, tb), okf | okb
+
+    tx, okx = tangent(1, xi > 0, xi + 1 < width)
+    ty, oky = tangent(width, yi > 0, yi + 1 < height)
+    n = dr.cross(ty, tx)
+    ok = okx & oky & (dr.squared_norm(n) > 0.0)
+    n = dr.select(ok, dr.normalize(n), 0.0)
+    n = dr.select(dr.dot(n, dir_in) > 0.0, -n, n)
+    return n, ok
+
+
+def blur_normals(m, width: int, height: int, n, ok, P, material, dir_in, radius: int = 3, sigma: float = 1.5, plane_tol: float = 0.15):
+    """Separable ``(2r+1)²`` Gaussian of the raw normals (paper §3.3; 7×7 by default) that skips
+    invalid neighbours and depth discontinuities: a neighbour counts only when it has a raw normal,
+    the same material, and lies within ``plane_tol`` (sine of the angle) of the centre's tangent
+    plane. Falls back to ``-dir_in`` where nothing counts. Returns unit normals facing ``-dir_in``."""
+    idx, _, _ = pixel_grid(m, width, height)
+    yi = idx // width
+    xi = idx - yi * width
+    taps = gaussian_kernel(radius, sigma)
+    n_c = n
+    out = n
+    for axis in (0, 1):
+        acc = dr.zeros(m.Array3f, width * height)
+        for k, wk in zip(range(-radius, radius + 1), taps):
+            if axis == 0:
+                inb = (m.Int32(xi) + k >= 0) & (m.Int32(xi) + k < width)
+                j = m.UInt32(m.Int32(idx) + k)
+            else:
+                inb = (m.Int32(yi) + k >= 0) & (m.Int32(yi) + k < height)
+                j = m.UInt32(m.Int32(idx) + k * width)
+            use = inb & ok & dr.gather(m.Bool, ok, j, inb & ok)
+            if material is not None:
+                use &= dr.gather(m.UInt32, material, j, use) == material
+            if k != 0:
+                dp = dr.gather(m.Array3f, P, j, use) - P
+                use &= dr.abs(dr.dot(dp, n_c)) <= plane_tol * dr.norm(dp)
+            acc += dr.select(use, wk * dr.gather(m.Array3f, out, j, use), 0.0)
+        out = acc
+        dr.eval(out)
+    good = dr.squared_norm(out) > 1e-12
+    out = dr.select(good, dr.normalize(out), -dir_in)
+    return dr.select(dr.dot(out, dir_in) > 0.0, -out, out)
+
+
+def reconstruct_normals(m, width: int, height: int, node: "OldNode", radius: int = 3, sigma: float = 1.5):
+    """Stage 2: screen-space normals of ``node`` (raw cross products, then the filtered blur)."""
+    n, ok = raw_normals(m, width, height, node.P, node.valid, node.inf, node.material, node.dir_in)
+    dr.eval(n, ok)
+    return blur_normals(m, width, height, n, ok, node.P, node.material, node.dir_in, radius, sigma)
+
+
+# =================================================================================== 3. specular positions
+def specular_direction(m, mats: MaterialArrays, event: str, v, n, mat, inside, active=True):
+    """The child ray of ``event`` at a hit: reflect, or refract with ``η`` from the material table
+    on the correct side (``inside``: the ray travels in the medium, relative IOR ``η``; else ``1/η``);
+    a thin dielectric transmits undeviated. Returns ``(direction, ok, child_inside)``."""
+    if event == "R":
+        return reflect(v, n), m.Bool(active), inside
+    kind = mats.kind_of(mat, active)
+    eta = dr.select(active, mats.eta_of(mat, active), 1.0)
+    eta_rel = dr.select(inside, eta, dr.rcp(eta))
+    t, ok = refract(v, n, eta_rel)
+    thin = kind == KIND_THIN
+    t = dr.select(thin, v, t)
+    ok = active & (ok | thin)
+    child_inside = dr.select(kind == KIND_DIELECTRIC, ~inside, inside)
+    return t, ok, child_inside
+
+
+def specular_positions(m, mats: MaterialArrays, event: str, parent: OldNode, z, valid):
+    """Stage 3 (paper Eq. 1): ``Ws = W_parent + Z_s·ŝ`` with ``ŝ`` the reflected or refracted
+    parent ray. Returns ``(P, dir, inf, inside, ok)``; ``P`` is the direction where ``Z_s = +inf``."""
+    d, ok, inside = specular_direction(m, mats, event, parent.dir_in, parent.normal, parent.material, parent.inside, parent.valid)
+    ok &= valid & parent.valid & ~parent.inf
+    inf = ok & dr.isinf(z)
+    zz = dr.select(ok & ~inf, z, 0.0)
+    P = dr.select(inf, d, parent.P + zz * d)
+    return P, d, inf, inside, ok
+
+
+# =================================================================================== 4. diffuse flow
+def forward_project(m, cam: CamParams, node: OldNode):
+    """Forward flow target of every old root pixel in the new camera: ``(target Array2f, dist, ok)``
+    (``dist = +inf`` for environment pixels, which project by direction only)."""
+    x, y, dist, front = cam.project(node.P)
+    xd, yd, front_d = cam.project_dir(node.P)
+    x = dr.select(node.inf, xd, x)
+    y = dr.select(node.inf, yd, y)
+    dist = dr.select(node.inf, dr.inf, dist)
+    ok = node.valid & dr.select(node.inf, front_d, front)
+    return m.Array2f(x, y), dist, ok
+
+
+def splat(m, width: int, height: int, target, dist, ok):
+    """Depth-tested point splat: for every new pixel the old pixel nearest to the new eye among those
+    landing in it, as one 64-bit ``scatter_reduce(Min)`` of ``float_bits(dist) << 32 | source``.
+    Returns the (N) UInt64 key buffer (``U64_MAX`` = nothing landed)."""
+    n = width * height
+    src = dr.arange(m.UInt32, n)
+    xi = m.Int32(dr.floor(dr.clip(target.x, -1.0, width + 1.0)))
+    yi = m.Int32(dr.floor(dr.clip(target.y, -1.0, height + 1.0)))
+    inb = ok & (xi >= 0) & (xi < width) & (yi >= 0) & (yi < height)
+    pix = m.UInt32(dr.clip(yi, 0, height - 1) * width + dr.clip(xi, 0, width - 1))
+    bits = m.UInt64(dr.reinterpret_array(m.UInt32, m.Float(dist)))
+    key = (bits << 32) | m.UInt64(src)
+    buf = dr.full(m.UInt64, U64_MAX, n)
+    dr.scatter_reduce(dr.ReduceOp.Min, buf, key, pix, inb)
+    return buf
+
+
+def close_holes(m, width: int, height: int, buf):
+    """3×3 nearest hole closing: a pixel nothing landed in takes the nearest (smallest key) of its
+    3×3 neighbourhood (paper §3.4, Fig. 4c)."""
+    idx, _, _ = pixel_grid(m, width, height)
+    yi = m.Int32(idx // width)
+    xi = m.Int32(idx) - yi * width
+    hole = buf == U64_MAX
+    best = m.UInt64(buf)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            if dx == 0 and dy == 0:
+                continue
+            inb = hole & (xi + dx >= 0) & (xi + dx < width) & (yi + dy >= 0) & (yi + dy < height)
+            j = m.UInt32(m.Int32(idx) + dy * width + dx)
+            k = dr.gather(m.UInt64, buf, j, inb)
+            best = dr.select(inb & (k < best), k, best)
+    return best
+
+
+def fixed_point(m, width: int, height: int, buf, target, fwd_key, iterations: int = 4, tol: float = 0.5):
+    """Fixed-point iterations ``l ← x − F(l)`` (F: forward flow, read bilinearly without crossing
+    discontinuities) from the splatted seed ``l0 = s + (x − target(s))``; ``converged`` where the
+    final residual ``|l + F(l) − x|`` is below ``tol`` pixels. Returns ``(loc Array2f, converged)``."""
+    _, x, y = pixel_grid(m, width, height)
+    xnew = m.Array2f(x, y)
+    seeded = buf != U64_MAX
+    src = m.UInt32(buf & m.UInt64(0xFFFF_FFFF))
+    sy = src // width
+    sx = src - sy * width
+    t0 = dr.gather(m.Array2f, target, src, seeded)
+    l = m.Array2f(m.Float(sx) + 0.5, m.Float(sy) + 0.5) + (xnew - t0)
+    it = m.UInt32(0)
+    active = m.Bool(seeded)
+
+    def cond(l, it, active):
+        return active
+
+    def body(l, it, active):
+        taps = Taps(m, width, height, fwd_key, l.x, l.y, TAU_DIFFUSE, active)
+        r = xnew - taps.lerp(m.Array2f, target)
+        l = dr.select(active & taps.valid, l + r, l)
+        it += 1
+        active &= taps.valid & (dr.squared_norm(r) > 1e-4) & (it < iterations)
+        return l, it, active
+
+    l, it, active = dr.while_loop((l, it, active), cond, body, labels=("l", "it", "active"), label="diffuse FPI")
+    taps = Taps(m, width, height, fwd_key, l.x, l.y, TAU_DIFFUSE, seeded)
+    res = dr.norm(xnew - taps.lerp(m.Array2f, target))
+    converged = seeded & taps.valid & (res < tol)
+    return l, converged
+
+
+def diffuse_flow(m, width: int, height: int, cam_new: CamParams, root: OldNode, iterations: int = 4, tol: float = 0.5):
+    """Stage 4: the backward diffuse flow of the root (simplified Iterative Image Warping).
+
+    Returns ``(loc Array2f, valid Bool)``: for every new pixel the old location to read."""
+    target, dist, ok = forward_project(m, cam_new, root)
+    fwd_key = dr.select(ok, dr.select(root.inf, dr.inf, root.z), -1.0)
+    dr.eval(target, fwd_key)
+    buf = splat(m, width, height, target, dist, ok)
+    dr.eval(buf)
+    buf = close_holes(m, width, height, buf)
+    dr.eval(buf)
+    return fixed_point(m, width, height, buf, target, fwd_key, iterations, tol)
+
+
+def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float = TAU_DIFFUSE) -> dict:
+    """Read every attribute of an old node at old-image locations ``loc`` (bilinear within a
+    surface, nearest across edges). Returns a dict of the :class:`NewNode` fields plus ``ok``."""
+    taps = Taps(m, width, height, old.key, loc.x, loc.y, tau, active)
+    ok = active & taps.valid
+    out = {
+        "ok": ok,
+        "rgb": taps.lerp(m.Array3f, old.rgb),
+        "P": taps.lerp(m.Array3f, old.P),
+        "inf": dr.select(ok, taps.nearest(m.Bool, old.inf), False),
+        "dir_in": dr.normalize(taps.lerp(m.Array3f, old.dir_in)),
+    }
+    if old.material is not None:
+        out["material"] = dr.select(ok, taps.nearest(m.UInt32, old.material), 0)
+        n = taps.lerp(m.Array3f, old.normal)
+        out["normal"] = dr.select(dr.squared_norm(n) > 1e-12, dr.normalize(n), 0.0)
+        out["inside"] = dr.select(ok, taps.nearest(m.Bool, old.inside), False)
+    return out
+
+
+def warp_root(m, width: int, height: int, cam_new: CamParams, root: OldNode, loc, valid) -> NewNode:
+    """The root node read through the diffuse flow; ``dir_in`` becomes the new view ray."""
+    f = fetch_node(m, width, height, root, loc, valid)
+    ok = f["ok"]
+    _, x, y = pixel_grid(m, width, height)
+    ray = cam_new.ray_dir(x, y)
+    P = f["P"]
+    v = dr.select(f["inf"], ray, dr.normalize(P - cam_new.eye))
+    n = f.get("normal")
+    if n is not None:
+        n = dr.select(dr.dot(n, v) > 0.0, -n, n)
+    return NewNode(
+        valid=ok, needed=m.Bool(True) | ok, loc=loc, P=P, inf=f["inf"], dir_in=v,
+        rgb=dr.select(ok, f["rgb"], 0.0), material=f.get("material"), normal=n, inside=f.get("inside"),
+        delta=dr.zeros(m.Float, width * height),
+    )
+
+
+def warp_diffuse_child(m, width: int, height: int, mats: MaterialArrays, event: str, parent: NewNode, old: OldNode, loc) -> NewNode:
+    """Baseline ``diffuse``: a child node read through the *diffuse* flow of the root."""
+    needed = parent.valid & mats.has_child(parent.material, event, parent.valid)
+    f = fetch_node(m, width, height, old, loc, needed)
+    ok = f["ok"]
+    return NewNode(
+        valid=ok, needed=needed, loc=loc, P=f["P"], inf=f["inf"], dir_in=f["dir_in"],
+        rgb=dr.select(ok, f["rgb"], 0.0), material=f.get("material"), normal=f.get("normal"), inside=f.get("inside"),
+    )
+
+
+# =================================================================================== 5. specular flow
+def _direction_at(m, width, height, old: OldNode, w, p, active):
+    """``normalize(Ws(p) − w)`` (or the stored direction where ``Z_s = +inf``) at old-image
+    location ``p``; ``ok`` only where the four taps are valid and continuous."""
+    taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, active)
+    q = taps.lerp(m.Array3f, old.P)
+    is_inf = dr.isinf(dr.gather(m.Float, old.key, taps.idx[0], taps.ok[0]))
+    d = dr.normalize(dr.select(is_inf, q, q - w))
+    ok = active & taps.cont & (dr.squared_norm(d) > 0.0)
+    return d, ok
+
+
+def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str, w, n, v, omega, p_d, active):
+    """The blended initial guess of DESIGN §4: the diffuse guess ``p_d`` and a specular guess
+    (reflection: mirror ``w + Z_s·ω`` about the tangent plane (w, n) and project it into the old
+    camera; refraction: project ``w + Z_s·v`` as if η = 1), blended with
+    ``λ = 1 − Δd/(Δd + Δs)``; the best of {blend, p_d, p_s} is returned with its direction."""
+    taps = Taps(m, width, height, old.key, p_d.x, p_d.y, TAU_SPECULAR, active)
+    zs = taps.nearest(m.Float, old.key)
+    has_z = active & taps.valid
+    zs_inf = has_z & dr.isinf(zs)
+    zs = dr.select(has_z & ~zs_inf, zs, 0.0)
+    if event == "R":
+        q = w + zs * omega
+        q = q - 2.0 * dr.dot(q - w, n) * n
+        dq = omega - 2.0 * dr.dot(omega, n) * n
+    else:
+        q = w + zs * v
+        dq = v
+    xs, ys, _, front = cam_old.project(q)
+    xd, yd, front_d = cam_old.project_dir(dq)
+    p_s = m.Array2f(dr.select(zs_inf, xd, xs), dr.select(zs_inf, yd, ys))
+    s_ok = has_z & dr.select(zs_inf, front_d, front)
+    p_s = dr.select(s_ok, p_s, p_d)
+
+    d_d, ok_d = _direction_at(m, width, height, old, w, p_d, active)
+    d_s, ok_s = _direction_at(m, width, height, old, w, p_s, active & s_ok)
+    big = 180.0
+    e_d = dr.select(ok_d, angle_deg(d_d, omega), big)
+    e_s = dr.select(ok_s, angle_deg(d_s, omega), big)
+    lam = 1.0 - e_d / dr.maximum(e_d + e_s, 1e-12)
+    p_b = lam * p_d + (1.0 - lam) * p_s
+    d_b, ok_b = _direction_at(m, width, height, old, w, p_b, active)
+    e_b = dr.select(ok_b, angle_deg(d_b, omega), big)
+    p0, e0 = p_b, e_b
+    better = e_d < e0
+    p0, e0 = dr.select(better, p_d, p0), dr.select(better, e_d, e0)
+    better = e_s < e0
+    p0, e0 = dr.select(better, p_s, p0), dr.select(better, e_s, e0)
+    return p0, e0
+
+
+def solve_gd(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, h: float = 0.75, tol_deg: float = 0.01):
+    """The paper's solver: ``max_iter`` gradient steps on ``Δ(p) = ∠(ω, Ws(p) − w)`` with
+    forward finite differences in image space (backward where the forward fetch is invalid). The
+    step is the Polyak step ``s·Δ/|∇Δ|²`` scaled by ``s ∈ (0, 1]``; a step that does not decrease
+    Δ, or lands on an invalid or discontinuous fetch, is rejected and ``s`` halves. Converged lanes
+    stop (``Δ < tol_deg``). Returns ``(p, Δ, iterations)``."""
+    max_step = 0.25 * max(width, height)
+
+    def delta(p, act):
+        d, ok = _direction_at(m, width, height, old, w, p, act)
+        return dr.select(ok, angle_deg(d, omega), 1e9), ok
+
+    def fd(p, e, off, act):
+        ef, okf = delta(p + off, act)
+        eb, okb = delta(p - off, act & ~okf)
+        return dr.select(okf, (ef - e) / h, (e - eb) / h), act & (okf | okb)
+
+    s = m.Float(1.0)
+    it = m.UInt32(0)
+    act = m.Bool(active) & (e0 > tol_deg) & (e0 < 1e8)
+
+    def cond(p, e, s, it, act):
+        return act
+
+    def body(p, e, s, it, act):
+        gx, okx = fd(p, e, m.Array2f(h, 0.0), act)
+        gy, oky = fd(p, e, m.Array2f(0.0, h), act)
+        g = m.Array2f(gx, gy)
+        g2 = dr.squared_norm(g)
+        step = -(s * e / dr.maximum(g2, 1e-20)) * g
+        sl = dr.norm(step)
+        step = dr.select(sl > max_step, step * (max_step / dr.maximum(sl, 1e-20)), step)
+        et, okt = delta(p + step, act & okx & oky)
+        acc = act & okx & oky & okt & (et < e)
+        p = dr.select(acc, p + step, p)
+        e = dr.select(acc, et, e)
+        s = dr.select(acc, dr.minimum(s * 2.0, 1.0), s * 0.5)
+        it = dr.select(act, it + 1, it)
+        act &= (it < max_iter) & (e > tol_deg) & (s > 1e-3) & okx & oky
+        return p, e, s, it, act
+
+    p, e, s, it, act = dr.while_loop((m.Array2f(p0), m.Float(e0), s, it, act), cond, body, label="specular GD")
+    return p, e, it
+
+
+def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, h: float = 0.75, tol_deg: float = 0.01):
+    """Beyond the paper: Gauss–Newton / Levenberg–Marquardt on the 3-vector residual
+    ``r(p) = normalize(Ws(p) − w) − ω`` with a 3×2 forward-difference Jacobian ``J``:
+    ``δ = −(JᵀJ + μ·diag(JᵀJ))⁻¹ Jᵀ r``; accepted steps shrink μ, rejected ones (no decrease,
+    invalid or discontinuous fetch) grow it. Converged lanes stop (``Δ < tol_deg``).
+    Returns ``(p, Δ, iterations)``."""
+    max_step = 0.25 * max(width, height)
+    tol_chord = 2.0 * math.sin(math.radians(tol_deg) / 2.0)
+
+    def resid(p, act):
+        d, ok = _direction_at(m, width, height, old, w, p, act)
+        return d - omega, ok
+
+    def jac(p, r, off, act):
+        rf, okf = resid(p + off, act)
+        rb, okb = resid(p - off, act & ~okf)
+        return dr.select(okf, (rf - r) * (1.0 / h), (r - rb) * (1.0 / h)), act & (okf | okb)
+
+    r0, ok0 = resid(p0, active)
+    act = m.Bool(active) & ok0 & (e0 > tol_deg)
+    err = dr.select(ok0, dr.squared_norm(r0), 1e9)
+    mu = m.Float(1e-3)
+    it = m.UInt32(0)
+
+    def cond(p, r, err, mu, it, act):
+        return act
+
+    def body(p, r, err, mu, it, act):
+        jx, okx = jac(p, r, m.Array2f(h, 0.0), act)
+        jy, oky = jac(p, r, m.Array2f(0.0, h), act)
+        a11 = dr.dot(jx, jx)
+        a12 = dr.dot(jx, jy)
+        a22 = dr.dot(jy, jy)
+        g1 = dr.dot(jx, r)
+        g2 = dr.dot(jy, r)
+        b11 = a11 * (1.0 + mu) + 1e-12
+        b22 = a22 * (1.0 + mu) + 1e-12
+        det = b11 * b22 - a12 * a12
+        inv = dr.rcp(dr.select(dr.abs(det) > 1e-30, det, 1e-30))
+        step = m.Array2f(-(b22 * g1 - a12 * g2) * inv, -(b11 * g2 - a12 * g1) * inv)
+        sl = dr.norm(step)
+        step = dr.select(sl > max_step, step * (max_step / dr.maximum(sl, 1e-20)), step)
+        step = dr.select(dr.isfinite(step.x) & dr.isfinite(step.y), step, 0.0)
+        good = act & okx & oky
+        rt, okt = resid(p + step, good)
+        et = dr.squared_norm(rt)
+        acc = good & okt & (et < err)
+        p = dr.select(acc, p + step, p)
+        r = dr.select(acc, rt, r)
+        err = dr.select(acc, et, err)
+        mu = dr.select(acc, dr.maximum(mu * 0.2, 1e-7), mu * 8.0)
+        it = dr.select(act, it + 1, it)
+        act &= (it < max_iter) & (err > tol_chord * tol_chord) & (mu < 1e6) & okx & oky
+        return p, r, err, mu, it, act
+
+    p, r, err, mu, it, act = dr.while_loop((m.Array2f(p0), r0, err, mu, it, act), cond, body, label="specular GN")
+    e = dr.select(err < 1e8, dr.rad2deg(2.0 * dr.safe_asin(dr.minimum(dr.sqrt(err) * 0.5, 1.0))), 1e9)
+    return p, e, it
+
+
+def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, event: str, parent: NewNode,
+                  old: OldNode, solver: str = "gn", eps_deg: float = 1.0, max_iter: int = 10) -> NewNode:
+    """Stage 5: warp child node ``old`` (event ``R``/``T``) of the warped ``parent`` (paper §3.4).
+
+    At every new pixel where the parent is valid and its material has this child, compute the new
+    specular direction ``ω`` from the warped position ``w``, normal ``n`` and incoming ray ``v``, then
+    search the old image for ``p* = argmin ∠(ω, Ws(p) − w)``. Only those lanes run (compacted with
+    ``dr.compress`` and gathered); ``Δ(p*) > eps_deg`` marks the pixel undefined."""
+    N = width * height
+    needed = parent.valid & ~parent.inf & mats.has_child(parent.material, event, parent.valid)
+    idx = dr.compress(needed)
+    count = len(idx) if dr.width(idx) > 0 else 0
+    zero3 = dr.zeros(m.Array3f, N)
+    if count == 0:
+        return NewNode(valid=m.Bool(needed) & False, needed=needed, loc=dr.zeros(m.Array2f, N), P=zero3,
+                       inf=dr.zeros(m.Bool, N), dir_in=zero3, rgb=zero3,
+                       material=dr.zeros(m.UInt32, N) if old.material is not None else None,
+                       normal=zero3 if old.material is not None else None,
+                       inside=dr.zeros(m.Bool, N) if old.material is not None else None,
+                       delta=dr.full(m.Float, 1e9, N), iterations=0.0, solved=0)
+    act = dr.full(m.Bool, True, count)
+    w = dr.gather(m.Array3f, parent.P, idx)
+    n = dr.gather(m.Array3f, parent.normal, idx)
+    v = dr.gather(m.Array3f, parent.dir_in, idx)
+    mat = dr.gather(m.UInt32, parent.material, idx)
+    ins = dr.gather(m.Bool, parent.inside, idx)
+    p_d = dr.gather(m.Array2f, parent.loc, idx)
+    omega, ok, child_inside = specular_direction(m, mats, event, v, n, mat, ins, act)
+    act &= ok
+    p0, e0 = initial_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act)
+    dr.eval(p0, e0, omega, w, act)
+    if solver == "gd":
+        p, e, it = solve_gd(m, width, height, old, w, omega, p0, e0, act, max_iter)
+    elif solver == "gn":
+        p, e, it = solve_gn(m, width, height, old, w, omega, p0, e0, act, max_iter)
+    else:  # validated at the boundary
+        raise ValueError(solver)
+    conv = act & (e < eps_deg)
+    dr.eval(p, e, it, conv)
+    # ---- read the child at p* and scatter back to full-size images
+    taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, conv)
+    conv &= taps.valid
+
+    def put(tp, val, default=0):
+        out = dr.full(tp, default, N) if default != 0 else dr.zeros(tp, N)
+        dr.scatter(out, val, idx)
+        return out
+
+    rgb = taps.lerp(m.Array3f, old.rgb)
+    P = taps.lerp(m.Array3f, old.P)
+    inf = taps.nearest(m.Bool, old.inf) & conv
+    res = NewNode(
+        valid=put(m.Bool, conv), needed=needed, loc=put(m.Array2f, p), P=put(m.Array3f, P), inf=put(m.Bool, inf),
+        dir_in=put(m.Array3f, omega), rgb=put(m.Array3f, dr.select(conv, rgb, 0.0)),
+        delta=put(m.Float, dr.select(act, e, 1e9), 1e9),
+        iterations=float(dr.mean(m.Float(it))[0]) if count else 0.0, solved=count,
+    )
+    if old.material is not None:
+        nn = taps.lerp(m.Array3f, old.normal)
+        nn = dr.select(dr.squared_norm(nn) > 1e-12, dr.normalize(nn), -omega)
+        nn = dr.select(dr.dot(nn, omega) > 0.0, -nn, nn)
+        res.material = put(m.UInt32, dr.select(conv, taps.nearest(m.UInt32, old.material), 0))
+        res.normal = put(m.Array3f, nn)
+        res.inside = put(m.Bool, child_inside & conv)
+    return res
+
+
+# =================================================================================== 6. hole filling
+def push_pull(m, width: int, height: int, rgb, valid):
+    """Stage 6: hierarchical push–pull hole filling (Gortler et al. 1996). Pull: 2×2 weighted means
+    of the valid pixels, weights clamped to 1; push: each level's holes take the bilinear upsampling
+    of the coarser level, ``c = w·c_fine + (1 − w)·c_coarse``. Valid pixels are kept as they are;
+    an image without valid pixels comes back black. Returns Array3f (N)."""
+    levels = [(width, height, m.Array3f(rgb) * 1.0, dr.select(valid, 1.0, 0.0))]
+    levels[0] = (width, height, dr.select(valid, levels[0][2], 0.0), levels[0][3])
+    while levels[-1][0] > 1 or levels[-1][1] > 1:
+        w0, h0, c0, a0 = levels[-1]
+        w1, h1 = (w0 + 1) // 2, (h0 + 1) // 2
+        i = dr.arange(m.UInt32, w1 * h1)
+        y = i // w1
+        x = i - y * w1
+        cs = dr.zeros(m.Array3f, w1 * h1)
+        ws = dr.zeros(m.Float, w1 * h1)
+        for dy in (0, 1):
+            for dx in (0, 1):
+                xx, yy = 2 * x + dx, 2 * y + dy
+                inb = (xx < w0) & (yy < h0)
+                j = yy * w0 + xx
+                a = dr.gather(m.Float, a0, j, inb)
+                cs += a * dr.gather(m.Array3f, c0, j, inb & (a > 0.0))
+                ws += a
+        c1 = dr.select(ws > 0.0, cs / dr.maximum(ws, 1e-20), 0.0)
+        a1 = dr.minimum(ws, 1.0)
+        dr.eval(c1, a1)
+        levels.append((w1, h1, c1, a1))
+    # push
+    _, _, c_up, _ = levels[-1]
+    for lv in range(len(levels) - 2, -1, -1):
+        w0, h0, c0, a0 = levels[lv]
+        w1, h1 = levels[lv + 1][0], levels[lv + 1][1]
+        i = dr.arange(m.UInt32, w0 * h0)
+        y = i // w0
+        x = i - y * w0
+        # bilinear upsample of the coarse level (continuous coords: (x + 0.5) / 2)
+        cx = dr.clip((m.Float(x) + 0.5) * 0.5 - 0.5, 0.0, w1 - 1.0)
+        cy = dr.clip((m.Float(y) + 0.5) * 0.5 - 0.5, 0.0, h1 - 1.0)
+        x0, y0 = m.UInt32(dr.floor(cx)), m.UInt32(dr.floor(cy))
+        fx, fy = cx - m.Float(x0), cy - m.Float(y0)
+        x1 = dr.minimum(x0 + 1, w1 - 1)
+        y1 = dr.minimum(y0 + 1, h1 - 1)
+        up = ((1 - fx) * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x0) \
+            + (fx * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x1) \
+            + ((1 - fx) * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x0) \
+            + (fx * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x1)
+        c_up = a0 * c0 + (1.0 - a0) * up
+        dr.eval(c_up)
+    return dr.select(valid, rgb, c_up)
+
+
+# =================================================================================== 7. composite
+def node_radiance(m, mats: MaterialArrays, paths: list[str], nodes: dict, filled: dict):
+    """Stage 7: ``I(node) = rgb(node) + Σ_c w_c·I(c)`` from the leaves up (DESIGN §3), with Fresnel
+    weights of the node's material at ``cos θ = −dir_in·n`` (negative when the ray travels inside
+    the medium). ``filled``: hole-filled rgb per path. Returns the root radiance (Array3f)."""
+    from ..raytree import child_path
+
+    def rad(p):
+        node = nodes[p]
+        c = filled[p]
+        kids = [(e, child_path(p, e)) for e in "RT" if child_path(p, e) in nodes]
+        if not kids or node.material is None:
+            return c
+        cos_i = dr.abs(dr.dot(node.dir_in, node.normal))
+        cos_i = dr.select(node.inside, -cos_i, cos_i)
+        w_r, w_t = mats.weights(node.material, cos_i, node.valid)
+        for e, cp in kids:
+            wgt = w_r if e == "R" else w_t
+            c = c + dr.select(nodes[cp].needed, wgt * rad(cp), 0.0)
+        return c
+
+    return rad("D")

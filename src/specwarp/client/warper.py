@@ -1,0 +1,361 @@
+"""The client: :class:`Warper` composes the stages of :mod:`specwarp.client.stages` and owns the
+per-size state; :class:`Prepared` is a decoded ray tree (reusable for many target cameras);
+:class:`WarpResult` is what one warp returns. Paper §3.3–3.5, DESIGN §4; conventions DESIGN §3.
+
+>>> from specwarp.client import Warper                                   # doctest: +SKIP
+>>> warper = Warper(tree.camera.width, tree.camera.height)               # doctest: +SKIP
+>>> prepared = warper.prepare(tree)                                       # doctest: +SKIP
+>>> result = warper.warp(prepared, new_camera, method="ours", solver="gn")  # doctest: +SKIP
+>>> result.image.shape, result.timings["specular_flow.R"]                 # doctest: +SKIP
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import backend as _backend
+from ..camera import Camera
+from ..errors import WarpError
+from ..raytree import RayTree, child_path, parent_of
+from . import stages as S
+from .kernels import CamParams, MaterialArrays, Taps
+
+METHODS = ("ours", "diffuse", "naive", "none")
+SOLVERS = ("gn", "gd")
+
+
+def _dr():
+    import drjit as dr
+
+    return dr
+
+
+@dataclass
+class Prepared:
+    """A ray tree uploaded and decoded for one :class:`Warper` (positions, normals, specular positions).
+
+    Attributes:
+        camera: the camera the tree was rendered with. paths: node paths in pre-order.
+        nodes: {path: :class:`~specwarp.client.stages.OldNode`}. timings: {stage: ms} of the decode.
+        old_composite: Array3f, the composite at the old view from the reconstructed normals
+            (the input of the ``none`` and ``naive`` methods).
+    """
+
+    camera: Camera
+    paths: list
+    nodes: dict
+    materials: object
+    mats: object
+    cam: object
+    old_composite: object
+    timings: dict
+    width: int
+    height: int
+    owner: int
+
+
+@dataclass
+class WarpResult:
+    """One warped frame.
+
+    Attributes:
+        image: (H, W, 3) float32 NumPy, the composite at the new view (holes filled, never NaN).
+        image_dr: the same as a Dr.Jit Array3f (N = H·W entries, row-major).
+        nodes: {path: (rgb (H, W, 3) float32 hole-filled, valid (H, W) bool before filling)} on request.
+        flows: {path: (H, W, 2) float32 old-image pixel coordinates read at each new pixel; NaN where
+            undefined} on request.
+        delta: {path: (H, W) float32 final angular error Δ in degrees of specular nodes; NaN where not
+            solved} on request.
+        timings: {stage: ms}, synchronised (``dr.eval`` + ``dr.sync_thread``).
+        converged: {path: fraction} (D: pixels with a converged diffuse flow; children: solved lanes
+            that reached Δ < ε). holes: {path: fraction of the pixels where the node is needed that
+            had to be filled}. iterations: {path: mean solver iterations}.
+        method, solver: what ran. first_call: this call compiled kernels (timings include it).
+    """
+
+    image: np.ndarray
+    image_dr: object
+    timings: dict
+    converged: dict
+    holes: dict
+    iterations: dict
+    nodes: dict = field(default_factory=dict)
+    flows: dict = field(default_factory=dict)
+    delta: dict = field(default_factory=dict)
+    method: str = "ours"
+    solver: str = "gn"
+    first_call: bool = False
+
+
+class _Clock:
+    """Per-stage synchronised timer."""
+
+    def __init__(self, dr):
+        self.dr = dr
+        self.t = time.perf_counter()
+        self.ms: dict[str, float] = {}
+
+    def mark(self, name: str, *arrays) -> None:
+        dr = self.dr
+        if arrays:
+            dr.eval(*arrays)
+        dr.sync_thread()
+        now = time.perf_counter()
+        self.ms[name] = self.ms.get(name, 0.0) + (now - self.t) * 1e3
+        self.t = now
+
+
+def _check_camera(camera, width: int, height: int, field_name: str = "camera") -> None:
+    if not isinstance(camera, Camera):
+        raise WarpError(f"{field_name}: expected a specwarp.Camera, got {type(camera).__name__}")
+    m = np.asarray(camera.world_to_cam, dtype=np.float64)
+    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+        raise WarpError(f"{field_name}: expected a finite 4x4 view matrix")
+    r = m[:3, :3]
+    if abs(np.linalg.det(r) - 1.0) > 1e-3 or not np.allclose(r @ r.T, np.eye(3), atol=1e-3):
+        raise WarpError(f"{field_name}: expected a rigid view matrix (rotation with det +1), got det {np.linalg.det(r):.4g}")
+    if not (np.isfinite(camera.focal_px) and camera.focal_px > 0):
+        raise WarpError(f"{field_name}: expected a finite positive focal length, got {camera.focal_px}")
+    if (camera.width, camera.height) != (width, height):
+        raise WarpError(
+            f"{field_name}: expected size {width}x{height} (the warper's and tree's), got {camera.width}x{camera.height}"
+        )
+
+
+class Warper:
+    """The specwarp client for one image size and backend (paper §3.3–3.5).
+
+    Args:
+        width, height: image size; trees and target cameras must have it.
+        backend: ``"llvm"``, ``"cuda"`` or None (the default choice of :mod:`specwarp.backend`).
+        eps_deg: the solver's acceptance threshold ε (paper: 1°).
+        max_iter: solver iterations (paper: 10 gradient steps).
+        fpi_iterations: fixed-point iterations of the diffuse flow.
+    """
+
+    def __init__(self, width: int, height: int, backend: str | None = None, *, eps_deg: float = 1.0,
+                 max_iter: int = 10, fpi_iterations: int = 4):
+        for name, v in (("width", width), ("height", height)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= int(v) <= 16384:
+                raise WarpError(f"{name}: expected an integer in [1, 16384], got {v!r}")
+        if not (np.isfinite(eps_deg) and 0 < eps_deg < 90):
+            raise WarpError(f"eps_deg: expected a value in (0, 90), got {eps_deg!r}")
+        self.width, self.height = int(width), int(height)
+        self.backend = _backend.init(backend) if backend is not None else _backend.current()
+        self.m = _backend.dr_module(self.backend)
+        self.eps_deg = float(eps_deg)
+        self.max_iter = int(max_iter)
+        self.fpi_iterations = int(fpi_iterations)
+        self._calls = 0
+        self.first_call_ms: float | None = None
+
+    # ------------------------------------------------------------------ upload + decode
+    def prepare(self, tree: RayTree) -> Prepared:
+        """Upload ``tree`` and decode it (paper §3.3): root positions, normals of every internal
+        node, specular positions of every child, and the old-view composite."""
+        dr, m = _dr(), self.m
+        if not isinstance(tree, RayTree):
+            raise WarpError(f"tree: expected a RayTree, got {type(tree).__name__}")
+        W, H = self.width, self.height
+        if tree.camera.shape != (H, W):
+            raise WarpError(f"tree: expected size {W}x{H} (the warper's), got {tree.camera.width}x{tree.camera.height}")
+        _check_camera(tree.camera, W, H, "tree camera")
+        if not tree.nodes["D"].valid.any():
+            raise WarpError("tree: node D has no valid pixels; nothing to warp")
+        clock = _Clock(dr)
+        cam = CamParams.upload(m, tree.camera)
+        mats = MaterialArrays(m, tree.materials)
+        paths = tree.paths
+        up = {}
+        for p in paths:
+            nd = tree.nodes[p]
+            rgb = np.nan_to_num(np.asarray(nd.rgb, np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+            up[p] = (
+                dr.unravel(m.Array3f, m.Float(rgb.reshape(-1))),
+                m.Float(np.asarray(nd.z, np.float32).reshape(-1)),
+                m.Bool(np.asarray(nd.valid, bool).reshape(-1)),
+                m.UInt32(tree.material[p].astype(np.uint32).reshape(-1)) if p in tree.material else None,
+            )
+        clock.mark("upload", *[a for t in up.values() for a in t if a is not None])
+        nodes: dict[str, S.OldNode] = {}
+        rgb, z, valid, mat = up["D"]
+        z = dr.select(valid & ~(z > 0.0), 0.0, z)  # non-positive depths are invalid
+        valid = valid & (z > 0.0) & ~dr.isnan(z)
+        P, d, inf = S.decode_positions(m, cam, W, H, z, valid)
+        nodes["D"] = S.OldNode(valid=valid, key=dr.select(valid, z, -1.0), z=z, inf=inf, P=P, dir_in=d,
+                               rgb=dr.select(valid, rgb, 0.0), material=mat, inside=dr.zeros(m.Bool, W * H))
+        clock.mark("decode_positions", P, inf, nodes["D"].key)
+        internal = [p for p in paths if tree.children(p) and p in tree.material]
+        for p in paths:
+            if p != "D":
+                par = nodes[parent_of(p)]
+                rgb, z, valid, mat = up[p]
+                valid = valid & (z > 0.0) & ~dr.isnan(z)
+                P, d, inf, inside, ok = S.specular_positions(m, mats, p[-1], par, z, valid)
+                valid = valid & ok
+                nodes[p] = S.OldNode(valid=valid, key=dr.select(valid, z, -1.0), z=z, inf=inf, P=P, dir_in=d,
+                                     rgb=dr.select(valid, rgb, 0.0), material=mat, inside=inside)
+                clock.mark("specular_positions", P, inf, inside, nodes[p].key)
+            if p in internal:
+                nd = nodes[p]
+                nd.normal = S.reconstruct_normals(m, W, H, nd)
+                clock.mark("normals", nd.normal)
+            elif nodes[p].material is not None:
+                nodes[p].material = None  # a leaf: its material spawns nothing in this tree
+        old = {p: self._as_view(nodes[p], mats, nodes, p) for p in paths}
+        comp = S.node_radiance(m, mats, paths, old, {p: nodes[p].rgb for p in paths})
+        clock.mark("old_composite", comp)
+        return Prepared(camera=tree.camera, paths=paths, nodes=nodes, materials=tree.materials, mats=mats, cam=cam,
+                        old_composite=comp, timings=clock.ms, width=W, height=H, owner=id(self))
+
+    def _as_view(self, nd: S.OldNode, mats, nodes, p) -> S.NewNode:
+        """An old node seen from its own (old) view, for the old-view composite."""
+        m = self.m
+        par = parent_of(p)
+        if par is None:
+            needed = m.Bool(nd.valid) | True
+        else:
+            pn = nodes[par]
+            needed = pn.valid & mats.has_child(pn.material, p[-1], pn.valid)
+        return S.NewNode(valid=nd.valid, needed=needed, loc=None, P=nd.P, inf=nd.inf, dir_in=nd.dir_in, rgb=nd.rgb,
+                         material=nd.material, normal=nd.normal, inside=nd.inside)
+
+    # ------------------------------------------------------------------ warp
+    def warp(self, tree_or_prepared, camera: Camera, method: str = "ours", solver: str = "gn",
+             return_nodes: bool = False, return_flows: bool = False) -> WarpResult:
+        """Warp a ray tree (or a :class:`Prepared` one) to ``camera`` (paper §3.4–3.5).
+
+        Args:
+            tree_or_prepared: a :class:`~specwarp.raytree.RayTree` or the result of :meth:`prepare`.
+            camera: the new camera (same size as the tree).
+            method: ``ours`` (per-node diffuse/specular flows), ``diffuse`` (every node with the
+                diffuse flow), ``naive`` (the old composite warped with the diffuse flow) or ``none``.
+            solver: ``gn`` (Gauss–Newton/LM) or ``gd`` (the paper's gradient descent).
+            return_nodes, return_flows: also return warped nodes / flows and Δ (host copies).
+        Raises:
+            WarpError: inconsistent sizes, a non-rigid or non-finite camera, a tree without valid pixels.
+        """
+        dr, m = _dr(), self.m
+        if method not in METHODS:
+            raise WarpError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+        if solver not in SOLVERS:
+            raise WarpError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
+        W, H, N = self.width, self.height, self.width * self.height
+        _check_camera(camera, W, H)
+        t_start = time.perf_counter()
+        timings: dict[str, float] = {}
+        if isinstance(tree_or_prepared, Prepared):
+            prep = tree_or_prepared
+            if (prep.width, prep.height) != (W, H):
+                raise WarpError(f"tree: expected a tree prepared at {W}x{H}, got {prep.width}x{prep.height}")
+        else:
+            prep = self.prepare(tree_or_prepared)
+            timings.update({f"decode.{k}": v for k, v in prep.timings.items()})
+        clock = _Clock(dr)
+        cam_new = CamParams.upload(m, camera)
+        mats = prep.mats
+        converged: dict[str, float] = {}
+        holes: dict[str, float] = {}
+        iterations: dict[str, float] = {}
+        out_nodes, flows, delta = {}, {}, {}
+        root_old = prep.nodes["D"]
+
+        if method == "none":
+            img = prep.old_composite
+            clock.mark("composite", img)
+        else:
+            loc, valid = S.diffuse_flow(m, W, H, cam_new, root_old, self.fpi_iterations)
+            clock.mark("diffuse_flow", loc, valid)
+            n_valid = float(dr.count(valid)[0]) if N else 0.0
+            converged["D"] = n_valid / N
+            holes["D"] = 1.0 - n_valid / N
+            if method == "naive":
+                taps = Taps(m, W, H, root_old.key, loc.x, loc.y, S.TAU_DIFFUSE, valid)
+                img = dr.select(valid & taps.valid, taps.lerp(m.Array3f, prep.old_composite), 0.0)
+                ok = valid & taps.valid
+                clock.mark("gather", img, ok)
+                img = S.push_pull(m, W, H, img, ok)
+                clock.mark("hole_fill.D", img)
+                nodes_new = {"D": S.NewNode(valid=ok, needed=m.Bool(ok) | True, loc=loc, P=None, inf=None, dir_in=None, rgb=img)}
+                filled = {"D": img}
+            else:
+                nodes_new = {"D": S.warp_root(m, W, H, cam_new, root_old, loc, valid)}
+                rootw = nodes_new["D"]
+                clock.mark("warp_nodes.D", rootw.rgb, rootw.P, rootw.dir_in, rootw.valid,
+                           *[a for a in (rootw.normal, rootw.material, rootw.inside) if a is not None])
+                for p in prep.paths[1:]:
+                    par = nodes_new[parent_of(p)]
+                    old = prep.nodes[p]
+                    if method == "ours":
+                        nw = S.specular_flow(m, W, H, mats, prep.cam, p[-1], par, old, solver, self.eps_deg, self.max_iter)
+                        clock.mark(f"specular_flow.{p}", nw.rgb, nw.valid, nw.P, nw.loc, nw.delta)
+                        iterations[p] = nw.iterations
+                    else:
+                        nw = S.warp_diffuse_child(m, W, H, mats, p[-1], par, old, rootw.loc)
+                        clock.mark(f"warp_nodes.{p}", nw.rgb, nw.valid, nw.P)
+                    nodes_new[p] = nw
+                    need = float(dr.count(nw.needed)[0])
+                    got = float(dr.count(nw.valid & nw.needed)[0])
+                    converged[p] = got / need if need else 1.0
+                    holes[p] = 1.0 - converged[p]
+                filled = {"D": rootw.rgb}
+                for p in prep.paths[1:]:
+                    filled[p] = S.push_pull(m, W, H, nodes_new[p].rgb, nodes_new[p].valid)
+                    clock.mark(f"hole_fill.{p}", filled[p])
+                img = S.node_radiance(m, mats, prep.paths, nodes_new, filled)
+                clock.mark("composite", img)
+                img = S.push_pull(m, W, H, img, rootw.valid)
+                clock.mark("hole_fill.D", img)
+            if return_nodes:
+                for p, nw in nodes_new.items():
+                    rgb = filled[p] if p != "D" else (img if method == "naive" else S.push_pull(m, W, H, nw.rgb, nw.valid))
+                    out_nodes[p] = (self._host3(rgb), self._host1(nw.valid).astype(bool))
+            if return_flows:
+                for p, nw in nodes_new.items():
+                    fl = np.stack([self._host1(nw.loc.x), self._host1(nw.loc.y)], axis=-1).astype(np.float32)
+                    fl[~self._host1(nw.valid).astype(bool)] = np.nan
+                    flows[p] = fl
+                    if p != "D" and nw.delta is not None:
+                        dl = self._host1(nw.delta).astype(np.float32)
+                        dl[dl >= 1e8] = np.nan
+                        delta[p] = dl
+        img = m.Array3f(*(dr.select(dr.isfinite(img[c]), img[c], 0.0) for c in range(3)))
+        image = np.asarray(dr.ravel(img).numpy(), dtype=np.float32).reshape(H, W, 3)
+        clock.mark("download")
+        timings.update(clock.ms)
+        timings["total"] = sum(v for k, v in clock.ms.items())
+        self._calls += 1
+        first = self._calls == 1
+        if first:
+            self.first_call_ms = (time.perf_counter() - t_start) * 1e3
+        return WarpResult(image=image, image_dr=img, timings=timings, converged=converged, holes=holes,
+                          iterations=iterations, nodes=out_nodes, flows=flows, delta=delta, method=method,
+                          solver=solver, first_call=first)
+
+    # ------------------------------------------------------------------ host copies (edges only)
+    def _host1(self, a) -> np.ndarray:
+        return np.asarray(a.numpy()).reshape(self.height, self.width)
+
+    def _host3(self, a) -> np.ndarray:
+        return np.asarray(_dr().ravel(a).numpy(), dtype=np.float32).reshape(self.height, self.width, 3)
+
+
+_WARPERS: dict = {}
+
+
+def warp(tree, camera: Camera, **kw) -> WarpResult:
+    """Module-level convenience: ``Warper(tree size).warp(tree, camera, **kw)`` (warpers are cached
+    per size and backend)."""
+    if isinstance(tree, Prepared):
+        w, h = tree.width, tree.height
+    elif isinstance(tree, RayTree):
+        w, h = tree.camera.width, tree.camera.height
+    else:
+        raise WarpError(f"tree: expected a RayTree, got {type(tree).__name__}")
+    backend = kw.pop("backend", None)
+    key = (w, h, backend or _backend.current())
+    if key not in _WARPERS:
+        _WARPERS[key] = Warper(w, h, backend)
+    return _WARPERS[key].warp(tree, camera, **kw)
