@@ -20,13 +20,17 @@ def sky_rgb(d):
     return np.stack([0.3 + 0.2 * d[..., 0], 0.5 + 0.3 * d[..., 1], 0.8 + 0.1 * d[..., 2]], -1)
 
 
+WALL_TOP = 1.2  # the wall ends here; above it the sky (Z = +inf)
+
+
 def _trace_diffuse(o, d):
     """Trace rays against the wall (z = -4) only: (t, rgb); t = inf -> sky."""
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (-4.0 - o[..., 2]) / d[..., 2]
     hit = np.isfinite(t) & (t > 1e-6)
-    t = np.where(hit, t, np.inf)
     p = o + np.where(hit, t, 0)[..., None] * d
+    hit &= p[..., 1] < WALL_TOP
+    t = np.where(hit, t, np.inf)
     rgb = np.where(hit[..., None], wall_rgb(p), sky_rgb(d))
     return t, rgb
 

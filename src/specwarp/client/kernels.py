@@ -125,7 +125,8 @@ class Taps:
     ``key``: (N) Float per pixel; ``< 0`` marks an invalid pixel, otherwise a depth used to detect
     discontinuities: the four taps are *continuous* when all are valid and
     ``max − min <= tau · min`` (or all are ``+inf``). Continuous -> bilinear weights; otherwise the
-    nearest valid tap alone (so that no value is interpolated across an edge or a hole).
+    bilinear weights of the taps on the nearest valid tap's surface, renormalised (so that no value
+    is interpolated across an edge or a hole, and each surface reaches its rim continuously).
     ``valid``: at least one valid tap. ``cont``: the four taps were continuous.
     """
 
@@ -161,7 +162,17 @@ class Taps:
             better = self.ok[k] & (w[k] > best_w)
             best_w = dr.select(better, w[k], best_w)
             best = dr.select(better, k, best)
-        self.w = [dr.select(self.cont, w[k], dr.select(best == k, 1.0, 0.0)) for k in range(4)]
+        # across an edge: interpolate only among the taps on the nearest tap's surface
+        # (renormalised), so that each surface extends continuously up to its rim
+        z_best = dr.select(best == 0, zs[0], dr.select(best == 1, zs[1], dr.select(best == 2, zs[2], zs[3])))
+        ws = []
+        for k in range(4):
+            same = self.ok[k] & ((dr.abs(zs[k] - z_best) <= tau * z_best) | (dr.isinf(zs[k]) & dr.isinf(z_best)))
+            ws.append(dr.select(same, w[k], 0.0))
+        tot = ws[0] + ws[1] + ws[2] + ws[3]
+        one_hot = tot <= 1e-12
+        inv = dr.rcp(dr.maximum(tot, 1e-12))
+        self.w = [dr.select(self.cont, w[k], dr.select(one_hot, dr.select(best == k, 1.0, 0.0), ws[k] * inv)) for k in range(4)]
         self.best_idx = dr.select(best == 0, self.idx[0], dr.select(best == 1, self.idx[1], dr.select(best == 2, self.idx[2], self.idx[3])))
 
     def lerp(self, tp, source):

@@ -39,6 +39,8 @@ U64_MAX = 0xFFFF_FFFF_FFFF_FFFF
 #: relative depth spread beyond which four bilinear taps are treated as a discontinuity
 TAU_DIFFUSE = 0.10
 TAU_SPECULAR = 0.15
+#: specular fetches: require four continuous taps (True) or fall back to the nearest valid tap
+STRICT_FETCH = False
 
 
 @dataclass
@@ -373,7 +375,7 @@ def _direction_at(m, width, height, old: OldNode, w, p, active):
     q = taps.lerp(m.Array3f, old.P)
     is_inf = dr.isinf(dr.gather(m.Float, old.key, taps.idx[0], taps.ok[0]))
     d = dr.normalize(dr.select(is_inf, q, q - w))
-    ok = active & taps.cont & (dr.squared_norm(d) > 0.0)
+    ok = active & (taps.cont if STRICT_FETCH else taps.valid) & (dr.squared_norm(d) > 0.0)
     return d, ok
 
 
