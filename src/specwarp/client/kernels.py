@@ -96,6 +96,17 @@ def pixel_grid(m, width: int, height: int):
     return idx, m.Float(xi) + 0.5, m.Float(yi) + 0.5
 
 
+def total(m, x) -> float:
+    """``Σ x`` as a Python float via one atomic ``scatter_reduce(Add)`` into a 1-entry buffer.
+
+    Used instead of ``dr.sum``/``dr.count``/``dr.mean``, whose block-reduction kernels are
+    specialised to the array size (a new compile for every compacted lane count) and, with the
+    libLLVM 23 of this project, can abort in instruction selection (``fmaximum``)."""
+    buf = dr.zeros(m.Float, 1)
+    dr.scatter_reduce(dr.ReduceOp.Add, buf, m.Float(x), m.UInt32(0))
+    return float(buf.numpy()[0])
+
+
 # ---------------------------------------------------------------------------------- vector helpers
 def reflect(v, n):
     """Mirror the incident direction ``v`` about the normal ``n`` (GLSL ``reflect``)."""

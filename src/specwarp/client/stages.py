@@ -31,6 +31,7 @@ from .kernels import (
     angle_deg,
     gaussian_kernel,
     pixel_grid,
+    total,
     reflect,
     refract,
 )
@@ -579,7 +580,7 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
         valid=put(m.Bool, conv), needed=needed, loc=put(m.Array2f, p), P=put(m.Array3f, P), inf=put(m.Bool, inf),
         dir_in=put(m.Array3f, omega), rgb=put(m.Array3f, dr.select(conv, rgb, 0.0)),
         delta=put(m.Float, dr.select(act, e, 1e9), 1e9),
-        iterations=float(dr.mean(m.Float(it))[0]) if count else 0.0, solved=count,
+        iterations=total(m, it) / count if count else 0.0, solved=count,
     )
     if old.material is not None:
         nn = taps.lerp(m.Array3f, old.normal)

@@ -20,7 +20,7 @@ from ..camera import Camera
 from ..errors import WarpError
 from ..raytree import RayTree, child_path, parent_of
 from . import stages as S
-from .kernels import CamParams, MaterialArrays, Taps
+from .kernels import CamParams, MaterialArrays, Taps, total
 
 METHODS = ("ours", "diffuse", "naive", "none")
 SOLVERS = ("gn", "gd")
@@ -268,7 +268,7 @@ class Warper:
         else:
             loc, valid = S.diffuse_flow(m, W, H, cam_new, root_old, self.fpi_iterations)
             clock.mark("diffuse_flow", loc, valid)
-            n_valid = float(dr.count(valid)[0]) if N else 0.0
+            n_valid = total(m, dr.select(valid, 1.0, 0.0))
             converged["D"] = n_valid / N
             holes["D"] = 1.0 - n_valid / N
             if method == "naive":
@@ -296,8 +296,8 @@ class Warper:
                         nw = S.warp_diffuse_child(m, W, H, mats, p[-1], par, old, rootw.loc)
                         clock.mark(f"warp_nodes.{p}", nw.rgb, nw.valid, nw.P)
                     nodes_new[p] = nw
-                    need = float(dr.count(nw.needed)[0])
-                    got = float(dr.count(nw.valid & nw.needed)[0])
+                    need = total(m, dr.select(nw.needed, 1.0, 0.0))
+                    got = total(m, dr.select(nw.valid & nw.needed, 1.0, 0.0))
                     converged[p] = got / need if need else 1.0
                     holes[p] = 1.0 - converged[p]
                 filled = {"D": rootw.rgb}
