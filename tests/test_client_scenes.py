@@ -83,10 +83,7 @@ def test_ours_beats_baselines_on_specular_pixels(table, name):
     assert ours_all >= row["naive"][1], row
 
 
-GD_WHY = "the paper's 10-step gradient descent reaches Δ < 1° on 91.7% (gn: ≥ 95%); see docs/client.md"
-
-
-@pytest.mark.parametrize("solver", ["gn", pytest.param("gd", marks=pytest.mark.xfail(reason=GD_WHY, strict=False))])
+@pytest.mark.parametrize("solver", ["gn", "gd"])
 def test_solvers_converge_on_chrome_sphere(renders, warper, solver):
     """Δ < 1° on ≥ 95% of the chrome-sphere pixels whose reflected point is visible in both views
     (its nearest old reflected point lies within 1.5× the old local sampling spacing)."""

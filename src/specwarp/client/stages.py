@@ -424,29 +424,32 @@ def solve_gd(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
     """The paper's solver: ``max_iter`` gradient steps on ``Δ(p) = ∠(ω, Ws(p) − w)`` with
     forward finite differences in image space (backward where the forward fetch is invalid). The
     step is the Polyak step ``s·Δ/|∇Δ|²`` scaled by ``s ∈ (0, 1]``; a step that does not decrease
-    Δ, or lands on an invalid or discontinuous fetch, is rejected and ``s`` halves. Converged lanes
-    stop (``Δ < tol_deg``). Returns ``(p, Δ, iterations)``."""
+    Δ, or lands on an invalid fetch, is rejected and ``s`` halves. The difference step follows the
+    step length (``h ∈ [0.02, 0.75]`` px), since Δ is cone-shaped at its minimum and a wide
+    difference across the apex points nowhere. Converged lanes stop (``Δ < tol_deg``).
+    Returns ``(p, Δ, iterations)``."""
     max_step = 0.25 * max(width, height)
 
     def delta(p, act):
         d, ok = _direction_at(m, width, height, old, w, p, act)
         return dr.select(ok, angle_deg(d, omega), 1e9), ok
 
-    def fd(p, e, off, act):
+    def fd(p, e, off, hh, act):
         ef, okf = delta(p + off, act)
         eb, okb = delta(p - off, act & ~okf)
-        return dr.select(okf, (ef - e) / h, (e - eb) / h), act & (okf | okb)
+        return dr.select(okf, (ef - e) / hh, (e - eb) / hh), act & (okf | okb)
 
     s = m.Float(1.0)
+    hh = m.Float(h)
     it = m.UInt32(0)
     act = m.Bool(active) & (e0 > tol_deg) & (e0 < 1e8)
 
-    def cond(p, e, s, it, act):
+    def cond(p, e, s, hh, it, act):
         return act
 
-    def body(p, e, s, it, act):
-        gx, okx = fd(p, e, m.Array2f(h, 0.0), act)
-        gy, oky = fd(p, e, m.Array2f(0.0, h), act)
+    def body(p, e, s, hh, it, act):
+        gx, okx = fd(p, e, m.Array2f(hh, 0.0), hh, act)
+        gy, oky = fd(p, e, m.Array2f(0.0, hh), hh, act)
         g = m.Array2f(gx, gy)
         g2 = dr.squared_norm(g)
         step = -(s * e / dr.maximum(g2, 1e-20)) * g
@@ -457,11 +460,12 @@ def solve_gd(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
         p = dr.select(acc, p + step, p)
         e = dr.select(acc, et, e)
         s = dr.select(acc, dr.minimum(s * 2.0, 1.0), s * 0.5)
+        hh = dr.clip(dr.select(acc, 0.5 * dr.norm(step), 0.5 * hh), 0.02, h)
         it = dr.select(act, it + 1, it)
         act &= (it < max_iter) & (e > tol_deg) & (s > 1e-3) & okx & oky
-        return p, e, s, it, act
+        return p, e, s, hh, it, act
 
-    p, e, s, it, act = dr.while_loop((m.Array2f(p0), m.Float(e0), s, it, act), cond, body, label="specular GD")
+    p, e, s, hh, it, act = dr.while_loop((m.Array2f(p0), m.Float(e0), s, hh, it, act), cond, body, label="specular GD")
     return p, e, it
 
 
@@ -469,7 +473,7 @@ def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
     """Beyond the paper: Gauss–Newton / Levenberg–Marquardt on the 3-vector residual
     ``r(p) = normalize(Ws(p) − w) − ω`` with a 3×2 forward-difference Jacobian ``J``:
     ``δ = −(JᵀJ + μ·diag(JᵀJ))⁻¹ Jᵀ r``; accepted steps shrink μ, rejected ones (no decrease,
-    invalid or discontinuous fetch) grow it. Converged lanes stop (``Δ < tol_deg``).
+    invalid fetch) grow it; the difference step follows the step length (``h ∈ [0.02, 0.75]`` px). Converged lanes stop (``Δ < tol_deg``).
     Returns ``(p, Δ, iterations)``."""
     max_step = 0.25 * max(width, height)
     tol_chord = 2.0 * math.sin(math.radians(tol_deg) / 2.0)
@@ -478,23 +482,24 @@ def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
         d, ok = _direction_at(m, width, height, old, w, p, act)
         return d - omega, ok
 
-    def jac(p, r, off, act):
+    def jac(p, r, off, hh, act):
         rf, okf = resid(p + off, act)
         rb, okb = resid(p - off, act & ~okf)
-        return dr.select(okf, (rf - r) * (1.0 / h), (r - rb) * (1.0 / h)), act & (okf | okb)
+        return dr.select(okf, (rf - r) / hh, (r - rb) / hh), act & (okf | okb)
 
     r0, ok0 = resid(p0, active)
     act = m.Bool(active) & ok0 & (e0 > tol_deg)
     err = dr.select(ok0, dr.squared_norm(r0), 1e9)
     mu = m.Float(1e-3)
+    hh = m.Float(h)
     it = m.UInt32(0)
 
-    def cond(p, r, err, mu, it, act):
+    def cond(p, r, err, mu, hh, it, act):
         return act
 
-    def body(p, r, err, mu, it, act):
-        jx, okx = jac(p, r, m.Array2f(h, 0.0), act)
-        jy, oky = jac(p, r, m.Array2f(0.0, h), act)
+    def body(p, r, err, mu, hh, it, act):
+        jx, okx = jac(p, r, m.Array2f(hh, 0.0), hh, act)
+        jy, oky = jac(p, r, m.Array2f(0.0, hh), hh, act)
         a11 = dr.dot(jx, jx)
         a12 = dr.dot(jx, jy)
         a22 = dr.dot(jy, jy)
@@ -516,11 +521,12 @@ def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
         r = dr.select(acc, rt, r)
         err = dr.select(acc, et, err)
         mu = dr.select(acc, dr.maximum(mu * 0.2, 1e-7), mu * 8.0)
+        hh = dr.clip(dr.select(acc, 0.5 * dr.norm(step), 0.5 * hh), 0.02, h)
         it = dr.select(act, it + 1, it)
         act &= (it < max_iter) & (err > tol_chord * tol_chord) & (mu < 1e6) & okx & oky
-        return p, r, err, mu, it, act
+        return p, r, err, mu, hh, it, act
 
-    p, r, err, mu, it, act = dr.while_loop((m.Array2f(p0), r0, err, mu, it, act), cond, body, label="specular GN")
+    p, r, err, mu, hh, it, act = dr.while_loop((m.Array2f(p0), r0, err, mu, hh, it, act), cond, body, label="specular GN")
     e = dr.select(err < 1e8, dr.rad2deg(2.0 * dr.safe_asin(dr.minimum(dr.sqrt(err) * 0.5, 1.0))), 1e9)
     return p, e, it
 

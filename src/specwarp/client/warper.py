@@ -68,7 +68,8 @@ class WarpResult:
             undefined} on request.
         delta: {path: (H, W) float32 final angular error Δ in degrees of specular nodes; NaN where not
             solved} on request.
-        timings: {stage: ms}, synchronised (``dr.eval`` + ``dr.sync_thread``).
+        timings: {stage: ms}, synchronised (``dr.eval`` + ``dr.sync_thread``). cpu_timings: the
+            process CPU time of each stage (all threads; less noisy on a shared machine).
         converged: {path: fraction} (D: pixels with a converged diffuse flow; children: solved lanes
             that reached Δ < ε). holes: {path: fraction of the pixels where the node is needed that
             had to be filled}. iterations: {path: mean solver iterations}.
@@ -81,6 +82,7 @@ class WarpResult:
     converged: dict
     holes: dict
     iterations: dict
+    cpu_timings: dict = field(default_factory=dict)
     nodes: dict = field(default_factory=dict)
     flows: dict = field(default_factory=dict)
     delta: dict = field(default_factory=dict)
@@ -95,16 +97,19 @@ class _Clock:
     def __init__(self, dr):
         self.dr = dr
         self.t = time.perf_counter()
+        self.c = time.process_time()
         self.ms: dict[str, float] = {}
+        self.cpu_ms: dict[str, float] = {}
 
     def mark(self, name: str, *arrays) -> None:
         dr = self.dr
         if arrays:
             dr.eval(*arrays)
         dr.sync_thread()
-        now = time.perf_counter()
+        now, cnow = time.perf_counter(), time.process_time()
         self.ms[name] = self.ms.get(name, 0.0) + (now - self.t) * 1e3
-        self.t = now
+        self.cpu_ms[name] = self.cpu_ms.get(name, 0.0) + (cnow - self.c) * 1e3
+        self.t, self.c = now, cnow
 
 
 def _check_camera(camera, width: int, height: int, field_name: str = "camera") -> None:
@@ -326,11 +331,13 @@ class Warper:
         clock.mark("download")
         timings.update(clock.ms)
         timings["total"] = sum(v for k, v in clock.ms.items())
+        cpu = dict(clock.cpu_ms)
+        cpu["total"] = sum(clock.cpu_ms.values())
         self._calls += 1
         first = self._calls == 1
         if first:
             self.first_call_ms = (time.perf_counter() - t_start) * 1e3
-        return WarpResult(image=image, image_dr=img, timings=timings, converged=converged, holes=holes,
+        return WarpResult(image=image, image_dr=img, timings=timings, cpu_timings=cpu, converged=converged, holes=holes,
                           iterations=iterations, nodes=out_nodes, flows=flows, delta=delta, method=method,
                           solver=solver, first_call=first)
 
