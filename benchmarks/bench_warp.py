@@ -17,6 +17,26 @@ import time
 import numpy as np
 
 
+def print_table(out) -> None:
+    """The paper's Table 1 layout: stage, node, median ms (gn, gd)."""
+    rows = [("Decoding", "Diffuse", "decode_positions"), ("", "Normal", "normals"), ("", "Specular", "specular_positions"),
+            ("Warp", "Diffuse", "diffuse_flow"), ("", "Diffuse gather", "warp_nodes.D"),
+            ("", "Reflection", "specular_flow.R"), ("", "Refraction", "specular_flow.T"),
+            ("Hole filling", "Diffuse", "hole_fill.D"), ("", "Reflection", "hole_fill.R"), ("", "Refraction", "hole_fill.T"),
+            ("Compositing", "", "composite")]
+    print(f"| Stage | Node | gn ms | gd ms |\n|---|---|---:|---:|")
+    tot = {"gn": 0.0, "gd": 0.0}
+    for st, node, key in rows:
+        vals = []
+        for s in ("gn", "gd"):
+            d = out[s]["decode_median_ms"] if key in out[s]["decode_median_ms"] else out[s]["stages_median_ms"]
+            v = d.get(key, 0.0)
+            tot[s] += v
+            vals.append(v)
+        print(f"| {st} | {node} | {vals[0]:.1f} | {vals[1]:.1f} |")
+    print(f"| Total (decode + warp) | | {tot['gn']:.1f} | {tot['gd']:.1f} |")
+
+
 def main() -> int:
     import specwarp  # noqa: F401
     from specwarp import backend
@@ -51,12 +71,13 @@ def main() -> int:
         t = time.perf_counter()
         warper.warp(prep, cam2, solver=solver)
         first = (time.perf_counter() - t) * 1e3
-        runs, stages = [], {}
+        runs, cpu, stages = [], [], {}
         for i in range(a.runs):
             c = cam2.with_pose(cam2.world_to_cam)  # same pose, new camera object (new opaque values)
-            t = time.perf_counter()
+            t, tc = time.perf_counter(), time.process_time()
             r = warper.warp(prep, c, solver=solver)
             runs.append((time.perf_counter() - t) * 1e3)
+            cpu.append((time.process_time() - tc) * 1e3)
             for k, v in r.timings.items():
                 stages.setdefault(k, []).append(v)
         dec = []
@@ -68,6 +89,8 @@ def main() -> int:
         out[solver] = {
             "median_ms": statistics.median(runs),
             "min_ms": min(runs),
+            "cpu_ms_median": statistics.median(cpu),
+            "load_after": os.getloadavg(),
             "first_call_ms": first,
             "compile_ms_est": first - statistics.median(runs),
             "stages_median_ms": {k: statistics.median(v) for k, v in stages.items()},
@@ -75,6 +98,7 @@ def main() -> int:
             "converged": r.converged,
             "iterations": r.iterations,
         }
+    print_table(out)
     out["peak_rss_above_tree_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - rss0
     print(json.dumps(out, indent=1, default=str))
     if a.json:

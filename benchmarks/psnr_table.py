@@ -1,0 +1,59 @@
+"""PSNR of the client against ground truth (issue 3 "Must show"): the four test scenes at 320×180,
+a sideways move of 3% of ``Scene.scale`` plus a 2° turn; ours/naive/diffuse/none, over the
+specular pixels (ground-truth root has R or T) and the whole image.
+
+    PYTHONPATH=src python benchmarks/psnr_table.py [--size 320x180] [--depth 1] [--solver gn] [--json out.json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
+
+
+def main() -> int:
+    import specwarp  # noqa: F401
+    from specwarp import backend
+    from test_client_scenes import SCENES, moved, psnr
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--size", default="320x180")
+    ap.add_argument("--depth", type=int, default=1)
+    ap.add_argument("--solver", default="gn")
+    ap.add_argument("--scenes", default=",".join(SCENES))
+    ap.add_argument("--json")
+    a = ap.parse_args()
+    w, h = map(int, a.size.split("x"))
+    backend.init()
+    from specwarp.client import Warper
+    from specwarp.server import load_scene, render
+
+    warper = Warper(w, h)
+    rows = {}
+    print(f"| scene (depth {a.depth}, {a.solver}) | ours spec | naive spec | diffuse spec | none spec | ours all | naive all | diffuse all | none all |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for name in a.scenes.split(","):
+        sc = load_scene(name)
+        cam = sc.default_camera(w, h)
+        cam2 = moved(cam, sc.scale)
+        old, new = render(sc, cam, depth=a.depth), render(sc, cam2, depth=a.depth)
+        prep = warper.prepare(old.tree)
+        spec = new.tree.root_specular_mask()
+        row = {}
+        for m in ("ours", "naive", "diffuse", "none"):
+            img = warper.warp(prep, cam2, method=m, solver=a.solver).image
+            row[m] = (psnr(new.composite, img, spec), psnr(new.composite, img))
+        rows[name] = row
+        print(f"| {name} | " + " | ".join(f"{row[m][0]:.2f}" for m in ("ours", "naive", "diffuse", "none")) + " | "
+              + " | ".join(f"{row[m][1]:.2f}" for m in ("ours", "naive", "diffuse", "none")) + " |")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(rows, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
