@@ -651,24 +651,28 @@ def push_pull(m, width: int, height: int, rgb, valid):
 
 
 # =================================================================================== 7. composite
+def _radiance(m, mats: MaterialArrays, p: str, nodes: dict, filled: dict):
+    from ..raytree import child_path
+
+    node = nodes[p]
+    c = filled[p]
+    kids = [(e, child_path(p, e)) for e in "RT" if child_path(p, e) in nodes]
+    if not kids or node.material is None:
+        return c
+    cos_i = dr.abs(dr.dot(node.dir_in, node.normal))
+    cos_i = dr.select(node.inside, -cos_i, cos_i)
+    w_r, w_t = mats.weights(node.material, cos_i, node.valid)
+    for e, cp in kids:
+        wgt = w_r if e == "R" else w_t
+        c = c + dr.select(nodes[cp].needed, wgt * _radiance(m, mats, cp, nodes, filled), 0.0)
+    return c
+
+
 def node_radiance(m, mats: MaterialArrays, paths: list[str], nodes: dict, filled: dict):
     """Stage 7: ``I(node) = rgb(node) + Σ_c w_c·I(c)`` from the leaves up (DESIGN §3), with Fresnel
     weights of the node's material at ``cos θ = −dir_in·n`` (negative when the ray travels inside
-    the medium). ``filled``: hole-filled rgb per path. Returns the root radiance (Array3f)."""
-    from ..raytree import child_path
+    the medium). ``filled``: hole-filled rgb per path. Returns the root radiance (Array3f).
 
-    def rad(p):
-        node = nodes[p]
-        c = filled[p]
-        kids = [(e, child_path(p, e)) for e in "RT" if child_path(p, e) in nodes]
-        if not kids or node.material is None:
-            return c
-        cos_i = dr.abs(dr.dot(node.dir_in, node.normal))
-        cos_i = dr.select(node.inside, -cos_i, cos_i)
-        w_r, w_t = mats.weights(node.material, cos_i, node.valid)
-        for e, cp in kids:
-            wgt = w_r if e == "R" else w_t
-            c = c + dr.select(nodes[cp].needed, wgt * rad(cp), 0.0)
-        return c
-
-    return rad("D")
+    (A module-level recursion, not a recursive closure: a closure that refers to itself is a
+    reference cycle that would keep every array of the frame alive until the next GC pass.)"""
+    return _radiance(m, mats, "D", nodes, filled)
