@@ -227,12 +227,10 @@ def specular_positions(m, mats: MaterialArrays, event: str, parent: OldNode, z, 
 def forward_project(m, cam: CamParams, node: OldNode):
     """Forward flow target of every old root pixel in the new camera: ``(target Array2f, dist, ok)``
     (``dist = +inf`` for environment pixels, which project by direction only)."""
-    x, y, dist, front = cam.project(node.P)
-    xd, yd, front_d = cam.project_dir(node.P)
-    x = dr.select(node.inf, xd, x)
-    y = dr.select(node.inf, yd, y)
+    # one projection for both: a point relative to the eye, or the direction itself
+    x, y, dist, front = cam.project(dr.select(node.inf, node.P + cam.eye, node.P))
     dist = dr.select(node.inf, dr.inf, dist)
-    ok = node.valid & dr.select(node.inf, front_d, front)
+    ok = node.valid & front
     return m.Array2f(x, y), dist, ok
 
 
@@ -319,7 +317,7 @@ def diffuse_flow(m, width: int, height: int, cam_new: CamParams, root: OldNode, 
     return fixed_point(m, width, height, buf, target, fwd_key, iterations, tol)
 
 
-def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float = TAU_DIFFUSE) -> dict:
+def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float = TAU_DIFFUSE, with_dir: bool = True) -> dict:
     """Read every attribute of an old node at old-image locations ``loc`` (bilinear within a
     surface, nearest across edges). Returns a dict of the :class:`NewNode` fields plus ``ok``."""
     taps = Taps(m, width, height, old.key, loc.x, loc.y, tau, active)
@@ -329,8 +327,9 @@ def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float
         "rgb": taps.lerp(m.Array3f, old.rgb),
         "P": taps.lerp(m.Array3f, old.P),
         "inf": dr.select(ok, taps.nearest(m.Bool, old.inf), False),
-        "dir_in": dr.normalize(taps.lerp(m.Array3f, old.dir_in)),
     }
+    if with_dir:
+        out["dir_in"] = dr.normalize(taps.lerp(m.Array3f, old.dir_in))
     if old.material is not None:
         out["material"] = dr.select(ok, taps.nearest(m.UInt32, old.material), 0)
         n = taps.lerp(m.Array3f, old.normal)
@@ -341,7 +340,7 @@ def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float
 
 def warp_root(m, width: int, height: int, cam_new: CamParams, root: OldNode, loc, valid) -> NewNode:
     """The root node read through the diffuse flow; ``dir_in`` becomes the new view ray."""
-    f = fetch_node(m, width, height, root, loc, valid)
+    f = fetch_node(m, width, height, root, loc, valid, with_dir=False)
     ok = f["ok"]
     _, x, y = pixel_grid(m, width, height)
     ray = cam_new.ray_dir(x, y)
