@@ -96,15 +96,21 @@ def pixel_grid(m, width: int, height: int):
     return idx, m.Float(xi) + 0.5, m.Float(yi) + 0.5
 
 
-def total(m, x) -> float:
-    """``Σ x`` as a Python float via one atomic ``scatter_reduce(Add)`` into a 1-entry buffer.
+def sum1(m, x, active=True):
+    """``Σ x`` as a 1-entry Float array via one atomic ``scatter_reduce(Add)``.
 
     Used instead of ``dr.sum``/``dr.count``/``dr.mean``, whose block-reduction kernels are
     specialised to the array size (a new compile for every compacted lane count) and, with the
-    libLLVM 23 of this project, can abort in instruction selection (``fmaximum``)."""
+    libLLVM 23 of this project, can abort in instruction selection (``fmaximum``). Stays on the
+    device (no host read), so it can run inside a frozen function."""
     buf = dr.zeros(m.Float, 1)
-    dr.scatter_reduce(dr.ReduceOp.Add, buf, m.Float(x), m.UInt32(0))
-    return float(buf.numpy()[0])
+    dr.scatter_reduce(dr.ReduceOp.Add, buf, m.Float(x), m.UInt32(0), active)
+    return buf
+
+
+def total(m, x) -> float:
+    """``Σ x`` as a Python float (a host read of :func:`sum1`)."""
+    return float(sum1(m, x).numpy()[0])
 
 
 # ---------------------------------------------------------------------------------- vector helpers
@@ -235,16 +241,23 @@ def fresnel_conductor(m, cos_i, n, k):
 class MaterialArrays:
     """The material table as small Dr.Jit arrays (``MaterialTable.arrays()``), gathered per pixel."""
 
-    def __init__(self, m, table):
-        a = table.arrays()
+    def __init__(self, m, table=None, arrays: dict | None = None):
         self.m = m
-        self.count = len(table)
+        if arrays is not None:  # rebuilt from :meth:`as_dict` (inside a frozen function)
+            for k, v in arrays.items():
+                setattr(self, k, v)
+            return
+        a = table.arrays()
         self.kind = m.UInt32(a["kind"].astype(np.uint32))
         self.eta = m.Float(a["eta"])
         self.cond_eta = m.Array3f(*(m.Float(a["cond_eta"][:, c]) for c in range(3)))
         self.cond_k = m.Array3f(*(m.Float(a["cond_k"][:, c]) for c in range(3)))
         self.perfect = m.Bool(a["perfect"].astype(bool))
         dr.eval(self.kind, self.eta, self.cond_eta, self.cond_k, self.perfect)
+
+    def as_dict(self) -> dict:
+        """The arrays, as a PyTree for ``dr.freeze`` inputs."""
+        return {k: getattr(self, k) for k in ("kind", "eta", "cond_eta", "cond_k", "perfect")}
 
     def kind_of(self, mat, active=True):
         return dr.gather(self.m.UInt32, self.kind, mat, active)

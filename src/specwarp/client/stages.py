@@ -31,7 +31,6 @@ from .kernels import (
     angle_deg,
     gaussian_kernel,
     pixel_grid,
-    total,
     reflect,
     refract,
 )
@@ -540,17 +539,10 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     ``dr.compress`` and gathered); ``Δ(p*) > eps_deg`` marks the pixel undefined."""
     N = width * height
     needed = parent.valid & ~parent.inf & mats.has_child(parent.material, event, parent.valid)
-    idx = dr.compress(needed)
-    count = len(idx) if dr.width(idx) > 0 else 0
-    zero3 = dr.zeros(m.Array3f, N)
-    if count == 0:
-        return NewNode(valid=m.Bool(needed) & False, needed=needed, loc=dr.zeros(m.Array2f, N), P=zero3,
-                       inf=dr.zeros(m.Bool, N), dir_in=zero3, rgb=zero3,
-                       material=dr.zeros(m.UInt32, N) if old.material is not None else None,
-                       normal=zero3 if old.material is not None else None,
-                       inside=dr.zeros(m.Bool, N) if old.material is not None else None,
-                       delta=dr.full(m.Float, 1e9, N), iterations=0.0, solved=0)
-    act = dr.full(m.Bool, True, count)
+    # compact the lanes to solve; the last pixel always joins (masked off unless needed), so the
+    # lane count is never 0 and no Python branch depends on data (the warp can be frozen)
+    idx = dr.compress(needed | (dr.arange(m.UInt32, N) == N - 1))
+    act = dr.gather(m.Bool, needed, idx)
     w = dr.gather(m.Array3f, parent.P, idx)
     n = dr.gather(m.Array3f, parent.normal, idx)
     v = dr.gather(m.Array3f, parent.dir_in, idx)
@@ -575,7 +567,7 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
 
     def put(tp, val, default=0):
         out = dr.full(tp, default, N) if default != 0 else dr.zeros(tp, N)
-        dr.scatter(out, val, idx)
+        dr.scatter(out, val, idx, act)
         return out
 
     rgb = taps.lerp(m.Array3f, old.rgb)
@@ -585,8 +577,8 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
         valid=put(m.Bool, conv), needed=needed, loc=put(m.Array2f, p), P=put(m.Array3f, P), inf=put(m.Bool, inf),
         dir_in=put(m.Array3f, omega), rgb=put(m.Array3f, dr.select(conv, rgb, 0.0)),
         delta=put(m.Float, dr.select(act, e, 1e9), 1e9),
-        iterations=total(m, it) / count if count else 0.0, solved=count,
     )
+    res.extra = {"it": put(m.Float, m.Float(it)), "solved": put(m.Bool, act)}
     if old.material is not None:
         nn = taps.lerp(m.Array3f, old.normal)
         nn = dr.select(dr.squared_norm(nn) > 1e-12, dr.normalize(nn), -omega)

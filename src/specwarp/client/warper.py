@@ -18,9 +18,9 @@ import numpy as np
 from .. import backend as _backend
 from ..camera import Camera
 from ..errors import WarpError
-from ..raytree import RayTree, child_path, parent_of
+from ..raytree import RayTree, child_path, parent_of, preorder
 from . import stages as S
-from .kernels import CamParams, MaterialArrays, Taps, total
+from .kernels import CamParams, MaterialArrays, Taps, sum1
 
 METHODS = ("ours", "diffuse", "naive", "none")
 SOLVERS = ("gn", "gd")
@@ -138,10 +138,13 @@ class Warper:
         eps_deg: the solver's acceptance threshold ε (paper: 1°).
         max_iter: solver iterations (paper: 10 gradient steps).
         fpi_iterations: fixed-point iterations of the diffuse flow.
+        frozen: record each (method, solver) once with ``dr.freeze`` and replay it (no per-frame
+            Python tracing; only total timings). Warps with ``return_nodes``/``return_flows`` run
+            the instrumented path.
     """
 
     def __init__(self, width: int, height: int, backend: str | None = None, *, eps_deg: float = 1.0,
-                 max_iter: int = 10, fpi_iterations: int = 4):
+                 max_iter: int = 10, fpi_iterations: int = 4, frozen: bool = False):
         for name, v in (("width", width), ("height", height)):
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= int(v) <= 16384:
                 raise WarpError(f"{name}: expected an integer in [1, 16384], got {v!r}")
@@ -153,6 +156,8 @@ class Warper:
         self.eps_deg = float(eps_deg)
         self.max_iter = int(max_iter)
         self.fpi_iterations = int(fpi_iterations)
+        self.frozen = bool(frozen)
+        self._frozen: dict = {}
         self._calls = 0
         self.first_call_ms: float | None = None
 
@@ -241,6 +246,10 @@ class Warper:
             return_nodes, return_flows: also return warped nodes / flows and Δ (host copies).
         Raises:
             WarpError: inconsistent sizes, a non-rigid or non-finite camera, a tree without valid pixels.
+
+        With ``Warper(frozen=True)`` the kernels of a (method, solver) are recorded once with
+        ``dr.freeze`` and replayed (no Python tracing per frame); ``timings`` then has only
+        ``warp`` and ``download``. Otherwise every stage is synchronised and timed.
         """
         dr, m = _dr(), self.m
         if method not in METHODS:
@@ -260,77 +269,43 @@ class Warper:
             timings.update({f"decode.{k}": v for k, v in prep.timings.items()})
         clock = _Clock(dr)
         cam_new = CamParams.upload(m, camera)
-        mats = prep.mats
-        converged: dict[str, float] = {}
-        holes: dict[str, float] = {}
-        iterations: dict[str, float] = {}
-        out_nodes, flows, delta = {}, {}, {}
-        root_old = prep.nodes["D"]
-
-        if method == "none":
-            img = prep.old_composite
-            clock.mark("composite", img)
-        else:
-            loc, valid = S.diffuse_flow(m, W, H, cam_new, root_old, self.fpi_iterations)
-            clock.mark("diffuse_flow", loc, valid)
-            n_valid = total(m, dr.select(valid, 1.0, 0.0))
-            converged["D"] = n_valid / N
-            holes["D"] = 1.0 - n_valid / N
-            if method == "naive":
-                taps = Taps(m, W, H, root_old.key, loc.x, loc.y, S.TAU_DIFFUSE, valid)
-                img = dr.select(valid & taps.valid, taps.lerp(m.Array3f, prep.old_composite), 0.0)
-                ok = valid & taps.valid
-                clock.mark("gather", img, ok)
-                img = S.push_pull(m, W, H, img, ok)
-                clock.mark("hole_fill.D", img)
-                nodes_new = {"D": S.NewNode(valid=ok, needed=m.Bool(ok) | True, loc=loc, P=None, inf=None, dir_in=None, rgb=img)}
-                filled = {"D": img}
-            else:
-                nodes_new = {"D": S.warp_root(m, W, H, cam_new, root_old, loc, valid)}
-                rootw = nodes_new["D"]
-                clock.mark("warp_nodes.D", rootw.rgb, rootw.P, rootw.dir_in, rootw.valid,
-                           *[a for a in (rootw.normal, rootw.material, rootw.inside) if a is not None])
-                for p in prep.paths[1:]:
-                    par = nodes_new[parent_of(p)]
-                    old = prep.nodes[p]
-                    if method == "ours":
-                        nw = S.specular_flow(m, W, H, mats, prep.cam, p[-1], par, old, solver, self.eps_deg, self.max_iter)
-                        clock.mark(f"specular_flow.{p}", nw.rgb, nw.valid, nw.P, nw.loc, nw.delta)
-                        iterations[p] = nw.iterations
-                    else:
-                        nw = S.warp_diffuse_child(m, W, H, mats, p[-1], par, old, rootw.loc)
-                        clock.mark(f"warp_nodes.{p}", nw.rgb, nw.valid, nw.P)
-                    nodes_new[p] = nw
-                    need = total(m, dr.select(nw.needed, 1.0, 0.0))
-                    got = total(m, dr.select(nw.valid & nw.needed, 1.0, 0.0))
-                    converged[p] = got / need if need else 1.0
-                    holes[p] = 1.0 - converged[p]
-                filled = {"D": rootw.rgb}
-                for p in prep.paths[1:]:
-                    filled[p] = S.push_pull(m, W, H, nodes_new[p].rgb, nodes_new[p].valid)
-                    clock.mark(f"hole_fill.{p}", filled[p])
-                img = S.node_radiance(m, mats, prep.paths, nodes_new, filled)
-                clock.mark("composite", img)
-                img = S.push_pull(m, W, H, img, rootw.valid)
-                clock.mark("hole_fill.D", img)
-            if return_nodes:
-                for p, nw in nodes_new.items():
-                    rgb = filled[p] if p != "D" else (img if method == "naive" else S.push_pull(m, W, H, nw.rgb, nw.valid))
-                    out_nodes[p] = (self._host3(rgb), self._host1(nw.valid).astype(bool))
-            if return_flows:
-                for p, nw in nodes_new.items():
-                    fl = np.stack([self._host1(nw.loc.x), self._host1(nw.loc.y)], axis=-1).astype(np.float32)
-                    fl[~self._host1(nw.valid).astype(bool)] = np.nan
-                    flows[p] = fl
-                    if p != "D" and nw.delta is not None:
-                        dl = self._host1(nw.delta).astype(np.float32)
-                        dl[dl >= 1e8] = np.nan
-                        delta[p] = dl
-        img = m.Array3f(*(dr.select(dr.isfinite(img[c]), img[c], 0.0) for c in range(3)))
+        inputs = {"cam_new": cam_new, "cam_old": prep.cam, "nodes": prep.nodes, "mats": prep.mats.as_dict(),
+                  "old_composite": prep.old_composite}
+        frozen = self.frozen and not (return_nodes or return_flows)
+        out, nodes_new, filled = self._core(inputs, method, solver, clock, frozen)
+        img = out["image"]
+        # ---- one host copy of the image and of the statistics
         image = np.asarray(dr.ravel(img).numpy(), dtype=np.float32).reshape(H, W, 3)
+        st = np.asarray(out["stats"].numpy(), dtype=np.float64)
         clock.mark("download")
+        converged, holes, iterations = {}, {}, {}
+        names = out["stat_names"] if "stat_names" in out else self._stat_names(method, prep)
+        vals = dict(zip(names, st.tolist()))
+        if method != "none":
+            converged["D"] = vals["D.valid"] / N
+            holes["D"] = 1.0 - converged["D"]
+            for p in prep.paths[1:] if method in ("ours", "diffuse") else []:
+                need, got = vals[f"{p}.need"], vals[f"{p}.got"]
+                converged[p] = got / need if need else 1.0
+                holes[p] = 1.0 - converged[p]
+                if method == "ours":
+                    iterations[p] = vals[f"{p}.it_sum"] / max(vals[f"{p}.solved"], 1.0)
+        out_nodes, flows, delta = {}, {}, {}
+        if return_nodes:
+            for p, nw in nodes_new.items():
+                rgb = filled[p] if p != "D" else (img if method == "naive" else S.push_pull(m, W, H, nw.rgb, nw.valid))
+                out_nodes[p] = (self._host3(rgb), self._host1(nw.valid).astype(bool))
+        if return_flows:
+            for p, nw in nodes_new.items():
+                fl = np.stack([self._host1(nw.loc.x), self._host1(nw.loc.y)], axis=-1).astype(np.float32)
+                fl[~self._host1(nw.valid).astype(bool)] = np.nan
+                flows[p] = fl
+                if p != "D" and nw.delta is not None:
+                    dl = self._host1(nw.delta).astype(np.float32)
+                    dl[dl >= 1e8] = np.nan
+                    delta[p] = dl
         timings.update(clock.ms)
-        timings["total"] = sum(v for k, v in clock.ms.items())
+        timings["total"] = sum(clock.ms.values())
         cpu = dict(clock.cpu_ms)
         cpu["total"] = sum(clock.cpu_ms.values())
         self._calls += 1
@@ -340,6 +315,118 @@ class Warper:
         return WarpResult(image=image, image_dr=img, timings=timings, cpu_timings=cpu, converged=converged, holes=holes,
                           iterations=iterations, nodes=out_nodes, flows=flows, delta=delta, method=method,
                           solver=solver, first_call=first)
+
+    def _stat_names(self, method: str, prep: Prepared) -> list[str]:
+        names = [] if method == "none" else ["D.valid"]
+        if method in ("ours", "diffuse"):
+            for p in prep.paths[1:]:
+                names += [f"{p}.need", f"{p}.got"] + ([f"{p}.it_sum", f"{p}.solved"] if method == "ours" else [])
+        return names or ["none"]
+
+    def _frozen_fn(self, key, fn):
+        """``dr.freeze`` of a stage function, one recording per (stage, method, solver, tree shape)."""
+        f = self._frozen.get(key)
+        if f is None:
+            f = self._frozen[key] = _dr().freeze(fn)
+        return f
+
+    def _core(self, inp: dict, method: str, solver: str, clock: _Clock | None, frozen: bool = False):
+        """The warp kernels as three kinds of pure stage functions of Dr.Jit arrays (no host reads,
+        no data-dependent Python branches): root (diffuse flow, its 64-bit scatter-min splat), one
+        per child node (compacted specular solve), finish (hole filling, composite, statistics).
+        Each can be recorded by ``dr.freeze`` (``frozen``; split so that no ``dr.compress`` shares a
+        recording with a ``scatter_reduce``). ``clock`` times each stage when not frozen.
+        Returns ``({"image", "stats"}, nodes_new, filled)``."""
+        m = self.m
+        mark = clock.mark if (clock is not None and not frozen) else (lambda name, *a: None)
+        paths = preorder(inp["nodes"])
+        shape = tuple(paths) + tuple(p for p in paths if inp["nodes"][p].material is not None)
+
+        def call(name, fn, *args):
+            if frozen:
+                return self._frozen_fn((name, method, solver, shape), fn)(*args)
+            return fn(*args)
+
+        if method == "none":
+            fin = call("finish", lambda i: self._stage_finish(i, {}, {}, method, paths, mark), inp)
+            if clock is not None:
+                clock.mark("warp" if frozen else "composite", fin["image"])
+            return fin, {}, {}
+        nodes_new = {"D": call("root", lambda i: self._stage_root(i, method, mark), inp)}
+        for p in paths[1:] if method in ("ours", "diffuse") else []:
+            nodes_new[p] = call(f"child.{p}", lambda i, par, root, _p=p: self._stage_child(i, _p, par, root, method, solver, mark),
+                                inp, nodes_new[parent_of(p)], nodes_new["D"])
+        filled = {}
+        fin = call("finish", lambda i, nn: self._stage_finish(i, nn, filled, method, paths, mark), inp, nodes_new)
+        if clock is not None and frozen:
+            clock.mark("warp", fin["image"], fin["stats"])
+        return fin, nodes_new, filled
+
+    def _stage_root(self, inp, method, mark) -> S.NewNode:
+        """Diffuse flow of the root and the root read through it (``naive``: only the flow)."""
+        m, W, H = self.m, self.width, self.height
+        root_old = inp["nodes"]["D"]
+        loc, valid = S.diffuse_flow(m, W, H, inp["cam_new"], root_old, self.fpi_iterations)
+        mark("diffuse_flow", loc, valid)
+        if method == "naive":
+            return S.NewNode(valid=valid, needed=m.Bool(valid) | True, loc=loc, P=None, inf=None, dir_in=None, rgb=None)
+        rootw = S.warp_root(m, W, H, inp["cam_new"], root_old, loc, valid)
+        mark("warp_nodes.D", rootw.rgb, rootw.P, rootw.dir_in, rootw.valid,
+             *[a for a in (rootw.normal, rootw.material, rootw.inside) if a is not None])
+        return rootw
+
+    def _stage_child(self, inp, p, par, rootw, method, solver, mark) -> S.NewNode:
+        """One child node: the specular flow (``ours``) or the root's diffuse flow (``diffuse``)."""
+        m, W, H = self.m, self.width, self.height
+        mats = MaterialArrays(m, arrays=inp["mats"])
+        old = inp["nodes"][p]
+        if method == "ours":
+            nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter)
+            mark(f"specular_flow.{p}", nw.rgb, nw.valid, nw.P, nw.loc, nw.delta)
+        else:
+            nw = S.warp_diffuse_child(m, W, H, mats, p[-1], par, old, rootw.loc)
+            mark(f"warp_nodes.{p}", nw.rgb, nw.valid, nw.P)
+        return nw
+
+    def _stage_finish(self, inp, nodes_new, filled, method, paths, mark) -> dict:
+        """Hole filling (push–pull) per node, the Fresnel composite, the statistics."""
+        dr, m, W, H = _dr(), self.m, self.width, self.height
+        mats = MaterialArrays(m, arrays=inp["mats"])
+        stats = []
+        if method == "none":
+            img = m.Array3f(inp["old_composite"])
+            stats.append(dr.zeros(m.Float, 1))
+        elif method == "naive":
+            rootw = nodes_new["D"]
+            taps = Taps(m, W, H, inp["nodes"]["D"].key, rootw.loc.x, rootw.loc.y, S.TAU_DIFFUSE, rootw.valid)
+            ok = rootw.valid & taps.valid
+            img = dr.select(ok, taps.lerp(m.Array3f, inp["old_composite"]), 0.0)
+            mark("gather", img, ok)
+            img = S.push_pull(m, W, H, img, ok)
+            mark("hole_fill.D", img)
+            stats.append(sum1(m, 1.0, ok))
+            filled["D"] = img
+        else:
+            rootw = nodes_new["D"]
+            stats.append(sum1(m, 1.0, rootw.valid))
+            for p in paths[1:]:
+                nw = nodes_new[p]
+                stats += [sum1(m, 1.0, nw.needed), sum1(m, 1.0, nw.valid & nw.needed)]
+                if method == "ours":
+                    stats += [sum1(m, nw.extra["it"], nw.extra["solved"]), sum1(m, 1.0, nw.extra["solved"])]
+            filled["D"] = rootw.rgb
+            for p in paths[1:]:
+                filled[p] = S.push_pull(m, W, H, nodes_new[p].rgb, nodes_new[p].valid)
+                mark(f"hole_fill.{p}", filled[p])
+            img = S.node_radiance(m, mats, paths, nodes_new, filled)
+            mark("composite", img)
+            img = S.push_pull(m, W, H, img, rootw.valid)
+            mark("hole_fill.D", img)
+        img = m.Array3f(*(dr.select(dr.isfinite(img[c]), img[c], 0.0) for c in range(3)))
+        st = dr.zeros(m.Float, len(stats))
+        for i, v in enumerate(stats):
+            dr.scatter(st, v, m.UInt32(i))
+        return {"image": img, "stats": st}
 
     # ------------------------------------------------------------------ host copies (edges only)
     def _host1(self, a) -> np.ndarray:
