@@ -34,7 +34,10 @@ def print_table(out) -> None:
             tot[s] += v
             vals.append(v)
         print(f"| {st} | {node} | {vals[0]:.1f} | {vals[1]:.1f} |")
-    print(f"| Total (decode + warp) | | {tot['gn']:.1f} | {tot['gd']:.1f} |")
+    print(f"| Total (decode + warp, instrumented) | | {tot['gn']:.1f} | {tot['gd']:.1f} |")
+    print(f"| Warp, instrumented (median / min) | | {out['gn']['median_ms']:.1f} / {out['gn']['min_ms']:.1f} | {out['gd']['median_ms']:.1f} / {out['gd']['min_ms']:.1f} |")
+    print(f"| Warp, frozen (median / min) | | {out['gn']['frozen_median_ms']:.1f} / {out['gn']['frozen_min_ms']:.1f} | {out['gd']['frozen_median_ms']:.1f} / {out['gd']['frozen_min_ms']:.1f} |")
+    print(f"| First call (compile), instrumented | | {out['gn']['first_call_ms']:.0f} | {out['gd']['first_call_ms']:.0f} |")
 
 
 def main() -> int:
@@ -80,6 +83,21 @@ def main() -> int:
             cpu.append((time.process_time() - tc) * 1e3)
             for k, v in r.timings.items():
                 stages.setdefault(k, []).append(v)
+        # frozen replay (dr.freeze): the display-rate path, total time only
+        fw = Warper(w, h, frozen=True)
+        fprep = fw.prepare(tree)
+        t = time.perf_counter()
+        fw.warp(fprep, cam2, solver=solver)
+        ffirst = (time.perf_counter() - t) * 1e3
+        fr, fc = [], []
+        for i in range(a.runs + 2):
+            c = cam2.with_pose(cam2.world_to_cam)
+            t, tc = time.perf_counter(), time.process_time()
+            fres = fw.warp(fprep, c, solver=solver)
+            fr.append((time.perf_counter() - t) * 1e3)
+            fc.append((time.process_time() - tc) * 1e3)
+        fr, fc = fr[2:], fc[2:]  # the second call re-records once (auto-opaque detection)
+        assert np.abs(fres.image - r.image).max() < 1e-4
         dec = []
         for i in range(max(3, a.runs // 3)):
             t = time.perf_counter()
@@ -87,6 +105,10 @@ def main() -> int:
             dr.sync_thread()
             dec.append(p2.timings)
         out[solver] = {
+            "frozen_median_ms": statistics.median(fr),
+            "frozen_min_ms": min(fr),
+            "frozen_cpu_ms_median": statistics.median(fc),
+            "frozen_first_call_ms": ffirst,
             "median_ms": statistics.median(runs),
             "min_ms": min(runs),
             "cpu_ms_median": statistics.median(cpu),

@@ -292,10 +292,11 @@ def fixed_point(m, width: int, height: int, buf, target, fwd_key, iterations: in
         r = xnew - taps.lerp(m.Array2f, target)
         l = dr.select(active & taps.valid, l + r, l)
         it += 1
-        active &= taps.valid & (dr.squared_norm(r) > 1e-4) & (it < iterations)
+        active &= taps.valid & (dr.squared_norm(r) > 0.05 * 0.05) & (it < iterations)
         return l, it, active
 
-    l, it, active = dr.while_loop((l, it, active), cond, body, labels=("l", "it", "active"), label="diffuse FPI")
+    l, it, active = dr.while_loop((l, it, active), cond, body, label="diffuse FPI")
+    # the convergence test: the residual at the final location
     taps = Taps(m, width, height, fwd_key, l.x, l.y, TAU_DIFFUSE, seeded)
     res = dr.norm(xnew - taps.lerp(m.Array2f, target))
     converged = seeded & taps.valid & (res < tol)
@@ -382,7 +383,8 @@ def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str
     """The blended initial guess of DESIGN §4: the diffuse guess ``p_d`` and a specular guess
     (reflection: mirror ``w + Z_s·ω`` about the tangent plane (w, n) and project it into the old
     camera; refraction: project ``w + Z_s·v`` as if η = 1), blended with
-    ``λ = 1 − Δd/(Δd + Δs)``; the best of {blend, p_d, p_s} is returned with its direction."""
+    ``λ = 1 − Δd/(Δd + Δs)``. Returns the best of {blend, p_d, p_s}: ``(p0, Δ0, d0, ok0)`` with the
+    direction ``d0`` found there."""
     taps = Taps(m, width, height, old.key, p_d.x, p_d.y, TAU_SPECULAR, active)
     zs = taps.nearest(m.Float, old.key)
     has_z = active & taps.valid
@@ -410,12 +412,12 @@ def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str
     p_b = lam * p_d + (1.0 - lam) * p_s
     d_b, ok_b = _direction_at(m, width, height, old, w, p_b, active)
     e_b = dr.select(ok_b, angle_deg(d_b, omega), big)
-    p0, e0 = p_b, e_b
+    p0, e0, d0, ok0 = p_b, e_b, d_b, ok_b
     better = e_d < e0
-    p0, e0 = dr.select(better, p_d, p0), dr.select(better, e_d, e0)
+    p0, e0, d0, ok0 = dr.select(better, p_d, p0), dr.select(better, e_d, e0), dr.select(better, d_d, d0), dr.select(better, ok_d, ok0)
     better = e_s < e0
-    p0, e0 = dr.select(better, p_s, p0), dr.select(better, e_s, e0)
-    return p0, e0
+    p0, e0, d0, ok0 = dr.select(better, p_s, p0), dr.select(better, e_s, e0), dr.select(better, d_s, d0), dr.select(better, ok_s, ok0)
+    return p0, e0, d0, ok0
 
 
 def solve_gd(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, h: float = 0.75, tol_deg: float = 0.01):
@@ -467,7 +469,8 @@ def solve_gd(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
     return p, e, it
 
 
-def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, h: float = 0.75, tol_deg: float = 0.01):
+def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, h: float = 0.75, tol_deg: float = 0.01,
+             d0=None, ok0=None):
     """Beyond the paper: Gauss–Newton / Levenberg–Marquardt on the 3-vector residual
     ``r(p) = normalize(Ws(p) − w) − ω`` with a 3×2 forward-difference Jacobian ``J``:
     ``δ = −(JᵀJ + μ·diag(JᵀJ))⁻¹ Jᵀ r``; accepted steps shrink μ, rejected ones (no decrease,
@@ -485,7 +488,10 @@ def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
         rb, okb = resid(p - off, act & ~okf)
         return dr.select(okf, (rf - r) / hh, (r - rb) / hh), act & (okf | okb)
 
-    r0, ok0 = resid(p0, active)
+    if d0 is None:
+        r0, ok0 = resid(p0, active)
+    else:  # the initial guess already fetched the direction at p0
+        r0, ok0 = d0 - omega, active & ok0
     act = m.Bool(active) & ok0 & (e0 > tol_deg)
     err = dr.select(ok0, dr.squared_norm(r0), 1e9)
     mu = m.Float(1e-3)
@@ -551,12 +557,12 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     p_d = dr.gather(m.Array2f, parent.loc, idx)
     omega, ok, child_inside = specular_direction(m, mats, event, v, n, mat, ins, act)
     act &= ok
-    p0, e0 = initial_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act)
-    dr.eval(p0, e0, omega, w, act)
+    p0, e0, d0, ok0 = initial_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act)
+    dr.eval(p0, e0, d0, ok0, omega, w, act)
     if solver == "gd":
         p, e, it = solve_gd(m, width, height, old, w, omega, p0, e0, act, max_iter)
     elif solver == "gn":
-        p, e, it = solve_gn(m, width, height, old, w, omega, p0, e0, act, max_iter)
+        p, e, it = solve_gn(m, width, height, old, w, omega, p0, e0, act, max_iter, d0=d0, ok0=ok0)
     else:  # validated at the boundary
         raise ValueError(solver)
     conv = act & (e < eps_deg)
@@ -632,10 +638,11 @@ def push_pull(m, width: int, height: int, rgb, valid):
         fx, fy = cx - m.Float(x0), cy - m.Float(y0)
         x1 = dr.minimum(x0 + 1, w1 - 1)
         y1 = dr.minimum(y0 + 1, h1 - 1)
-        up = ((1 - fx) * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x0) \
-            + (fx * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x1) \
-            + ((1 - fx) * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x0) \
-            + (fx * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x1)
+        need = a0 < 1.0  # only pixels that are not fully valid read the coarser level
+        up = ((1 - fx) * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x0, need) \
+            + (fx * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x1, need) \
+            + ((1 - fx) * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x0, need) \
+            + (fx * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x1, need)
         c_up = a0 * c0 + (1.0 - a0) * up
         dr.eval(c_up)
     return dr.select(valid, rgb, c_up)
