@@ -577,15 +577,15 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
         return out
 
     rgb = taps.lerp(m.Array3f, old.rgb)
-    P = taps.lerp(m.Array3f, old.P)
-    inf = taps.nearest(m.Bool, old.inf) & conv
     res = NewNode(
-        valid=put(m.Bool, conv), needed=needed, loc=put(m.Array2f, p), P=put(m.Array3f, P), inf=put(m.Bool, inf),
-        dir_in=put(m.Array3f, omega), rgb=put(m.Array3f, dr.select(conv, rgb, 0.0)),
-        delta=put(m.Float, dr.select(act, e, 1e9), 1e9),
+        valid=put(m.Bool, conv), needed=needed, loc=put(m.Array2f, p), P=None, inf=None, dir_in=None,
+        rgb=put(m.Array3f, dr.select(conv, rgb, 0.0)), delta=put(m.Float, dr.select(act, e, 1e9), 1e9),
     )
-    res.extra = {"it": put(m.Float, m.Float(it)), "solved": put(m.Bool, act)}
-    if old.material is not None:
+    res.extra = {"it": put(m.Float, m.Float(it))}
+    if old.material is not None:  # an internal node: its children need its warped geometry
+        res.P = put(m.Array3f, taps.lerp(m.Array3f, old.P))
+        res.inf = put(m.Bool, taps.nearest(m.Bool, old.inf) & conv)
+        res.dir_in = put(m.Array3f, omega)
         nn = taps.lerp(m.Array3f, old.normal)
         nn = dr.select(dr.squared_norm(nn) > 1e-12, dr.normalize(nn), -omega)
         nn = dr.select(dr.dot(nn, omega) > 0.0, -nn, nn)

@@ -382,7 +382,8 @@ class Warper:
         old = inp["nodes"][p]
         if method == "ours":
             nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter)
-            mark(f"specular_flow.{p}", nw.rgb, nw.valid, nw.P, nw.loc, nw.delta)
+            mark(f"specular_flow.{p}", nw.rgb, nw.valid, nw.loc, nw.delta,
+             *[a for a in (nw.P, nw.normal, nw.material, nw.inside) if a is not None])
         else:
             nw = S.warp_diffuse_child(m, W, H, mats, p[-1], par, old, rootw.loc)
             mark(f"warp_nodes.{p}", nw.rgb, nw.valid, nw.P)
@@ -413,7 +414,7 @@ class Warper:
                 nw = nodes_new[p]
                 stats += [sum1(m, 1.0, nw.needed), sum1(m, 1.0, nw.valid & nw.needed)]
                 if method == "ours":
-                    stats += [sum1(m, nw.extra["it"], nw.extra["solved"]), sum1(m, 1.0, nw.extra["solved"])]
+                    stats += [sum1(m, nw.extra["it"], nw.needed), sum1(m, 1.0, nw.needed)]
             filled["D"] = rootw.rgb
             for p in paths[1:]:
                 filled[p] = S.push_pull(m, W, H, nodes_new[p].rgb, nodes_new[p].valid)
