@@ -22,7 +22,7 @@ def print_table(out) -> None:
     rows = [("Decoding", "Diffuse", "decode_positions"), ("", "Normal", "normals"), ("", "Specular", "specular_positions"),
             ("Warp", "Diffuse", "diffuse_flow"), ("", "Diffuse gather", "warp_nodes.D"),
             ("", "Reflection", "specular_flow.R"), ("", "Refraction", "specular_flow.T"),
-            ("Hole filling", "Diffuse", "hole_fill.D"), ("", "Reflection", "hole_fill.R"), ("", "Refraction", "hole_fill.T"),
+            ("Hole filling", "Diffuse", "hole_fill.D"), ("", "Reflection + Refraction", "hole_fill.R+T"),
             ("Compositing", "", "composite")]
     print(f"| Stage | Node | gn ms | gd ms |\n|---|---|---:|---:|")
     tot = {"gn": 0.0, "gd": 0.0}

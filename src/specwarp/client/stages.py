@@ -601,32 +601,40 @@ def push_pull(m, width: int, height: int, rgb, valid):
     of the valid pixels, weights clamped to 1; push: each level's holes take the bilinear upsampling
     of the coarser level, ``c = w·c_fine + (1 − w)·c_coarse``. Valid pixels are kept as they are;
     an image without valid pixels comes back black. Returns Array3f (N)."""
-    levels = [(width, height, m.Array3f(rgb) * 1.0, dr.select(valid, 1.0, 0.0))]
-    levels[0] = (width, height, dr.select(valid, levels[0][2], 0.0), levels[0][3])
+    return push_pull_many(m, width, height, [(rgb, valid)])[0]
+
+
+def push_pull_many(m, width: int, height: int, items):
+    """:func:`push_pull` of several images ``[(rgb, valid), …]`` in lockstep: one kernel per
+    pyramid level for all of them (shared index arithmetic, half the launches for R and T)."""
+    cur = [(dr.select(v, c, 0.0), dr.select(v, 1.0, 0.0)) for c, v in items]
+    levels = [(width, height, cur)]
     while levels[-1][0] > 1 or levels[-1][1] > 1:
-        w0, h0, c0, a0 = levels[-1]
+        w0, h0, prev = levels[-1]
         w1, h1 = (w0 + 1) // 2, (h0 + 1) // 2
         i = dr.arange(m.UInt32, w1 * h1)
         y = i // w1
         x = i - y * w1
-        cs = dr.zeros(m.Array3f, w1 * h1)
-        ws = dr.zeros(m.Float, w1 * h1)
+        nxt = []
+        js = []
         for dy in (0, 1):
             for dx in (0, 1):
                 xx, yy = 2 * x + dx, 2 * y + dy
-                inb = (xx < w0) & (yy < h0)
-                j = yy * w0 + xx
+                js.append((yy * w0 + xx, (xx < w0) & (yy < h0)))
+        for c0, a0 in prev:
+            cs = dr.zeros(m.Array3f, w1 * h1)
+            ws = dr.zeros(m.Float, w1 * h1)
+            for j, inb in js:
                 a = dr.gather(m.Float, a0, j, inb)
                 cs += a * dr.gather(m.Array3f, c0, j, inb & (a > 0.0))
                 ws += a
-        c1 = dr.select(ws > 0.0, cs / dr.maximum(ws, 1e-20), 0.0)
-        a1 = dr.minimum(ws, 1.0)
-        dr.eval(c1, a1)
-        levels.append((w1, h1, c1, a1))
+            nxt.append((dr.select(ws > 0.0, cs / dr.maximum(ws, 1e-20), 0.0), dr.minimum(ws, 1.0)))
+        dr.eval(nxt)
+        levels.append((w1, h1, nxt))
     # push
-    _, _, c_up, _ = levels[-1]
+    ups = [c for c, _ in levels[-1][2]]
     for lv in range(len(levels) - 2, -1, -1):
-        w0, h0, c0, a0 = levels[lv]
+        w0, h0, cur = levels[lv]
         w1, h1 = levels[lv + 1][0], levels[lv + 1][1]
         i = dr.arange(m.UInt32, w0 * h0)
         y = i // w0
@@ -638,14 +646,17 @@ def push_pull(m, width: int, height: int, rgb, valid):
         fx, fy = cx - m.Float(x0), cy - m.Float(y0)
         x1 = dr.minimum(x0 + 1, w1 - 1)
         y1 = dr.minimum(y0 + 1, h1 - 1)
-        need = a0 < 1.0  # only pixels that are not fully valid read the coarser level
-        up = ((1 - fx) * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x0, need) \
-            + (fx * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x1, need) \
-            + ((1 - fx) * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x0, need) \
-            + (fx * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x1, need)
-        c_up = a0 * c0 + (1.0 - a0) * up
-        dr.eval(c_up)
-    return dr.select(valid, rgb, c_up)
+        new_ups = []
+        for (c0, a0), c_up in zip(cur, ups):
+            need = a0 < 1.0  # only pixels that are not fully valid read the coarser level
+            up = ((1 - fx) * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x0, need) \
+                + (fx * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x1, need) \
+                + ((1 - fx) * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x0, need) \
+                + (fx * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x1, need)
+            new_ups.append(a0 * c0 + (1.0 - a0) * up)
+        dr.eval(new_ups)
+        ups = new_ups
+    return [dr.select(v, c, u) for (c, v), u in zip(items, ups)]
 
 
 # =================================================================================== 7. composite

@@ -416,9 +416,11 @@ class Warper:
                 if method == "ours":
                     stats += [sum1(m, nw.extra["it"], nw.needed), sum1(m, 1.0, nw.needed)]
             filled["D"] = rootw.rgb
-            for p in paths[1:]:
-                filled[p] = S.push_pull(m, W, H, nodes_new[p].rgb, nodes_new[p].valid)
-                mark(f"hole_fill.{p}", filled[p])
+            kids = paths[1:]
+            if kids:  # all children in one lockstep pyramid
+                outs = S.push_pull_many(m, W, H, [(nodes_new[p].rgb, nodes_new[p].valid) for p in kids])
+                filled.update(zip(kids, outs))
+                mark("hole_fill." + "+".join(kids), *outs)
             img = S.node_radiance(m, mats, paths, nodes_new, filled)
             mark("composite", img)
             img = S.push_pull(m, W, H, img, rootw.valid)
