@@ -372,8 +372,12 @@ def _direction_at(m, width, height, old: OldNode, w, p, active):
     """``normalize(Ws(p) − w)`` (or the stored direction where ``Z_s = +inf``) at old-image
     location ``p``; ``ok`` only where the four taps are valid and continuous."""
     taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, active)
+    return _direction_from_taps(m, taps, old, w, active)
+
+
+def _direction_from_taps(m, taps: Taps, old: OldNode, w, active):
     q = taps.lerp(m.Array3f, old.P)
-    is_inf = dr.isinf(dr.gather(m.Float, old.key, taps.idx[0], taps.ok[0]))
+    is_inf = dr.isinf(taps.nearest(m.Float, old.key))
     d = dr.normalize(dr.select(is_inf, q, q - w))
     ok = active & (taps.cont if STRICT_FETCH else taps.valid) & (dr.squared_norm(d) > 0.0)
     return d, ok
@@ -403,7 +407,7 @@ def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str
     s_ok = has_z & dr.select(zs_inf, front_d, front)
     p_s = dr.select(s_ok, p_s, p_d)
 
-    d_d, ok_d = _direction_at(m, width, height, old, w, p_d, active)
+    d_d, ok_d = _direction_from_taps(m, taps, old, w, active)  # the same taps as Z_s
     d_s, ok_s = _direction_at(m, width, height, old, w, p_s, active & s_ok)
     big = 180.0
     e_d = dr.select(ok_d, angle_deg(d_d, omega), big)
