@@ -104,3 +104,41 @@ def test_solvers_converge_on_chrome_sphere(renders, warper, solver):
     print(f"{solver}: Δ<1° on {frac:.3f} of {visible.sum()} visible pixels, mean iterations {res.iterations['R']:.2f}")
     assert visible.sum() > 1000
     assert frac >= 0.95, frac
+
+
+@pytest.fixture(scope="session")
+def slab_depth2(backend_name):
+    """glass-slab at depth 2 (RR, RT, TR, TT), 160×90: the old view, a sideways move, a rotation."""
+    from specwarp.server import load_scene, render
+
+    sc = load_scene("glass-slab")
+    cam = sc.default_camera(160, 90)
+    rot = moved(cam, sc.scale, frac=0.0, turn_deg=2.0)
+    mov = moved(cam, sc.scale)
+    return render(sc, cam, depth=2), render(sc, mov, depth=2), mov, render(sc, rot, depth=2), rot
+
+
+def test_depth2_tree_warps_every_node(slab_depth2):
+    """Deeper nodes warp by the same rule from their warped parent: under a pure rotation every
+    node's flow is the root's (closed form: project the new view's rays into the old camera); under
+    a move, ours stays ahead of naive on the specular pixels."""
+    from specwarp.client import Warper
+
+    old, new, mov, newrot, rot = slab_depth2
+    warper = Warper(160, 90)
+    prep = warper.prepare(old.tree)
+    res = warper.warp(prep, rot, return_flows=True)
+    assert set(res.flows) == {"D", "R", "T", "RR", "RT", "TR", "TT"}
+    d = rot.ray_directions()
+    exp = old.tree.camera.project_direction(d)  # a rotation: every point moves with its ray
+    for p in ("D", "T", "TT"):
+        fl = res.flows[p]
+        need = newrot.tree.nodes[p].valid
+        ok = np.isfinite(fl[..., 0]) & need
+        assert ok.sum() > 0.8 * need.sum(), (p, ok.sum(), need.sum())
+        err = np.linalg.norm(fl - exp, axis=-1)[ok]
+        assert np.percentile(err, 90) < 0.5, (p, np.percentile(err, 90))
+    spec = new.tree.root_specular_mask()
+    ours = psnr(new.composite, warper.warp(prep, mov).image, spec)
+    naive = psnr(new.composite, warper.warp(prep, mov, method="naive").image, spec)
+    assert ours > naive + 0.3, (ours, naive)
