@@ -218,3 +218,21 @@ def test_extreme_motions_give_finite_images(warper, mirror, method):
         assert res.image.shape == (H, W, 3) and res.image.dtype == np.float32
         assert np.isfinite(res.image).all()
         assert all(np.isfinite(v) for v in res.timings.values())
+
+
+@pytest.mark.parametrize("method", ["ours", "diffuse", "naive", "none"])
+def test_frozen_replay_equals_instrumented(mirror, method):
+    """``Warper(frozen=True)`` (dr.freeze recordings replayed per frame) gives the instrumented
+    path's image and statistics, pose after pose."""
+    from specwarp.client import Warper
+
+    cam, tree, _ = mirror
+    a, b = Warper(W, H), Warper(W, H, frozen=True)
+    pa, pb = a.prepare(tree), b.prepare(tree)
+    for i in range(4):
+        c = mirror_camera(W, H, eye=(0.05 + 0.07 * i, 1.5 - 0.02 * i, 4.0))
+        for solver in ("gn", "gd") if method == "ours" else ("gn",):
+            ra, rb = a.warp(pa, c, method=method, solver=solver), b.warp(pb, c, method=method, solver=solver)
+            assert np.abs(ra.image - rb.image).max() < 1e-5
+            assert ra.converged == pytest.approx(rb.converged) and ra.iterations == pytest.approx(rb.iterations)
+    assert all(f.n_recordings <= 2 for f in b._frozen.values()), {k: f.n_recordings for k, f in b._frozen.items()}
