@@ -76,9 +76,12 @@ def test_planar_mirror_flow_matches_mirrored_camera(warper, mirror, solver):
 
     fin = np.isfinite(tree2.nodes["R"].z).astype(np.uint8)
     rim = maximum_filter(fin, 5) != minimum_filter(fin, 5)
+    err_all = np.linalg.norm(fl - exp, axis=-1)[conv]
     err = np.linalg.norm(fl - exp, axis=-1)[conv & ~rim]
     assert (conv & rim).sum() < 0.15 * conv.sum()
-    assert np.percentile(err, 95) < 0.5 and np.median(err) < 0.05, (np.median(err), np.percentile(err, 95))
+    # measured: within 0.5 px on 98% of all converged pixels, 99% off the rims; median 0.004 px
+    assert np.mean(err_all < 0.5) >= 0.97 and np.mean(err < 0.5) >= 0.985, (np.mean(err_all < 0.5), np.mean(err < 0.5))
+    assert np.median(err) < 0.05, np.median(err)
     # and the diffuse flow equals its closed form
     fd = res.flows["D"]
     okd = np.isfinite(fd[..., 0])
