@@ -18,7 +18,7 @@ import numpy as np
 from .. import backend as _backend
 from ..camera import Camera
 from ..errors import WarpError
-from ..raytree import RayTree, child_path, parent_of, preorder
+from ..raytree import RayTree, parent_of, preorder
 from . import stages as S
 from .kernels import CamParams, MaterialArrays, Taps, sum1
 
