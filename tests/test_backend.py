@@ -1,0 +1,67 @@
+"""libLLVM discovery and backend choice (DESIGN §2, §8)."""
+import json
+import os
+import pathlib
+
+import pytest
+
+from conftest import run_cli
+from specwarp import _llvm
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def test_version_parsing():
+    assert _llvm._version_of("/x/libLLVM.so.23.1") == 23
+    assert _llvm._version_of("/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1") == 15
+    assert _llvm._version_of("/usr/lib/llvm-19/lib/libLLVM.so") == 19
+
+
+def test_a_working_libllvm_was_found():
+    assert _llvm.path is not None, _llvm.INSTALL_HINT
+    v = _llvm._version_of(_llvm.path)
+    assert v is None or v >= _llvm.MIN_LLVM
+
+
+def test_doctor_reports_backend_and_llvm():
+    r = run_cli("doctor", "--json", "--backend", "llvm")
+    assert r.returncode == 0, r.stderr
+    info = json.loads(r.stdout)
+    assert info["backend"] == "llvm" and info["ok"] is True
+    assert int(info["llvm_version"].split(".")[0]) >= 16
+
+
+def _env_run(extra):
+    import subprocess
+    import sys
+
+    from conftest import subprocess_env
+
+    env = subprocess_env()
+    env.update(extra)
+    return subprocess.run([sys.executable, "-m", "specwarp", "doctor"], capture_output=True, text=True, env=env, timeout=120)
+
+
+def test_user_libllvm_path_that_does_not_exist_is_a_clear_error():
+    r = _env_run({"DRJIT_LIBLLVM_PATH": "/nonexistent/libLLVM.so.99", "SPECWARP_BACKEND": "llvm"})
+    assert r.returncode == 2
+    assert "does not exist" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.skipif(not os.path.exists("/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1"), reason="needs Debian's libLLVM 15")
+def test_user_libllvm_15_is_refused_with_the_fix():
+    r = _env_run({"DRJIT_LIBLLVM_PATH": "/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1", "SPECWARP_BACKEND": "llvm"})
+    assert r.returncode == 2
+    assert "karellen-llvm-core" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_bad_backend_name():
+    r = _env_run({"SPECWARP_BACKEND": "opengl"})
+    assert r.returncode == 2 and "SPECWARP_BACKEND" in r.stderr
+
+
+def test_readme_commands_are_the_ones_ci_runs():
+    readme = (ROOT / "README.md").read_text()
+    assert "./scripts/test.sh" in readme
+    assert "scripts/test.sh" in (ROOT / ".ci" / "run").read_text()
+    assert "pytest" in (ROOT / "scripts" / "test.sh").read_text()
