@@ -100,6 +100,15 @@ class _Tables:
         emitters = list(scene.mi_scene.emitters())
         self.delta_emitters = [e for e in emitters if mi.has_flag(e.flags(), mi.EmitterFlags.Delta)]
         self.other_emitters = [e for e in emitters if not mi.has_flag(e.flags(), mi.EmitterFlags.Delta)]
+        # shadow rays ignore dielectric interfaces: trace them in a scene of the opaque shapes only
+        shapes = list(scene.mi_scene.shapes())
+        ids = np.asarray(dr.reinterpret_array(mi.UInt32, scene.mi_scene.shapes_dr()).numpy()).reshape(-1) if shapes else []
+        see_through = {KINDS.index("dielectric"), KINDS.index("thindielectric")}
+        opaque = [sh for sh, sid in zip(shapes, ids) if int(arr["kind"][scene.shape_materials.get(int(sid), 0)]) not in see_through]
+        if len(opaque) == len(shapes):
+            self.shadow_scene = scene.mi_scene
+        else:
+            self.shadow_scene = mi.load_dict({"type": "scene", **{f"shape_{i}": sh for i, sh in enumerate(opaque)}})
         amb = scene.ambient
         self.ambient = mi.Color3f(*amb) if amb is not None else None
         self._gi = None
@@ -190,25 +199,10 @@ class _Integrator:
         return si, hit, mat, kind
 
     def _visibility(self, si, target, active):
-        """Shadow rays towards ``target`` that pass through dielectric interfaces (up to 4)."""
-        import drjit as dr
-        import mitsuba as mi
-
+        """Shadow rays towards ``target``; dielectric interfaces do not block them (so that the floor
+        of a pool is lit): they are traced in a scene of the opaque shapes."""
         ray = si.spawn_ray_to(target)
-        vis = mi.Bool(active)
-        alive = mi.Bool(active)
-        for _ in range(4):
-            s2 = self.ms.ray_intersect(ray, alive)
-            h2 = alive & s2.is_valid()
-            sid = dr.reinterpret_array(mi.UInt32, s2.shape)
-            m2 = dr.gather(mi.UInt32, self.tab.shape_to_mat, sid, h2)
-            k2 = dr.gather(mi.UInt32, self.tab.kind, m2, h2)
-            passes = h2 & ((k2 == K_DIELECTRIC) | (k2 == K_THIN))
-            vis &= ~(h2 & ~passes)
-            alive = passes
-            nxt = s2.spawn_ray_to(target)
-            ray = mi.Ray3f(dr.select(alive, nxt.o, ray.o), dr.select(alive, nxt.d, ray.d), dr.select(alive, nxt.maxt, ray.maxt), ray.time, ray.wavelengths)
-        return vis
+        return active & ~self.tab.shadow_scene.ray_test(ray, active)
 
     def local(self, si, d, hit, kind):
         """Local (view-independent diffuse) radiance of each lane: Color3f."""
@@ -308,33 +302,64 @@ class _Integrator:
         return out, cos_i
 
     # ------------------------------------------------------------ full radiance (leaves)
-    def radiance_si(self, si, d, hit, mat, kind, bounces_left: int, thr):
-        """Full radiance of compacted lanes with hits ``si``: local + Σ w · filter · L(child)."""
+    def radiance_si(self, si, d, hit, mat, kind, bounces: int, thr):
+        """Full radiance of each lane whose ray hit ``si``: ``L = local + Σ_c w_c · filter_c · L_c``,
+        recursively up to ``bounces`` specular events.
+
+        Evaluated breadth-first as a wavefront of specular paths: every bounce gathers the R and T
+        children of all live paths whose weight ``thr · w · filter`` (max channel) exceeds
+        ``prune`` into one compacted wavefront (``dr.compress``), traces it, and scatter-adds
+        ``thr · local`` into the owning lane. Paths below the threshold are dropped.
+        """
         import drjit as dr
         import mitsuba as mi
 
+        n = dr.width(hit)
         L = self.local(si, d, hit, kind)
-        if bounces_left <= 0:
-            return L
-        ch, _ = self.children(si, d, hit, mat, kind)
-        for ev in ("R", "T"):
-            act, cdir, w, filt = ch[ev]
-            contrib = w * filt
-            need = act & (dr.max(thr * contrib) > self.prune)
-            dr.eval(need)
-            if not dr.any(need):
-                continue
-            idx = dr.compress(need)
-            ray = si.spawn_ray(cdir)
-            ray_c = dr.gather(mi.Ray3f, ray, idx)
-            thr_c = dr.gather(mi.Color3f, thr * contrib, idx)
-            si_c, hit_c, mat_c, kind_c = self.intersect(ray_c, mi.Bool(True))
-            Lc = self.radiance_si(si_c, ray_c.d, hit_c, mat_c, kind_c, bounces_left - 1, thr_c)
-            full = dr.zeros(mi.Color3f, dr.width(need))
-            dr.scatter(full, Lc, idx)
-            L += contrib * full
-            dr.eval(L)
-        return L
+        acc = dr.zeros(mi.Color3f, n)
+        owner = dr.arange(mi.UInt32, n)
+        beta = mi.Color3f(1.0)  # path weight relative to the leaf (thr: absolute, for pruning)
+        for _ in range(bounces):
+            ch, _ = self.children(si, d, hit, mat, kind)
+            parts = []
+            for ev in ("R", "T"):
+                act, cdir, w, filt = ch[ev]
+                t_c = thr * w * filt
+                need = act & (dr.max(t_c) > self.prune)
+                idx = dr.compress(need)
+                if dr.width(idx) == 0:
+                    continue
+                parts.append((idx, si.spawn_ray(cdir), t_c, beta * w * filt))
+            if not parts:
+                break
+            if len(parts) == 1:
+                idx, ray, t_c, b_c = parts[0]
+                ray = dr.gather(mi.Ray3f, ray, idx)
+                thr = dr.gather(mi.Color3f, t_c, idx)
+                beta = dr.gather(mi.Color3f, b_c, idx)
+                owner = dr.gather(mi.UInt32, owner, idx)
+            else:  # concatenate the R and T wavefronts
+                (ia, ra, ta, ba), (ib, rb, tb, bb) = parts
+                na, nb = dr.width(ia), dr.width(ib)
+                j = dr.arange(mi.UInt32, na + nb)
+                in_b = j >= na
+                ja = dr.select(in_b, 0, j)
+                jb = dr.select(in_b, j - na, 0)
+                sa = dr.gather(mi.UInt32, ia, ja, ~in_b)
+                sb = dr.gather(mi.UInt32, ib, jb, in_b)
+                ray_a = dr.gather(mi.Ray3f, ra, sa, ~in_b)
+                ray_b = dr.gather(mi.Ray3f, rb, sb, in_b)
+                ray = mi.Ray3f(dr.select(in_b, ray_b.o, ray_a.o), dr.select(in_b, ray_b.d, ray_a.d),
+                               dr.select(in_b, ray_b.maxt, ray_a.maxt), ray_a.time, ray_a.wavelengths)
+                thr = dr.select(in_b, dr.gather(mi.Color3f, tb, sb, in_b), dr.gather(mi.Color3f, ta, sa, ~in_b))
+                beta = dr.select(in_b, dr.gather(mi.Color3f, bb, sb, in_b), dr.gather(mi.Color3f, ba, sa, ~in_b))
+                owner = dr.select(in_b, dr.gather(mi.UInt32, owner, sb, in_b), dr.gather(mi.UInt32, owner, sa, ~in_b))
+            dr.eval(ray, thr, beta, owner)
+            si, hit, mat, kind = self.intersect(ray, dr.full(mi.Bool, True, dr.width(owner)))
+            d = ray.d
+            dr.scatter_add(acc, beta * self.local(si, d, hit, kind), owner)
+            dr.eval(acc)
+        return L + acc
 
 
 def _to_np(x, h: int, w: int, c: int | None = None) -> np.ndarray:
