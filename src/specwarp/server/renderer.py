@@ -189,13 +189,17 @@ class _Integrator:
         import drjit as dr
         import mitsuba as mi
 
-        si = self.ms.ray_intersect(ray, active)
+        si = self.ms.ray_intersect(ray, mi.RayFlags.All, False, active)
+        # materialise the interaction once: otherwise every later kernel that reads a field of
+        # ``si`` would re-run the ray trace and the shape's surface-interaction virtual call
+        dr.eval(si)
         hit = active & si.is_valid()
         sid = dr.reinterpret_array(mi.UInt32, si.shape)
         mat = dr.gather(mi.UInt32, self.tab.shape_to_mat, sid, hit)
         mat = dr.select(hit, mat, 0)
         kind = dr.gather(mi.UInt32, self.tab.kind, mat, hit)
         kind = dr.select(hit, kind, K_DIFFUSE)
+        dr.eval(hit, mat, kind)
         return si, hit, mat, kind
 
     def _visibility(self, si, target, active):
