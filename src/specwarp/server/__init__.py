@@ -14,7 +14,7 @@ Example::
 from __future__ import annotations
 
 from .renderer import RenderResult, composite_from_nodes, primary_rays, render, render_composite
-from .scenes import Scene, builtin_scenes, camera_from_mitsuba, camera_from_sensor, describe_builtins, load_scene
+from .scenes import Scene, builtin_scenes, camera_from_mitsuba, camera_from_sensor, describe_builtins, load_scene, scene_from_dict
 
 __all__ = [
     "Scene",
@@ -22,6 +22,7 @@ __all__ = [
     "builtin_scenes",
     "describe_builtins",
     "load_scene",
+    "scene_from_dict",
     "render",
     "render_composite",
     "composite_from_nodes",

@@ -470,6 +470,47 @@ def _finish(name: str, mi_scene, cam, scale: float, description: str, ambient, l
                  shape_materials=mapping, ambient=ambient, light_with_environment=light_env, _camera=cam)
 
 
+def scene_from_dict(scene_dict: dict, *, name: str = "custom", camera: Camera | dict | None = None, scale: float | None = None,
+                    ambient: tuple[float, float, float] | None = None, light_with_environment: bool = False) -> Scene:
+    """A :class:`Scene` from a Mitsuba scene dictionary (for tests and analytic set-ups).
+
+    Args:
+        scene_dict: a ``mi.load_dict`` dictionary (``{"type": "scene", ...}``).
+        name: the scene's name.
+        camera: the default camera: a :class:`Camera` or ``{"eye", "target", "up"?, "fov_y_deg"}``;
+            None: a view of the bounding box.
+        scale: typical camera-to-subject distance (default: from the camera and bounding box).
+        ambient: analytic ambient radiance added as ``albedo · ambient`` (noise-free), or None.
+        light_with_environment: let area/environment emitters light diffuse surfaces (sampled).
+    """
+    from .. import backend
+
+    backend.current()
+    import mitsuba as mi
+
+    if not isinstance(scene_dict, dict) or scene_dict.get("type") != "scene":
+        raise SceneError("scene_dict: expected a Mitsuba scene dictionary with type 'scene'")
+    try:
+        ms = mi.load_dict(scene_dict)
+    except Exception as e:
+        msg = str(e).strip().splitlines()
+        raise SceneError(f"scene {name}: Mitsuba cannot build it ({msg[-1] if msg else type(e).__name__})") from None
+    if scale is None:
+        bb = ms.bbox()
+        lo, hi = np.array(bb.min, dtype=np.float64).reshape(-1), np.array(bb.max, dtype=np.float64).reshape(-1)
+        ctr = 0.5 * (lo + hi)
+        if isinstance(camera, Camera):
+            scale = float(np.linalg.norm(ctr - camera.eye))
+        elif isinstance(camera, dict):
+            scale = float(np.linalg.norm(np.asarray(camera["target"], float) - np.asarray(camera["eye"], float)))
+        else:
+            scale = 1.1 * float(np.linalg.norm(hi - lo))
+        if not np.isfinite(scale) or scale <= 0:
+            scale = 1.0
+    amb = tuple(float(x) for x in ambient) if ambient is not None else None
+    return _finish(name, ms, camera, scale, f"custom scene {name}", amb, light_with_environment)
+
+
 def load_scene(name_or_path: str | os.PathLike) -> Scene:
     """Load a built-in scene by name (see :func:`builtin_scenes`) or a Mitsuba 3 XML file.
 
