@@ -208,8 +208,9 @@ def fresnel_dielectric(cos_theta_i, eta):
     sin2_t = (1.0 - c * c) / (eta_it * eta_it)
     tir = sin2_t >= 1.0
     cos_t = np.sqrt(np.maximum(0.0, 1.0 - sin2_t))
-    rs = (c - eta_it * cos_t) / (c + eta_it * cos_t)
-    rp = (eta_it * c - cos_t) / (eta_it * c + cos_t)
+    with np.errstate(invalid="ignore", divide="ignore"):  # 0/0 only under TIR at grazing, masked below
+        rs = (c - eta_it * cos_t) / (c + eta_it * cos_t)
+        rp = (eta_it * c - cos_t) / (eta_it * c + cos_t)
     f = 0.5 * (rs * rs + rp * rp)
     return np.where(tir, 1.0, f)
 

@@ -333,7 +333,7 @@ class _Integrator:
                 idx = dr.compress(need)
                 if dr.width(idx) == 0:
                     continue
-                parts.append((idx, si.spawn_ray(cdir), t_c, beta * w * filt))
+                parts.append((idx, spawn_along(si, cdir), t_c, beta * w * filt))
             if not parts:
                 break
             if len(parts) == 1:
@@ -364,6 +364,22 @@ class _Integrator:
             dr.scatter_add(acc, beta * self.local(si, d, hit, kind), owner)
             dr.eval(acc)
         return L + acc
+
+
+def spawn_along(si, d):
+    """A ray from ``si.p`` in direction ``d`` whose origin is offset *along* ``d`` (not along the
+    normal, as ``si.spawn_ray`` does), so that its hit lies exactly on the line ``si.p + t·d`` and
+    the child Z = |hit − si.p| decodes back to the hit (DESIGN §4.3). The offset reaches Mitsuba's
+    normal offset (``si.spawn_ray``) in the normal direction, up to grazing angles (|cos| < 0.02).
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    ref = si.spawn_ray(d)
+    delta = dr.norm(ref.o - si.p)
+    cos = dr.abs(dr.dot(d, si.n))
+    o = si.p + d * (delta / dr.maximum(cos, 0.02))
+    return mi.Ray3f(o, d, dr.inf, ref.time, ref.wavelengths)
 
 
 def _to_np(x, h: int, w: int, c: int | None = None) -> np.ndarray:
@@ -476,7 +492,7 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
             for ev in ("R", "T"):
                 act, cdir, w, cf = ch[ev]
                 act = act & active
-                cray = si.spawn_ray(cdir)
+                cray = spawn_along(si, cdir)
                 pending[child_path(p, ev)] = (cray, act, si.p, filt * cf, dr.select(act, w, 0.0), thr * w * cf)
             cos_out[p] = _to_np(dr.select(hit, cos_i, 0.0), H, W)
             material[p] = _to_np(mat, H, W).astype(np.int32)

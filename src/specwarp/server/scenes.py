@@ -206,7 +206,13 @@ def build_material_table(mi_scene) -> tuple[MaterialTable, dict[int, int]]:
             mapping[int(sid)] = seen_bsdfs[key]
             continue
         m = material_of_bsdf(b, notes.append)
-        table, idx = table.add(m)
+        if m.kind == "diffuse":  # every diffuse surface shares entry 0 (keeps the table small)
+            idx = 0
+        elif len(table) >= 256:
+            notes.append(f"more than 255 specular materials; {m.name!r} shaded as diffuse")
+            idx = 0
+        else:
+            table, idx = table.add(m)
         seen_bsdfs[key] = idx
         mapping[int(sid)] = idx
     if notes:
@@ -357,7 +363,7 @@ def _glass_slab() -> dict:
     d = _room()
     d.update(_props())
     del d["green_ball"]
-    d["slab"] = _box([0.0, 0.85, 0.6], [1.1, 0.85, 0.15], {"type": "dielectric", "int_ior": 1.5, "ext_ior": 1.0}, rot_y=-15.0)
+    d["slab"] = _box([0.0, 0.87, 0.6], [1.1, 0.85, 0.15], {"type": "dielectric", "int_ior": 1.5, "ext_ior": 1.0}, rot_y=-15.0)
     d.update(_lights([2.5, 4.5, 3.5], [20.0, 19.0, 17.0], sun_dir=[-0.4, -1.0, -0.3], sun_irr=[1.2, 1.15, 1.0]))
     return _scene(d)
 
@@ -420,7 +426,7 @@ def _showcase() -> dict:
     d = _room(floor_bsdf=floor, size=8.0)
     d["chrome"] = _sphere([-1.6, 0.75, -0.4], 0.75, {"type": "conductor", "material": "Cr"})
     d["glass_ball"] = _sphere([0.2, 0.6, 0.6], 0.6, {"type": "dielectric", "int_ior": 1.5})
-    d["slab"] = _box([1.8, 0.7, -0.3], [0.7, 0.7, 0.12], {"type": "dielectric", "int_ior": 1.5}, rot_y=-30.0)
+    d["slab"] = _box([1.8, 0.72, -0.3], [0.7, 0.7, 0.12], {"type": "dielectric", "int_ior": 1.5}, rot_y=-30.0)
     d["pane"] = _plane([0.0, 0.8, -2.2], "+z", [1.0, 0.8], {"type": "thindielectric", "int_ior": 1.5,
                                                               "specular_transmittance": _rgb([0.7, 0.85, 1.0])})
     d["red_ball"] = _sphere([-0.5, 0.35, -1.2], 0.35, _diffuse([0.8, 0.1, 0.08]))
