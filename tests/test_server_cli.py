@@ -1,0 +1,67 @@
+"""`specwarp scenes` and `specwarp render` as a user runs them (subprocess, tiny sizes)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import run_cli
+
+
+def test_scenes_lists_the_builtins():
+    r = run_cli("scenes", "--json", timeout=120)
+    assert r.returncode == 0, r.stderr
+    names = [d["name"] for d in json.loads(r.stdout)]
+    assert names == ["pool", "coated-floor", "chrome-sphere", "glass-slab", "glass-sphere", "showcase"]
+    assert all(d["description"] for d in json.loads(r.stdout))
+
+
+def test_render_writes_tree_composite_and_camera(tmp_path, backend_name):
+    from specwarp import server
+    from specwarp.imageio import load_image
+    from specwarp.raytree import RayTree
+
+    out, gt, cam = tmp_path / "t.exr", tmp_path / "gt.png", tmp_path / "cam.json"
+    r = run_cli("render", "pool", "--width", "96", "--height", "54", "-o", str(out), "--composite", str(gt), "--save-camera", str(cam))
+    assert r.returncode == 0, r.stderr
+    tree = RayTree.load(out)
+    assert tree.paths == ["D", "R", "T"] and tree.shape == (54, 96)
+    assert tree.meta["scene"] == "pool"
+    img = load_image(gt)
+    assert img.shape == (54, 96, 3) and img.max() > 0.1
+    # the saved camera re-renders the same view; the EXR composite equals the in-process render
+    gt2 = tmp_path / "gt.exr"
+    r = run_cli("render", "pool", "--camera", str(cam), "--composite", str(gt2), "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["written"] == [str(gt2)]
+    sc = server.load_scene("pool")
+    ref = server.render_composite(sc, sc.default_camera(96, 54))
+    np.testing.assert_allclose(load_image(gt2), ref, atol=1e-6)
+    # PNG = clipped, sRGB-encoded 8-bit of the same image
+    np.testing.assert_allclose(img, load_image(gt2).clip(0, 1), atol=0.03)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["render", "no-such-scene", "-o", "{tmp}/x.exr"], "built-in name"),
+        (["render", "pool", "--camera", "{tmp}/bad.json", "-o", "{tmp}/x.exr"], "not valid JSON"),
+        (["render", "pool", "-o", "{tmp}/no/such/dir/x.exr"], "does not exist"),
+        (["render", "pool", "-o", "{tmp}/x.png"], "ending in .exr"),
+        (["render", "pool"], "at least one of"),
+        (["render", "{tmp}/broken.xml", "-o", "{tmp}/x.exr"], "cannot load"),
+    ],
+)
+def test_render_errors_are_one_clear_line(tmp_path, args, message):
+    (tmp_path / "bad.json").write_text('{"width": 3')
+    (tmp_path / "broken.xml").write_text("<scene version='3.0.0'><shape")
+    r = run_cli(*[a.format(tmp=tmp_path) for a in args], timeout=120)
+    assert r.returncode == 2
+    assert message in r.stderr and "Traceback" not in r.stderr
+    assert r.stderr.strip().startswith("specwarp render: error:")
+
+
+def test_render_help_explains_the_command():
+    r = run_cli("render", "--help", timeout=60)
+    assert r.returncode == 0 and "ray tree" in r.stdout and "--composite" in r.stdout
