@@ -19,7 +19,7 @@ def test_png_and_exr_round_trip(tmp_path):
     np.testing.assert_array_equal(load_image(tmp_path / "a.exr"), img)
     save_image(tmp_path / "a.png", img)
     back = load_image(tmp_path / "a.png")
-    np.testing.assert_allclose(back, img.clip(0, 1), atol=0.01 + 0.02 * img.clip(0, 1))
+    assert (np.abs(back - img.clip(0, 1)) <= 0.004 + 0.02 * img.clip(0, 1)).all()  # 8-bit sRGB quantisation
 
 
 def test_errors_name_the_problem(tmp_path):
