@@ -249,21 +249,49 @@ class _Integrator:
                 E += acc / ns
         Lr = rho * E * (1.0 / math.pi)
         if self.gi:
-            integ = self.tab.gi_integrator(self.gi_depth)
-            sampler = self._sampler(dr.width(hit))
-            frame = mi.Frame3f(n)
-            acc = mi.Color3f(0.0)
-            for _ in range(self.spp):
-                wo = mi.warp.square_to_cosine_hemisphere(sampler.next_2d(shade))
-                ray = si.spawn_ray(frame.to_world(wo))
-                Li, _valid, _aov = integ.sample(self.ms, sampler, ray, None, shade)
-                acc += dr.select(shade, mi.Color3f(Li), 0.0)
-                sampler.advance()
-            Lr += rho * acc / self.spp
+            Lr += rho * self._indirect(si, n, shade)
         elif self.tab.ambient is not None:
             Lr += rho * self.tab.ambient
         L += dr.select(shade, Lr, 0.0)
         return L
+
+    def _indirect(self, si, n, shade):
+        """Cosine-weighted ``spp``-sample estimate of the incident radiance E/π at each shading lane,
+        ``(1/N) Σ L_i(ω_k)``, with ``L_i`` from Mitsuba's ``path`` integrator. All samples of all
+        lanes form one wavefront (chunked to about 2^21 paths)."""
+        import drjit as dr
+        import mitsuba as mi
+
+        integ = self.tab.gi_integrator(self.gi_depth)
+        idx = dr.compress(shade)
+        m = dr.width(idx)
+        acc = dr.zeros(mi.Color3f, dr.width(shade))
+        if m == 0:
+            return acc
+        p = dr.gather(mi.Point3f, si.p, idx)
+        nn = mi.Vector3f(dr.gather(type(n), n, idx))
+        eps = (1.0 + dr.max(dr.abs(p))) * mi.math.RayEpsilon
+        dr.eval(p, nn, eps)
+        chunk = max(1, min(self.spp, (1 << 21) // max(m, 1)))
+        done = 0
+        while done < self.spp:
+            k = min(chunk, self.spp - done)
+            j = dr.arange(mi.UInt32, m * k)
+            src = j // k
+            pj = dr.gather(mi.Point3f, p, src)
+            nj = dr.gather(mi.Vector3f, nn, src)
+            ej = dr.gather(mi.Float, eps, src)
+            sampler = self._sampler(m * k)
+            wo = mi.Frame3f(nj).to_world(mi.warp.square_to_cosine_hemisphere(sampler.next_2d()))
+            ray = mi.Ray3f(pj + nj * ej, wo)
+            Li, _valid, _aov = integ.sample(self.ms, sampler, ray, None, True)
+            Li = dr.select(dr.isfinite(Li[0]) & dr.isfinite(Li[1]) & dr.isfinite(Li[2]), mi.Color3f(Li), 0.0)
+            part = dr.zeros(mi.Color3f, m)
+            dr.scatter_add(part, Li, src)
+            dr.scatter_add(acc, part * (1.0 / self.spp), idx)
+            dr.eval(acc)
+            done += k
+        return acc
 
     def children(self, si, d, hit, mat, kind):
         """The specular children of each lane: {event: (active, direction, weight Color3f, filter Color3f)},

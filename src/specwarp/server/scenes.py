@@ -335,7 +335,7 @@ def _props() -> dict:
 
 
 def _scene(objs: dict) -> dict:
-    d = {"type": "scene", "env": _envmap()}
+    d = {"type": "scene", "env": _envmap(0.8)}
     d.update(objs)
     return d
 
@@ -414,8 +414,8 @@ def _pool() -> dict:
                                                      "specular_transmittance": _rgb([0.55, 0.9, 0.7])})
     # surroundings to reflect
     d["wall_far"] = _plane([0, 1.5, -5.5], "+z", [W, 1.5], _diffuse(_checker([0.85, 0.3, 0.2], [0.95, 0.9, 0.8], 20)))
-    d["red_ball"] = _sphere([-1.0, 0.6, -4.2], 0.6, _diffuse([0.85, 0.12, 0.1]))
-    d["yellow_pillar"] = _cylinder([1.4, 0.0, -4.0], [1.4, 2.2, -4.0], 0.3, _diffuse([0.95, 0.8, 0.15]))
+    d["red_ball"] = _sphere([-0.8, 0.6, -3.75], 0.6, _diffuse([0.85, 0.12, 0.1]))
+    d["yellow_pillar"] = _cylinder([1.0, 0.0, -3.6], [1.0, 2.2, -3.6], 0.3, _diffuse([0.95, 0.8, 0.15]))
     d["blue_box"] = _box([3.2, 0.5, -1.5], [0.5, 0.5, 0.5], _diffuse(_checker([0.1, 0.25, 0.85], [0.8, 0.85, 1.0], 4)), rot_y=20)
     d.update(_lights([1.0, 5.0, 2.0], [40.0, 38.0, 34.0], sun_dir=[-0.3, -1.0, 0.5], sun_irr=[1.4, 1.3, 1.15]))
     return _scene(d)
@@ -442,12 +442,12 @@ class _Builtin:
     description: str
     camera: dict
     scale: float
-    ambient: tuple[float, float, float] = (0.12, 0.13, 0.16)
+    ambient: tuple[float, float, float] = (0.2, 0.21, 0.25)
 
 
 BUILTINS: dict[str, _Builtin] = {
     "pool": _Builtin(_pool, "water (η 1.33, green filter) over a tiled pool with a deck, props and sky: reflection + refraction (paper Fig. 1)",
-                     {"eye": [0.0, 2.6, 5.6], "target": [0.0, -0.6, -0.6], "fov_y_deg": 50.0}, 6.0),
+                     {"eye": [0.8, 1.2, 5.2], "target": [0.0, -0.2, -1.5], "fov_y_deg": 50.0}, 6.0),
     "coated-floor": _Builtin(_coated_floor, "plastic-coated checker floor reflecting coloured objects: planar reflection",
                              {"eye": [0.4, 1.3, 4.2], "target": [0.0, 0.3, -0.6], "fov_y_deg": 45.0}, 4.5),
     "chrome-sphere": _Builtin(_chrome_sphere, "chromium sphere over a checker floor and walls: curved reflection",
