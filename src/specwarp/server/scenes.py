@@ -231,8 +231,10 @@ def _rgb(c) -> dict:
     return {"type": "rgb", "value": [float(x) for x in c]}
 
 
-def _checker(c0, c1, n: float) -> dict:
-    return {"type": "checkerboard", "color0": _rgb(c0), "color1": _rgb(c1), "to_uv": _T().scale([n, n, 1.0])}
+def _checker(c0, c1, n: float, nv: float | None = None) -> dict:
+    """Mitsuba's checkerboard: 2·n × 2·nv squares over the shape's uv square (nv defaults to n)."""
+    nv = n if nv is None else nv
+    return {"type": "checkerboard", "color0": _rgb(c0), "color1": _rgb(c1), "to_uv": _T().scale([n, nv, 1.0])}
 
 
 def _diffuse(c) -> dict:
@@ -320,8 +322,8 @@ def _room(floor_bsdf=None, size: float = 6.0, wall: bool = True) -> dict:
         "floor": _plane([0, 0, 0], "+y", [size, size], floor_bsdf or _diffuse(_checker([0.85, 0.85, 0.8], [0.12, 0.12, 0.15], 24))),
     }
     if wall:
-        d["back_wall"] = _plane([0, size * 0.5, -size * 0.5], "+z", [size, size * 0.5], _diffuse(_checker([0.8, 0.35, 0.2], [0.95, 0.9, 0.75], 16)))
-        d["left_wall"] = _plane([-size * 0.7, size * 0.5, 0], "+x", [size, size * 0.5], _diffuse(_checker([0.2, 0.5, 0.8], [0.9, 0.9, 0.95], 16)))
+        d["back_wall"] = _plane([0, size * 0.5, -size * 0.5], "+z", [size, size * 0.5], _diffuse(_checker([0.8, 0.35, 0.2], [0.95, 0.9, 0.75], 16, 8)))
+        d["left_wall"] = _plane([-size * 0.7, size * 0.5, 0], "+x", [size, size * 0.5], _diffuse(_checker([0.2, 0.5, 0.8], [0.9, 0.9, 0.95], 16, 8)))
     return d
 
 
@@ -413,7 +415,7 @@ def _pool() -> dict:
     d["water"] = _plane([0, 0, 0], "+y", [hw, hd], {"type": "dielectric", "int_ior": 1.33, "ext_ior": 1.0,
                                                      "specular_transmittance": _rgb([0.55, 0.9, 0.7])})
     # surroundings to reflect
-    d["wall_far"] = _plane([0, 1.5, -5.5], "+z", [W, 1.5], _diffuse(_checker([0.85, 0.3, 0.2], [0.95, 0.9, 0.8], 20)))
+    d["wall_far"] = _plane([0, 1.5, -5.5], "+z", [W, 1.5], _diffuse(_checker([0.85, 0.3, 0.2], [0.95, 0.9, 0.8], 16, 3)))
     d["red_ball"] = _sphere([-0.8, 0.6, -3.75], 0.6, _diffuse([0.85, 0.12, 0.1]))
     d["yellow_pillar"] = _cylinder([1.0, 0.0, -3.6], [1.0, 2.2, -3.6], 0.3, _diffuse([0.95, 0.8, 0.15]))
     d["blue_box"] = _box([3.2, 0.5, -1.5], [0.5, 0.5, 0.5], _diffuse(_checker([0.1, 0.25, 0.85], [0.8, 0.85, 1.0], 4)), rot_y=20)
