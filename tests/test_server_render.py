@@ -378,3 +378,18 @@ def test_bad_arguments_raise_typed_errors(mirror_sphere):
         server.render(sc, "not a camera")
     with pytest.raises(SceneError, match="scene"):
         server.render("pool", _camera())
+
+
+@pytest.mark.parametrize("name", ["coated-floor", "showcase"])
+def test_plastic_and_thin_dielectric_composites(name, backend_name):
+    """Plastic (D = diffuse base, w_R = F) and thin dielectric (R' and 1 − R') follow the table too."""
+    from specwarp import server
+
+    sc = server.load_scene(name)
+    res = server.render(sc, sc.default_camera(64, 36))
+    kinds = {sc.materials[i].kind for i in np.unique(res.tree.material["D"])}
+    assert "plastic" in kinds and (name != "showcase" or {"thindielectric", "dielectric", "conductor"} <= kinds)
+    np.testing.assert_allclose(res.composite, _composite(res.tree, res.normals), atol=2e-5, rtol=1e-5)
+    plastic = np.isin(res.tree.material["D"], [i for i, m in enumerate(sc.materials) if m.kind == "plastic"])
+    assert (res.tree.nodes["D"].rgb[plastic].max(-1) > 0).all(), "the plastic base is shaded in D"
+    assert (res.weights["R"][plastic] < 1).all() and (res.weights["R"][plastic] > 0.03).all()
