@@ -344,8 +344,11 @@ def _scene(objs: dict) -> dict:
 
 # ---------------------------------------------------------------------------------- built-ins
 def _coated_floor() -> dict:
-    floor = {"type": "plastic", "int_ior": 1.5, "ext_ior": 1.0,
-             "diffuse_reflectance": _checker([0.55, 0.55, 0.5], [0.08, 0.08, 0.1], 24)}
+    # A polished, low-contrast floor with a strong coat (η 2.5, F0 ≈ 18%): the reflections, not the
+    # point-sampled checker edges of the diffuse base, dominate the specular pixels (client tests
+    # measure the specular warp there; a high-contrast 1-spp checker masks it with resampling error).
+    floor = {"type": "plastic", "int_ior": 2.5, "ext_ior": 1.0,
+             "diffuse_reflectance": _checker([0.45, 0.45, 0.42], [0.33, 0.33, 0.33], 24)}
     d = _room(floor_bsdf=floor)
     d.update(_props())
     d.update(_lights([1.5, 4.0, 2.5], [18.0, 17.0, 15.0], sun_dir=[-0.4, -1.0, -0.3], sun_irr=[1.2, 1.15, 1.0]))
