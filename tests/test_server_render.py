@@ -393,3 +393,28 @@ def test_plastic_and_thin_dielectric_composites(name, backend_name):
     plastic = np.isin(res.tree.material["D"], [i for i, m in enumerate(sc.materials) if m.kind == "plastic"])
     assert (res.tree.nodes["D"].rgb[plastic].max(-1) > 0).all(), "the plastic base is shaded in D"
     assert (res.weights["R"][plastic] < 1).all() and (res.weights["R"][plastic] > 0.03).all()
+
+
+def test_principal_point_and_deep_trees(backend_name):
+    """Sheared frusta (principal point) keep Z exact; depth 0..3 trees are complete and valid."""
+    from specwarp import server
+    from specwarp.raytree import all_paths
+    from specwarp.server import scenes as S
+
+    d = {"type": "scene", "wall": S._plane([0, 0, -2.0], "+z", [50, 50], S._diffuse([0.5, 0.5, 0.5])),
+         "light": {"type": "point", "position": [0, 0, 0], "intensity": S._rgb([1, 1, 1])}}
+    sc = server.scene_from_dict(d, camera=dict(eye=[0, 0, 0], target=[0, 0, -1], fov_y_deg=60.0))
+    cam = Camera.look_at([0, 0, 0], [0, 0, -1], width=32, height=18, fov_y_deg=60.0, principal_point=(4.0, 15.5))
+    res = server.render(sc, cam, depth=0)
+    np.testing.assert_allclose(res.tree.nodes["D"].z, 2.0 / -cam.ray_directions()[..., 2], rtol=2e-6)
+
+    sc = server.load_scene("glass-sphere")
+    cam = sc.default_camera(48, 27)
+    for depth in (0, 3):
+        res = server.render(sc, cam, depth=depth)
+        assert res.tree.paths == all_paths(depth)
+        assert np.isfinite(res.composite).all()
+    # a deeper tree re-distributes the same light: with the same total number of specular events
+    # (tree depth + max_bounces below the leaves) the composite is the same
+    c1 = server.render(sc, cam, depth=1, max_bounces=10).composite
+    np.testing.assert_allclose(res.composite, c1, atol=2e-5)

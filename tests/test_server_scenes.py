@@ -164,3 +164,19 @@ def test_builtins_have_cameras_and_specular_coverage(backend_name):
         assert res.tree.root_specular_mask().mean() > 0.15, name
         assert np.isinf(res.tree.nodes["D"].z).any() or np.isinf(res.tree.nodes["R"].z).any(), f"{name}: the sky is seen"
         assert np.isfinite(res.composite).all()
+
+
+def test_xml_without_sensor_gets_a_view_of_its_bounding_box(backend_name, tmp_path):
+    from specwarp import server
+
+    p = tmp_path / "nosensor.xml"
+    p.write_text("<scene version='3.0.0'><shape type='sphere'><float name='radius' value='2'/></shape>"
+                 "<emitter type='directional'><vector name='direction' x='0' y='-1' z='-1'/></emitter></scene>")
+    sc = server.load_scene(str(p))
+    cam = sc.default_camera(40, 30)
+    x, y, _ = cam.project(np.zeros(3))
+    assert abs(x - 20) < 1e-6 and abs(y - 15) < 1e-6  # looks at the centre
+    res = server.render(sc, cam, depth=1)
+    z = res.tree.nodes["D"].z
+    assert np.isfinite(z[15, 20]) and np.isinf(z[0, 0])
+    assert res.composite[15, 20].max() > 0 and (res.composite[0, 0] == 0).all()  # no environment: black

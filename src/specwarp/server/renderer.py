@@ -179,8 +179,11 @@ class _Integrator:
     def _sampler(self, n: int):
         import mitsuba as mi
 
+        import drjit as dr
+
         s = mi.load_dict({"type": "independent"})
-        s.seed(self.seed * 7919 + self._calls, n)
+        # the seed is data (opaque), not a literal: a new seed or call must not recompile kernels
+        s.seed(dr.opaque(mi.UInt32, (self.seed * 7919 + self._calls) & 0xFFFFFFFF), n)
         self._calls += 1
         return s
 
