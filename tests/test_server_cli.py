@@ -65,3 +65,24 @@ def test_render_errors_are_one_clear_line(tmp_path, args, message):
 def test_render_help_explains_the_command():
     r = run_cli("render", "--help", timeout=60)
     assert r.returncode == 0 and "ray tree" in r.stdout and "--composite" in r.stdout
+
+
+def test_render_xml_uses_its_sensor_size_and_warns_once(tmp_path):
+    from specwarp.raytree import RayTree
+
+    xml = tmp_path / "s.xml"
+    xml.write_text("""<scene version="3.0.0">
+      <sensor type="perspective"><float name="fov" value="45"/>
+        <transform name="to_world"><lookat origin="0, 1, 4" target="0, 0.5, 0" up="0, 1, 0"/></transform>
+        <film type="hdrfilm"><integer name="width" value="40"/><integer name="height" value="30"/></film></sensor>
+      <emitter type="point"><point name="position" x="2" y="4" z="3"/><rgb name="intensity" value="20"/></emitter>
+      <shape type="sphere"><point name="center" x="0" y="0.5" z="0"/><float name="radius" value="0.5"/><bsdf type="principled"/></shape>
+      <shape type="rectangle"><transform name="to_world"><scale value="5"/><rotate x="1" angle="-90"/></transform><bsdf type="plastic"/></shape>
+    </scene>""")
+    out = tmp_path / "t.exr"
+    r = run_cli("render", str(xml), "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.count("warning:") == 1 and "Principled" in r.stderr and "Traceback" not in r.stderr
+    tree = RayTree.load(out)
+    assert tree.shape == (30, 40)
+    assert {m.kind for m in tree.materials} == {"diffuse", "plastic"}

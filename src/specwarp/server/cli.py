@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 
 from specwarp.errors import SpecwarpError
 
@@ -97,18 +98,23 @@ def run_render(args) -> int:
 
     from . import load_scene, render
 
-    scene = load_scene(args.scene)
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    console = Console(stderr=True)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scene = load_scene(args.scene)
+    for w in caught:
+        console.print(f"[yellow]warning:[/] {w.message}")
     if args.camera:
         cam = Camera.load(args.camera)
         if args.width or args.height:
             cam = cam.with_size(args.width or cam.width, args.height or cam.height)
     else:
-        cam = scene.default_camera(args.width or 640, args.height or 360)
+        nw, nh = scene.native_size or (640, 360)  # an XML sensor's film size, else 640x360
+        cam = scene.default_camera(args.width or nw, args.height or nh)
 
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    console = Console(stderr=True)
     with Progress(TextColumn("[bold]render[/] {task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} nodes"),
                   TimeElapsedColumn(), console=console, transient=args.json, disable=args.json) as prog:
         task = prog.add_task(f"{scene.name} {cam.width}x{cam.height} depth {args.depth}", total=None)

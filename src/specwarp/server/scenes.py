@@ -109,6 +109,12 @@ class Scene:
     _camera: dict | Camera | None = None
     _kernel_tables: Any = field(default=None, repr=False)
 
+    @property
+    def native_size(self) -> tuple[int, int] | None:
+        """(width, height) of the XML sensor's film, or None (built-ins, sensorless XML)."""
+        c = self._camera
+        return (c.width, c.height) if isinstance(c, Camera) else None
+
     def default_camera(self, width: int = 640, height: int = 360) -> Camera:
         """The scene's default view at ``width`` × ``height`` (built-ins: a fixed look-at; XML: its sensor)."""
         c = self._camera
