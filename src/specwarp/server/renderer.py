@@ -58,7 +58,7 @@ class RenderResult:
         cos_theta: {path: (H, W) float32} signed cosine between the direction towards the viewer and
             the surface's *outward* normal at each internal node's hit (negative: the ray hit the
             surface from the interior side), as used for its children's weights.
-        seconds: wall-clock render time (synchronised).
+        seconds: wall-clock time of the whole call (kernels, transfers to NumPy, tree validation).
         spp, gi: shading settings used.
     """
 
@@ -496,7 +496,11 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
 
     paths = all_paths(depth)
     # per node state: ray, active, parent point, path filter, accumulated weight
-    pending: dict[str, tuple] = {"D": (ray0, dr.full(mi.Bool, True, n_px), None, mi.Color3f(1.0), mi.Color3f(1.0), mi.Color3f(1.0))}
+    # per node: ray, active lanes, parent hit point, path filter, own weight, pruning weight,
+    # product of the weights from the root (for the composite)
+    one = mi.Color3f(1.0)
+    pending: dict[str, tuple] = {"D": (ray0, dr.full(mi.Bool, True, n_px), None, one, one, one, one)}
+    comp = dr.zeros(mi.Color3f, n_px)
     nodes: dict[str, Node] = {}
     material: dict[str, np.ndarray] = {}
     normals: dict[str, np.ndarray] = {}
@@ -506,7 +510,7 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
     for i, p in enumerate(paths):
         if p not in pending:
             continue
-        ray, active, parent_p, filt, w_node, thr = pending.pop(p)
+        ray, active, parent_p, filt, w_node, thr, wprod = pending.pop(p)
         si, hit, mat, kind = ig.intersect(ray, active)
         if parent_p is None:
             z = dr.select(hit, si.t, dr.inf)
@@ -524,7 +528,8 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
                 act, cdir, w, cf = ch[ev]
                 act = act & active
                 cray = spawn_along(si, cdir)
-                pending[child_path(p, ev)] = (cray, act, si.p, filt * cf, dr.select(act, w, 0.0), thr * w * cf)
+                w_c = dr.select(act, w, 0.0)
+                pending[child_path(p, ev)] = (cray, act, si.p, filt * cf, w_c, thr * w * cf, wprod * w_c)
             cos_out[p] = _to_np(dr.select(hit, cos_i, 0.0), H, W)
             material[p] = _to_np(mat, H, W).astype(np.int32)
         else:
@@ -532,6 +537,7 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
             if p == "D":  # depth 0: a plain RGBZ image, still with its material index
                 material[p] = _to_np(mat, H, W).astype(np.int32)
         rgb = dr.select(active, rgb, 0.0)
+        comp += wprod * rgb  # the composite I = D + w_R·R + w_T·T, recursively
         dr.eval(rgb, z, nrm)
         valid = _to_np(active, H, W).astype(bool)
         nodes[p] = Node(_to_np(rgb, H, W, 3), _to_np(z, H, W).astype(np.float32), valid)
@@ -541,8 +547,7 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
             weights[p] = _to_np(w_node, H, W, 3)
         if progress is not None:
             progress(i + 1, len(paths))
-    dr.sync_thread()
-    seconds = time.perf_counter() - t0
+    composite = _to_np(comp, H, W, 3)
     meta = {
         "scene": scene.name,
         "renderer": "specwarp.server",
@@ -550,11 +555,11 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
         "spp": int(spp),
         "gi": bool(gi),
         "max_bounces": int(max_bounces),
-        "render_seconds": round(seconds, 4),
     }
     tree = RayTree(camera=camera, nodes=nodes, material=material, materials=scene.materials, meta=meta)
-    comp = composite_from_nodes(tree, weights)
-    return RenderResult(tree=tree, composite=comp, normals=normals, weights=weights, positions=positions,
+    seconds = time.perf_counter() - t0
+    tree.meta["render_seconds"] = round(seconds, 4)
+    return RenderResult(tree=tree, composite=composite, normals=normals, weights=weights, positions=positions,
                         cos_theta=cos_out, seconds=seconds, spp=int(spp), gi=bool(gi))
 
 
