@@ -391,35 +391,29 @@ def _glass_sphere() -> dict:
 def _pool() -> dict:
     """Water (η 1.33, green transmission filter) in a tiled basin, a tiled deck around it, props and sky."""
     hw, hd, depth = 2.0, 3.0, 1.5  # pool half-width (x), half-length (z), depth
-    T = _T()
     d: dict = {}
-    # walls: checker frequency chosen so tiles are ~square (rectangle uv spans [0,1]^2 over 2a × 2b)
     walls = {
         "pool_wall_n": ([0, -depth / 2, -hd], "+z", [hw, depth / 2]),
         "pool_wall_s": ([0, -depth / 2, hd], "-z", [hw, depth / 2]),
         "pool_wall_w": ([-hw, -depth / 2, 0], "+x", [hd, depth / 2]),
         "pool_wall_e": ([hw, -depth / 2, 0], "-x", [hd, depth / 2]),
     }
-    tile = 0.25
+    tile = 0.25  # tile edge length; Mitsuba's checkerboard has 2·s squares over a uv span scaled by s
+    white, blue = [0.92, 0.95, 0.97], [0.15, 0.45, 0.75]
     for k, (c, ax, sz) in walls.items():
-        b = {"type": "diffuse", "reflectance": {"type": "checkerboard", "color0": _rgb([0.92, 0.95, 0.97]), "color1": _rgb([0.15, 0.45, 0.75]),
-                                                "to_uv": T.scale([2 * sz[0] / tile / 2, 2 * sz[1] / tile / 2, 1])}}
-        d[k] = _plane(c, ax, sz, b)
-    d["pool_floor"] = _plane([0, -depth, 0], "+y", [hw, hd],
-                             {"type": "diffuse", "reflectance": {"type": "checkerboard", "color0": _rgb([0.92, 0.95, 0.97]), "color1": _rgb([0.15, 0.45, 0.75]),
-                                                                  "to_uv": T.scale([hw / tile, hd / tile, 1])}})
-    # deck: four slabs around the opening
-    deck = lambda sx, sz_: {"type": "diffuse", "reflectance": {"type": "checkerboard", "color0": _rgb([0.75, 0.68, 0.55]), "color1": _rgb([0.45, 0.38, 0.3]),
-                                                                 "to_uv": T.scale([sx / 0.5, sz_ / 0.5, 1])}}
+        d[k] = _plane(c, ax, sz, _diffuse(_checker(white, blue, sz[0] / tile, sz[1] / tile)))
+    d["pool_floor"] = _plane([0, -depth, 0], "+y", [hw, hd], _diffuse(_checker(white, blue, hw / tile, hd / tile)))
+    # deck: four slabs around the opening (0.5 x 0.5 stone tiles)
     W = 8.0
-    d["deck_n"] = _plane([0, 0, -(hd + W) / 2 - 0.0], "+y", [W, (W - hd) / 2], deck(W, (W - hd) / 2))
-    d["deck_n"]["to_world"] = T.translate([0, 0, -(hd + (W - hd) / 2)]) @ T.rotate([1, 0, 0], -90) @ T.scale([W, (W - hd) / 2, 1])
-    d["deck_s"] = _plane([0, 0, 0], "+y", [W, 1], deck(W, (W - hd) / 2))
-    d["deck_s"]["to_world"] = T.translate([0, 0, hd + (W - hd) / 2]) @ T.rotate([1, 0, 0], -90) @ T.scale([W, (W - hd) / 2, 1])
-    d["deck_w"] = _plane([0, 0, 0], "+y", [1, 1], deck((W - hw) / 2, hd))
-    d["deck_w"]["to_world"] = T.translate([-(hw + (W - hw) / 2), 0, 0]) @ T.rotate([1, 0, 0], -90) @ T.scale([(W - hw) / 2, hd, 1])
-    d["deck_e"] = _plane([0, 0, 0], "+y", [1, 1], deck((W - hw) / 2, hd))
-    d["deck_e"]["to_world"] = T.translate([hw + (W - hw) / 2, 0, 0]) @ T.rotate([1, 0, 0], -90) @ T.scale([(W - hw) / 2, hd, 1])
+
+    def deck(a: float, b: float) -> dict:
+        return _diffuse(_checker([0.75, 0.68, 0.55], [0.45, 0.38, 0.3], a / 0.5, b / 0.5))
+
+    ns, ew = (W - hd) / 2, (W - hw) / 2  # half-extents of the north/south and east/west slabs
+    d["deck_n"] = _plane([0, 0, -(hd + ns)], "+y", [W, ns], deck(W, ns))
+    d["deck_s"] = _plane([0, 0, hd + ns], "+y", [W, ns], deck(W, ns))
+    d["deck_w"] = _plane([-(hw + ew), 0, 0], "+y", [ew, hd], deck(ew, hd))
+    d["deck_e"] = _plane([hw + ew, 0, 0], "+y", [ew, hd], deck(ew, hd))
     # water: one-sided interface facing up, interior (below) η = 1.33, green filter
     d["water"] = _plane([0, 0, 0], "+y", [hw, hd], {"type": "dielectric", "int_ior": 1.33, "ext_ior": 1.0,
                                                      "specular_transmittance": _rgb([0.55, 0.9, 0.7])})
