@@ -327,6 +327,8 @@ def test_builtin_pool_composite_and_coverage(backend_name):
     assert t[:, 1].mean() > t[:, 0].mean()
     np.testing.assert_allclose(res.composite, _composite(tree, res.normals), atol=2e-5, rtol=1e-5)
     np.testing.assert_allclose(res.composite, server.render_composite(sc, sc.default_camera(W, H)), atol=0)
+    # the kernel's running composite equals the NumPy reference built from the nodes and weights
+    np.testing.assert_allclose(res.composite, server.composite_from_nodes(tree, res.weights), atol=1e-6)
 
 
 # ---------------------------------------------------------------------------------- kernels vs reference

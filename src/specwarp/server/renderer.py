@@ -30,7 +30,6 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
@@ -161,8 +160,6 @@ def fresnel_dielectric_dr(cos_theta_i, eta):
 # ---------------------------------------------------------------------------------- the integrator
 class _Integrator:
     def __init__(self, scene, spp: int, gi: bool, max_bounces: int, prune: float, seed: int, gi_depth: int) -> None:
-        import mitsuba as mi
-
         self.scene = scene
         self.ms = scene.mi_scene
         self.tab = _tables(scene)
