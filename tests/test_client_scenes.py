@@ -13,6 +13,10 @@ from specwarp import Camera
 
 W, H = 320, 180
 SCENES = ["coated-floor", "chrome-sphere", "glass-slab", "pool"]
+#: tree depth per scene: glass-slab is a thick free-standing box, so its depth-1 T leaf is the hit on
+#: the back face and carries view-dependent radiance (the wall seen through the second interface;
+#: DESIGN §3, "the reason for deeper trees"); at depth 2 the TT node reaches the wall.
+DEPTH = {"glass-slab": 2}
 
 
 def moved(cam: Camera, scale: float, frac: float = 0.03, turn_deg: float = 2.0) -> Camera:
@@ -41,7 +45,8 @@ def renders(backend_name):
         sc = load_scene(name)
         cam = sc.default_camera(W, H)
         cam2 = moved(cam, sc.scale)
-        out[name] = (render(sc, cam), render(sc, cam2), cam2)
+        d = DEPTH.get(name, 1)
+        out[name] = (render(sc, cam, depth=d), render(sc, cam2, depth=d), cam2)
     return out
 
 
@@ -67,14 +72,7 @@ def table(renders, warper):
     return rows
 
 
-GLASS_SLAB_WHY = (
-    "glass-slab is a thick free-standing box: at depth 1 its T leaf (hit on the back face) carries "
-    "view-dependent radiance, so no depth-1 warp can move it right; measured ours ≈ naive (20.1 dB). "
-    "Depth 2 helps the interior (+2 dB) but the slab's side faces do not converge"
-)
-
-
-@pytest.mark.parametrize("name", [s if s != "glass-slab" else pytest.param(s, marks=pytest.mark.xfail(reason=GLASS_SLAB_WHY, strict=False)) for s in SCENES])
+@pytest.mark.parametrize("name", SCENES)
 def test_ours_beats_baselines_on_specular_pixels(table, name):
     row = table[name]
     ours_s, ours_all = row["ours"]

@@ -689,3 +689,47 @@ def node_radiance(m, mats: MaterialArrays, paths: list[str], nodes: dict, filled
     (A module-level recursion, not a recursive closure: a closure that refers to itself is a
     reference cycle that would keep every array of the frame alive until the next GC pass.)"""
     return _radiance(m, mats, "D", nodes, filled)
+
+
+def local_radiance(m, mats: MaterialArrays, p: str, nodes: dict, filled_children: dict):
+    """``I(p) = rgb(p) + Σ_c w_c·F(c)`` at one node, from its children's *hole-filled subtree
+    radiance* ``F(c)`` (``filled_children``). Used bottom-up by :func:`fill_and_composite`."""
+    from ..raytree import child_path
+
+    node = nodes[p]
+    c = node.rgb
+    kids = [(e, child_path(p, e)) for e in "RT" if child_path(p, e) in filled_children]
+    if not kids or node.material is None:
+        return c
+    cos_i = dr.abs(dr.dot(node.dir_in, node.normal))
+    cos_i = dr.select(node.inside, -cos_i, cos_i)
+    w_r, w_t = mats.weights(node.material, cos_i, node.valid)
+    for e, cp in kids:
+        wgt = w_r if e == "R" else w_t
+        c = c + dr.select(nodes[cp].needed, wgt * filled_children[cp], 0.0)
+    return c
+
+
+def fill_and_composite(m, width: int, height: int, mats: MaterialArrays, paths: list[str], nodes: dict, mark=None):
+    """Stages 6 + 7 bottom-up: for the deepest level first, every node's subtree radiance
+    ``I(p) = rgb(p) + Σ_c w_c·F(c)`` is formed where the node was found, then hole-filled by
+    push–pull over the node's valid pixels, ``F(p)`` (all nodes of a level in one lockstep pyramid).
+    Filling the subtree radiance, not just the node's own colour, keeps the contribution of an
+    internal node's children where the node itself did not converge (a glass face whose own colour
+    is 0). Returns ``(composite at valid root pixels, {path: F(path)})``; the root's holes are left
+    to the caller."""
+    from ..raytree import node_depth
+
+    filled: dict = {}
+    depth = max((node_depth(p) for p in paths), default=0)
+    for lv in range(depth, 0, -1):
+        level = [p for p in paths if node_depth(p) == lv]
+        rad = [local_radiance(m, mats, p, nodes, filled) for p in level]
+        outs = push_pull_many(m, width, height, [(r, nodes[p].valid) for r, p in zip(rad, level)])
+        filled.update(zip(level, outs))
+        if mark is not None:
+            mark("hole_fill." + "+".join(level), *outs)
+    img = local_radiance(m, mats, "D", nodes, filled)
+    if mark is not None:
+        mark("composite", img)
+    return img, filled

@@ -415,14 +415,9 @@ class Warper:
                 stats += [sum1(m, 1.0, nw.needed), sum1(m, 1.0, nw.valid & nw.needed)]
                 if method == "ours":
                     stats += [sum1(m, nw.extra["it"], nw.needed), sum1(m, 1.0, nw.needed)]
+            img, fl = S.fill_and_composite(m, W, H, mats, paths, nodes_new, mark)
+            filled.update(fl)
             filled["D"] = rootw.rgb
-            kids = paths[1:]
-            if kids:  # all children in one lockstep pyramid
-                outs = S.push_pull_many(m, W, H, [(nodes_new[p].rgb, nodes_new[p].valid) for p in kids])
-                filled.update(zip(kids, outs))
-                mark("hole_fill." + "+".join(kids), *outs)
-            img = S.node_radiance(m, mats, paths, nodes_new, filled)
-            mark("composite", img)
             img = S.push_pull(m, W, H, img, rootw.valid)
             mark("hole_fill.D", img)
         img = m.Array3f(*(dr.select(dr.isfinite(img[c]), img[c], 0.0) for c in range(3)))
