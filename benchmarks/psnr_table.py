@@ -17,11 +17,11 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 def main() -> int:
     import specwarp  # noqa: F401
     from specwarp import backend
-    from test_client_scenes import SCENES, moved, psnr
+    from test_client_scenes import DEPTH, SCENES, moved, psnr
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--size", default="320x180")
-    ap.add_argument("--depth", type=int, default=1)
+    ap.add_argument("--depth", type=int, default=None, help="tree depth (default: the tests' choice, 2 for glass-slab, else 1)")
     ap.add_argument("--solver", default="gn")
     ap.add_argument("--scenes", default=",".join(SCENES))
     ap.add_argument("--json")
@@ -33,13 +33,14 @@ def main() -> int:
 
     warper = Warper(w, h)
     rows = {}
-    print(f"| scene (depth {a.depth}, {a.solver}) | ours spec | naive spec | diffuse spec | none spec | ours all | naive all | diffuse all | none all |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print(f"| scene ({a.solver}) | depth | ours spec | naive spec | diffuse spec | none spec | ours all | naive all | diffuse all | none all |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name in a.scenes.split(","):
         sc = load_scene(name)
         cam = sc.default_camera(w, h)
         cam2 = moved(cam, sc.scale)
-        old, new = render(sc, cam, depth=a.depth), render(sc, cam2, depth=a.depth)
+        depth = a.depth if a.depth is not None else DEPTH.get(name, 1)
+        old, new = render(sc, cam, depth=depth), render(sc, cam2, depth=depth)
         prep = warper.prepare(old.tree)
         spec = new.tree.root_specular_mask()
         row = {}
@@ -47,7 +48,7 @@ def main() -> int:
             img = warper.warp(prep, cam2, method=m, solver=a.solver).image
             row[m] = (psnr(new.composite, img, spec), psnr(new.composite, img))
         rows[name] = row
-        print(f"| {name} | " + " | ".join(f"{row[m][0]:.2f}" for m in ("ours", "naive", "diffuse", "none")) + " | "
+        print(f"| {name} | {depth} | " + " | ".join(f"{row[m][0]:.2f}" for m in ("ours", "naive", "diffuse", "none")) + " | "
               + " | ".join(f"{row[m][1]:.2f}" for m in ("ours", "naive", "diffuse", "none")) + " |")
     if a.json:
         with open(a.json, "w") as f:
