@@ -63,7 +63,8 @@ class WarpResult:
     Attributes:
         image: (H, W, 3) float32 NumPy, the composite at the new view (holes filled, never NaN).
         image_dr: the same as a Dr.Jit Array3f (N = H·W entries, row-major).
-        nodes: {path: (rgb (H, W, 3) float32 hole-filled, valid (H, W) bool before filling)} on request.
+        nodes: {path: (rgb (H, W, 3) float32 hole-filled, valid (H, W) bool before filling)} on request;
+            for an internal node of a deeper tree, rgb is its hole-filled subtree radiance.
         flows: {path: (H, W, 2) float32 old-image pixel coordinates read at each new pixel; NaN where
             undefined} on request.
         delta: {path: (H, W) float32 final angular error Δ in degrees of specular nodes; NaN where not
