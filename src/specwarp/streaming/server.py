@@ -1,0 +1,406 @@
+"""The streaming server: WebSocket clients send poses, receive ray trees rendered at their newest pose.
+
+Per connection (a :class:`Session`): a receiver that validates every message (a bad one gets an
+``error`` message and the connection keeps working; too many close it with 1008), a *render slot*
+holding only the newest pose, a render loop paced at ``fps`` that hands the newest pose to the single
+render thread, and a *send slot* holding only the newest encoded frame (a slow client is sent the
+newest frame, never a backlog: a frame still unsent when the next is ready is superseded and
+counted). Everything a connection holds is bounded: one pose, one frame in the slot, one in the
+socket's write buffer (``write_limit``), ``capacity`` in a simulated-network delay line.
+
+Security: binds to 127.0.0.1 by default; binding to any other address requires ``token`` (sent by
+clients as ``Authorization: Bearer <token>`` or ``?token=``; compared in constant time; a missing or
+wrong token is an HTTP 401 before any WebSocket traffic). Every connection has ``max_size``,
+``max_queue``, ``write_limit``, open/ping/close timeouts and an idle timeout.
+"""
+from __future__ import annotations
+
+import asyncio
+import hmac
+import ipaddress
+import itertools
+import json
+import logging
+import os
+import time
+import urllib.parse
+import zlib
+from collections import deque
+from dataclasses import dataclass, field
+
+from ..errors import SpecwarpError
+from . import protocol as P
+from .netsim import DelayLine, NetworkConditions
+from .render import RenderWorker, SceneRenderer
+
+log = logging.getLogger("specwarp.streaming.server")
+
+
+class ServerConfigError(SpecwarpError, ValueError):
+    """The server cannot start with these settings (e.g. a public bind without a token)."""
+
+
+def is_loopback(host: str) -> bool:
+    if host in ("localhost", "ip6-localhost"):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def rss_bytes() -> int:
+    """Resident set size of this process (Linux /proc; 0 where unavailable)."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
+@dataclass
+class ServerConfig:
+    scene: str = "showcase"
+    host: str = "127.0.0.1"
+    port: int = 8765
+    fps: float = 10.0
+    width: int = 640
+    height: int = 360
+    depth: int = 1
+    spp: int = 1
+    token: str | None = None
+    max_clients: int = 32
+    open_timeout: float = 5.0  # s: WebSocket handshake, and hello after it
+    ping_interval: float = 5.0
+    ping_timeout: float = 10.0
+    close_timeout: float = 2.0
+    idle_timeout: float = 30.0  # s without any client message -> close 1000 "idle"
+    max_errors: int = 20  # malformed messages tolerated per connection before closing 1008
+    network: NetworkConditions = field(default_factory=NetworkConditions)
+    inject_corrupt: int = 0  # fault injection: corrupt the payload of every Nth frame (0 = never)
+    compress: str | None = "zstd"
+
+    def validate(self) -> None:
+        if not is_loopback(self.host) and not self.token:
+            raise ServerConfigError(
+                f"host: binding to {self.host!r} (beyond loopback) requires --token; "
+                "use the default 127.0.0.1 for local use"
+            )
+        if self.token is not None and len(self.token) < 8:
+            raise ServerConfigError("token: expected at least 8 characters")
+        if not 0 < self.fps <= 240:
+            raise ServerConfigError(f"fps: expected a value in (0, 240], got {self.fps}")
+        if not 0 <= self.port <= 65535:
+            raise ServerConfigError(f"port: expected 0..65535, got {self.port}")
+        if not 1 <= self.depth <= 4:
+            raise ServerConfigError(f"depth: expected 1..4, got {self.depth}")
+        if self.max_clients < 1:
+            raise ServerConfigError(f"max_clients: expected >= 1, got {self.max_clients}")
+
+
+class Session:
+    """One client connection's state; every buffer here holds at most one item."""
+
+    def __init__(self, sid: int, ws):
+        self.id = sid
+        self.ws = ws
+        self.pose: P.Pose | None = None  # the newest pose (the render queue of length one)
+        self.pose_event = asyncio.Event()
+        self.frame: bytes | None = None  # the newest encoded frame not yet sent
+        self.frame_event = asyncio.Event()
+        self.next_seq = 0
+        self.errors = 0
+        self.c = dict(poses=0, poses_replaced=0, bad_messages=0, frames_rendered=0, frames_sent=0,
+                      frames_superseded=0, frames_dropped_network=0, frames_corrupted=0, bytes_sent=0)
+        self.connected_at = time.monotonic()
+        self.up: DelayLine | None = None  # simulated uplink, if any
+
+    def put_pose(self, pose: P.Pose) -> None:
+        if self.pose is not None and self.pose_event.is_set():
+            self.c["poses_replaced"] += 1
+        if self.pose is None or pose.seq >= self.pose.seq:  # ignore stale (out-of-order) poses
+            self.pose = pose
+            self.pose_event.set()
+
+    def put_frame(self, msg: bytes) -> None:
+        if self.frame is not None:
+            self.c["frames_superseded"] += 1
+        self.frame = msg
+        self.frame_event.set()
+
+
+class StreamServer:
+    """``async with StreamServer(cfg) as s: await s.serve_forever()``; or ``await s.start()``/``stop()``."""
+
+    def __init__(self, cfg: ServerConfig, renderer_factory=None):
+        cfg.validate()
+        self.cfg = cfg
+        self._factory = renderer_factory or (lambda: SceneRenderer(cfg.scene, cfg.width, cfg.height, cfg.depth, cfg.spp, cfg.compress))
+        self.worker: RenderWorker | None = None
+        self.sessions: dict[int, Session] = {}
+        self._ids = itertools.count(1)
+        self._server = None
+        self.started = time.monotonic()
+        self.render_ms: deque[float] = deque(maxlen=1000)
+        self.c = dict(connections=0, rejected_auth=0, rejected_full=0, rejected_version=0,
+                      closed_errors=0, closed_idle=0, renders=0, frames_sent=0, frames_superseded=0,
+                      frames_dropped_network=0, frames_corrupted=0, bad_messages=0, bytes_sent=0,
+                      peak_clients=0)
+        self.rss_start = 0
+        self.max_frame_bytes = P.frame_bound_bytes(cfg.width, cfg.height, cfg.depth)
+
+    # ------------------------------------------------------------------ lifecycle
+    async def start(self) -> "StreamServer":
+        from websockets.asyncio.server import serve
+
+        loop = asyncio.get_running_loop()
+        self.worker = await loop.run_in_executor(None, RenderWorker, self._factory)
+        self.info = self.worker.renderer.info
+        # warm-up render (JIT compilation) before accepting clients
+        fut = self.worker.submit(lambda r, cam: r.render_encode(cam), self.info.camera)
+        payload, _, ms = await asyncio.wrap_future(fut)
+        log.info("warm-up render %.0f ms, %d bytes", ms, len(payload))
+        self.rss_start = rss_bytes()
+        cfg = self.cfg
+        self._server = await serve(
+            self._handler, cfg.host, cfg.port,
+            process_request=self._process_request,
+            compression=None,  # payloads are zstd-compressed already
+            open_timeout=cfg.open_timeout, ping_interval=cfg.ping_interval,
+            ping_timeout=cfg.ping_timeout, close_timeout=cfg.close_timeout,
+            max_size=P.MAX_CLIENT_MESSAGE, max_queue=32,
+            write_limit=(256 * 1024, 64 * 1024),
+        )
+        self.port = self._server.sockets[0].getsockname()[1]
+        return self
+
+    async def stop(self) -> None:
+        if self._server is not None:
+            self._server.close()
+            await self._server.wait_closed()
+        if self.worker is not None:
+            await asyncio.get_running_loop().run_in_executor(None, self.worker.shutdown)
+
+    async def __aenter__(self):
+        return await self.start()
+
+    async def __aexit__(self, *exc):
+        await self.stop()
+
+    async def serve_forever(self) -> None:
+        await self._server.serve_forever()
+
+    # ------------------------------------------------------------------ handshake / auth
+    def _process_request(self, connection, request):
+        import http
+
+        if self.cfg.token:
+            given = ""
+            auth = request.headers.get("Authorization", "")
+            if auth.startswith("Bearer "):
+                given = auth[7:].strip()
+            else:
+                q = urllib.parse.parse_qs(urllib.parse.urlsplit(request.path).query)
+                given = (q.get("token") or [""])[0]
+            if not hmac.compare_digest(given.encode(), self.cfg.token.encode()):
+                self.c["rejected_auth"] += 1
+                return connection.respond(http.HTTPStatus.UNAUTHORIZED, "missing or wrong token\n")
+        if len(self.sessions) >= self.cfg.max_clients:
+            self.c["rejected_full"] += 1
+            return connection.respond(http.HTTPStatus.SERVICE_UNAVAILABLE, "server full\n")
+        return None
+
+    # ------------------------------------------------------------------ per connection
+    async def _handler(self, ws) -> None:
+        from websockets.exceptions import ConnectionClosed
+
+        cfg = self.cfg
+        s = Session(next(self._ids), ws)
+        try:
+            try:
+                first = await asyncio.wait_for(ws.recv(), cfg.open_timeout)
+                hello = P.parse_client_message(first)
+                if not isinstance(hello, P.Hello):
+                    raise P.ProtocolError("message: expected hello first", "bad-message")
+            except asyncio.TimeoutError:
+                await ws.close(1008, "no hello")
+                return
+            except P.ProtocolError as e:
+                self.c["bad_messages"] += 1
+                await ws.send(P.error_message(e.code, str(e)))
+                await ws.close(1002, "expected hello")
+                return
+            if hello.version != P.VERSION:
+                self.c["rejected_version"] += 1
+                await ws.send(P.error_message("version", f"hello.version: expected {P.VERSION}, got {hello.version}"))
+                await ws.close(1002, "protocol version")
+                return
+            self.sessions[s.id] = s
+            self.c["connections"] += 1
+            self.c["peak_clients"] = max(self.c["peak_clients"], len(self.sessions))
+            await ws.send(json.dumps({
+                "type": "welcome", "version": P.VERSION, "session": s.id, "scene": self.info.name,
+                "width": cfg.width, "height": cfg.height, "depth": cfg.depth, "fps": cfg.fps,
+                "max_frame_bytes": self.max_frame_bytes, "camera": self.info.camera.to_dict(),
+                "scale": self.info.scale,
+            }))
+            if cfg.network.active:  # simulated network on the uplink (pose) direction
+                async def arrive(p: P.Pose) -> None:
+                    s.put_pose(p)
+                s.up = DelayLine(cfg.network, arrive, stream=2 * s.id, capacity=64).start()
+            tasks = [asyncio.ensure_future(self._render_loop(s)), asyncio.ensure_future(self._send_loop(s))]
+            try:
+                await self._receive_loop(s)
+            finally:
+                for t in tasks:
+                    t.cancel()
+                await asyncio.gather(*tasks, return_exceptions=True)
+        except ConnectionClosed:
+            pass
+        finally:
+            if self.sessions.pop(s.id, None) is not None:
+                self.c["frames_superseded"] += s.c["frames_superseded"]
+
+    async def _receive_loop(self, s: Session) -> None:
+        cfg = self.cfg
+        while True:
+            try:
+                msg = await asyncio.wait_for(s.ws.recv(), cfg.idle_timeout)
+            except asyncio.TimeoutError:
+                self.c["closed_idle"] += 1
+                await s.ws.close(1000, "idle")
+                return
+            try:
+                m = P.parse_client_message(msg)
+            except P.ProtocolError as e:
+                s.errors += 1
+                s.c["bad_messages"] += 1
+                self.c["bad_messages"] += 1
+                if s.errors > cfg.max_errors:
+                    self.c["closed_errors"] += 1
+                    await s.ws.send(P.error_message("too-many-errors", f"more than {cfg.max_errors} malformed messages"))
+                    await s.ws.close(1008, "too many malformed messages")
+                    return
+                await s.ws.send(P.error_message(e.code, str(e)))
+                continue
+            if isinstance(m, P.Pose):
+                s.c["poses"] += 1
+                if s.up is not None:
+                    s.up.put(m)
+                else:
+                    s.put_pose(m)
+            elif isinstance(m, P.StatsRequest):
+                await s.ws.send(json.dumps({"type": "stats", **self.stats(), "session": {"id": s.id, **s.c}}))
+            elif isinstance(m, P.Bye):
+                await s.ws.close(1000, "bye")
+                return
+            elif isinstance(m, P.Hello):
+                await s.ws.send(P.error_message("bad-message", "hello: already received"))
+
+    async def _render_loop(self, s: Session) -> None:
+        cfg = self.cfg
+        period = 1.0 / cfg.fps
+        next_t = time.monotonic()
+        try:
+            while True:
+                await s.pose_event.wait()
+                now = time.monotonic()
+                if now < next_t:
+                    await asyncio.sleep(next_t - now)
+                next_t = max(next_t + period, time.monotonic())
+                s.pose_event.clear()
+                pose = s.pose
+                fut = self.worker.submit(lambda r, cam: r.render_encode(cam), pose.camera)
+                payload, cam, ms = await asyncio.wrap_future(fut)
+                self.c["renders"] += 1
+                s.c["frames_rendered"] += 1
+                self.render_ms.append(ms)
+                seq = s.next_seq
+                s.next_seq += 1
+                crc = zlib.crc32(payload)
+                if cfg.inject_corrupt and (seq + 1) % cfg.inject_corrupt == 0:
+                    payload = _corrupt(payload, seq)  # corrupted "in transit": the CRC is the original's
+                    s.c["frames_corrupted"] += 1
+                    self.c["frames_corrupted"] += 1
+                s.put_frame(P.pack_frame(seq=seq, pose_seq=pose.seq, pose_t=pose.t, camera=cam, render_ms=ms,
+                                         server_t=time.time(), payload=payload, crc=crc))
+        finally:
+            if s.up is not None:
+                await s.up.close()
+
+    async def _send_loop(self, s: Session) -> None:
+        cfg = self.cfg
+
+        async def send(msg: bytes) -> None:
+            await s.ws.send(msg)
+            s.c["frames_sent"] += 1
+            s.c["bytes_sent"] += len(msg)
+            self.c["frames_sent"] += 1
+            self.c["bytes_sent"] += len(msg)
+
+        line = DelayLine(cfg.network, send, stream=2 * s.id + 1, capacity=8).start() if cfg.network.active else None
+        try:
+            while True:
+                await s.frame_event.wait()
+                s.frame_event.clear()
+                msg, s.frame = s.frame, None
+                if msg is None:
+                    continue
+                if line is not None:
+                    before = line.stats.dropped_random + line.stats.dropped_overflow
+                    line.put(msg)
+                    d = line.stats.dropped_random + line.stats.dropped_overflow - before
+                    s.c["frames_dropped_network"] += d
+                    self.c["frames_dropped_network"] += d
+                else:
+                    await send(msg)
+        finally:
+            if line is not None:
+                await line.close()
+
+    # ------------------------------------------------------------------ stats
+    def stats(self) -> dict:
+        ms = sorted(self.render_ms)
+        return {
+            "uptime_s": time.monotonic() - self.started,
+            "clients": len(self.sessions),
+            **self.c,
+            "frames_superseded": self.c["frames_superseded"] + sum(x.c["frames_superseded"] for x in self.sessions.values()),
+            "render_ms_median": ms[len(ms) // 2] if ms else None,
+            "rss_bytes": rss_bytes(),
+            "rss_start_bytes": self.rss_start,
+            "network": self.cfg.network.describe() if self.cfg.network.active else None,
+        }
+
+
+def _corrupt(payload: bytes, seq: int) -> bytes:
+    """Fault injection: flip bytes in the payload (deterministic in ``seq``)."""
+    b = bytearray(payload)
+    if not b:
+        return bytes(b)
+    for k in range(16):
+        i = (len(b) // 3 + k * 7919 + seq * 104729) % len(b)
+        b[i] ^= 0xA5
+    return bytes(b)
+
+
+async def run_server(cfg: ServerConfig, *, ready=None, stop: asyncio.Event | None = None,
+                     stats_path: str | None = None, duration: float | None = None) -> dict:
+    """Run until ``stop`` is set / ``duration`` passes / cancelled; returns the final stats."""
+    srv = StreamServer(cfg)
+    await srv.start()
+    try:
+        if ready is not None:
+            ready(srv)
+        stop = stop or asyncio.Event()
+        try:
+            await asyncio.wait_for(stop.wait(), duration)
+        except asyncio.TimeoutError:
+            pass
+    finally:
+        st = srv.stats()
+        await srv.stop()
+        if stats_path:
+            with open(stats_path, "w") as f:
+                json.dump(st, f, indent=2)
+    return st
