@@ -1,0 +1,220 @@
+"""Commands of the streaming area: ``serve``, ``client``, ``netem-proxy``, ``simulate``."""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import signal
+import sys
+
+
+def _net(args) -> "object":
+    from .netsim import NetworkConditions
+
+    return NetworkConditions.parse(getattr(args, "simulate_network", None))
+
+
+def register(sub) -> None:
+    from ..cli import add_command
+
+    # ------------------------------------------------------------------ serve
+    p = add_command(sub, "serve", help="stream ray trees rendered at each client's newest pose (WebSocket)",
+                    description="Render SCENE as RGBZ ray trees at the newest pose each connected client sent "
+                                "and stream them (protocol: docs/streaming.md). Binds to 127.0.0.1 unless --host; "
+                                "any other address requires --token.")
+    p.add_argument("scene", help="built-in scene name or Mitsuba XML file")
+    p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1, loopback)")
+    p.add_argument("--port", type=int, default=8765, help="TCP port (0 = any free port; default 8765)")
+    p.add_argument("--fps", type=float, default=10.0, help="frames per second per client (default 10)")
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=360)
+    p.add_argument("--depth", type=int, default=1, help="ray-tree depth (default 1: D, R, T)")
+    p.add_argument("--token", default=None, help="shared secret clients must send (required beyond loopback)")
+    p.add_argument("--max-clients", type=int, default=32)
+    p.add_argument("--idle-timeout", type=float, default=30.0, help="close a connection silent this long (s)")
+    p.add_argument("--simulate-network", default=None, metavar="SPEC",
+                   help="in-process link emulation on both directions, e.g. latency=120ms,jitter=30ms,drop=5%%,seed=1")
+    p.add_argument("--inject-corrupt", type=int, default=0, metavar="N",
+                   help="fault injection: corrupt every Nth frame's payload in transit (testing)")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--stats", default=None, metavar="FILE", help="write the final counters as JSON")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=run_serve)
+
+    # ------------------------------------------------------------------ client
+    p = add_command(sub, "client", help="receive ray trees and warp the newest one to the current pose at display rate",
+                    description="Connect to a `specwarp serve` server, send a pose stream, warp the newest received "
+                                "ray tree to the current pose at every display tick.")
+    p.add_argument("url", help="ws://HOST:PORT")
+    p.add_argument("--trajectory", default="head", help="trajectory.json file, 'orbit' or 'head' (default head)")
+    p.add_argument("--magnitude", type=float, default=5.0, help="generated motions: amplitude in degrees")
+    p.add_argument("--period", type=float, default=4.0, help="generated motions: period in seconds")
+    p.add_argument("--display-fps", type=float, default=60.0)
+    p.add_argument("--pose-rate", type=float, default=None, help="poses sent per second (default: display fps)")
+    p.add_argument("--method", default="ours", choices=["ours", "naive", "diffuse", "none"])
+    p.add_argument("--solver", default="gn", choices=["gn", "gd"])
+    p.add_argument("--record", default=None, metavar="DIR", help="write displayed frames, log.jsonl, summary.json")
+    p.add_argument("--window", action="store_true", help="show the frames in a window (needs a display)")
+    p.add_argument("--duration", type=float, default=10.0, help="seconds of display (default 10)")
+    p.add_argument("--token", default=None)
+    p.add_argument("--connect-timeout", type=float, default=60.0)
+    p.add_argument("--simulate-network", default=None, metavar="SPEC",
+                   help="in-process link emulation on both directions, e.g. latency=120ms,jitter=30ms,drop=5%%")
+    p.set_defaults(func=run_client_cmd)
+
+    # ------------------------------------------------------------------ netem-proxy
+    p = add_command(sub, "netem-proxy", help="loopback WebSocket relay adding latency, jitter and loss",
+                    description="Relay WebSocket messages between clients and a server, delaying each direction by "
+                                "latency ± jitter and dropping poses/frames with probability drop (seeded).")
+    p.add_argument("--listen", default="127.0.0.1:8766", help="HOST:PORT to listen on (loopback only)")
+    p.add_argument("--to", required=True, help="upstream server, ws://HOST:PORT")
+    p.add_argument("--latency", default="0ms")
+    p.add_argument("--jitter", default="0ms")
+    p.add_argument("--drop", default="0%")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--duration", type=float, default=None)
+    p.set_defaults(func=run_proxy)
+
+    # ------------------------------------------------------------------ simulate
+    p = add_command(sub, "simulate", help="the streaming pipeline in one process on a simulated clock (none/naive/ours vs ground truth)",
+                    description="Deterministic simulation of remote rendering: poses up, trees down with latency, "
+                                "display-rate warping. Writes side_by_side.gif, quality_over_time.png, quality.csv/.md.")
+    p.add_argument("scene")
+    p.add_argument("--latency", default="100ms", help="one-way delay of each direction (default 100ms)")
+    p.add_argument("--jitter", default="0ms")
+    p.add_argument("--drop", default="0%")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--server-fps", type=float, default=10.0)
+    p.add_argument("--display-fps", type=float, default=30.0)
+    p.add_argument("--render-ms", type=float, default=0.0, help="simulated server render time")
+    p.add_argument("--duration", type=float, default=2.0)
+    p.add_argument("--width", type=int, default=320)
+    p.add_argument("--height", type=int, default=180)
+    p.add_argument("--depth", type=int, default=1)
+    p.add_argument("--trajectory", default="head")
+    p.add_argument("--magnitude", type=float, default=5.0)
+    p.add_argument("--period", type=float, default=4.0)
+    p.add_argument("--methods", default="none,naive,ours")
+    p.add_argument("--out", default="simulate-out")
+    p.set_defaults(func=run_simulate)
+
+
+def _setup_logging(quiet: bool = False) -> None:
+    logging.basicConfig(level=logging.WARNING if quiet else logging.INFO,
+                        format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr)
+    logging.getLogger("websockets").setLevel(logging.WARNING)
+
+
+def run_serve(args) -> int:
+    from .server import ServerConfig, run_server
+
+    cfg = ServerConfig(scene=args.scene, host=args.host, port=args.port, fps=args.fps, width=args.width,
+                       height=args.height, depth=args.depth, token=args.token, max_clients=args.max_clients,
+                       idle_timeout=args.idle_timeout, network=_net(args), inject_corrupt=args.inject_corrupt)
+    cfg.validate()
+    _setup_logging(args.quiet)
+
+    async def main() -> dict:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+
+        def ready(srv):
+            print(json.dumps({"listening": f"ws://{cfg.host}:{srv.port}", "scene": srv.info.name,
+                              "width": cfg.width, "height": cfg.height, "fps": cfg.fps}), flush=True)
+
+        return await run_server(cfg, ready=ready, stop=stop, stats_path=args.stats, duration=args.duration)
+
+    st = asyncio.run(main())
+    if args.json:
+        print(json.dumps(st))
+    elif not args.quiet:
+        print(f"served {st['connections']} connections, {st['frames_sent']} frames sent, "
+              f"{st['frames_superseded']} superseded, {st['bad_messages']} malformed messages", flush=True)
+    return 0
+
+
+def run_client_cmd(args) -> int:
+    from rich.console import Console
+
+    from .client import ClientConfig, run_client
+
+    _setup_logging(True)
+    cfg = ClientConfig(url=args.url, trajectory=args.trajectory, display_fps=args.display_fps, method=args.method,
+                       solver=args.solver, record=args.record, window=args.window, duration=args.duration,
+                       token=args.token, network=_net(args), pose_rate=args.pose_rate, magnitude=args.magnitude,
+                       period=args.period, connect_timeout=args.connect_timeout)
+    s = run_client(cfg)
+    if args.json:
+        print(json.dumps(s))
+        return 0
+    from rich.table import Table
+
+    t = Table(title=f"specwarp client {args.url} ({args.method})")
+    t.add_column("quantity")
+    t.add_column("value", justify="right")
+    for k in ("frames_displayed", "ticks_missed", "trees_used", "frames_received", "frames_corrupt", "reconnects",
+              "latency_ms_median", "latency_ms_p95", "warp_ms_median", "tree_age_ms_median", "tree_age_ms_p95"):
+        v = s.get(k)
+        t.add_row(k, "—" if v is None else (f"{v:.1f}" if isinstance(v, float) else str(v)))
+    Console().print(t)
+    return 0
+
+
+def run_proxy(args) -> int:
+    from .netsim import NetworkConditions, parse_duration
+    from .proxy import Relay
+
+    host, _, port = args.listen.rpartition(":")
+    try:
+        port_i = int(port)
+    except ValueError:
+        from .netsim import NetworkSpecError
+        raise NetworkSpecError(f"listen: expected HOST:PORT, got {args.listen!r}") from None
+    cond = NetworkConditions.parse(f"latency={args.latency},jitter={args.jitter},drop={args.drop},seed={args.seed}")
+    _setup_logging()
+
+    async def main() -> dict:
+        relay = await Relay(host or "127.0.0.1", port_i, args.to, cond).start()
+        print(json.dumps({"listening": f"ws://{relay.host}:{relay.port}", "to": args.to, "network": cond.describe()}), flush=True)
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        try:
+            await asyncio.wait_for(stop.wait(), args.duration)
+        except asyncio.TimeoutError:
+            pass
+        await relay.stop()
+        return relay.c
+
+    c = asyncio.run(main())
+    print(json.dumps(c))
+    return 0
+
+
+def run_simulate(args) -> int:
+    from rich.console import Console
+    from rich.progress import Progress
+
+    from .netsim import NetworkConditions, parse_duration
+    from .simulate import SimConfig, markdown_table, run_simulation
+
+    cond = NetworkConditions.parse(f"latency={args.latency},jitter={args.jitter},drop={args.drop},seed={args.seed}")
+    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    cfg = SimConfig(scene=args.scene, latency=cond.latency, jitter=cond.jitter, drop=cond.drop, seed=cond.seed,
+                    server_fps=args.server_fps, display_fps=args.display_fps, render_ms=args.render_ms,
+                    duration=args.duration, width=args.width, height=args.height, depth=args.depth,
+                    trajectory=args.trajectory, magnitude=args.magnitude, period=args.period,
+                    methods=methods, out=args.out)
+    with Progress(transient=True) as prog:
+        task = prog.add_task("simulating", total=None)
+        res = run_simulation(cfg, progress=lambda d, n: prog.update(task, completed=d, total=n))
+    if args.json:
+        print(json.dumps(res["summary"]))
+    else:
+        Console().print(markdown_table(cfg, res))
+        print(f"wrote {args.out}/side_by_side.gif, quality_over_time.png, quality.csv, quality.md, summary.json")
+    return 0
