@@ -1,0 +1,77 @@
+"""The wire format: one RGBZ ray tree per frame as versioned, checksummed bytes (paper §3.2, DESIGN §6).
+
+>>> from specwarp.wire import encode, decode, inspect
+>>> data = encode(tree)                      # doctest: +SKIP  (log depth, zstd)
+>>> tree2 = decode(data, max_pixels=1920 * 1080)  # doctest: +SKIP  (validated RayTree)
+>>> inspect(data).size_report()              # doctest: +SKIP  (sizes vs the paper's formula)
+
+Layout, depth mappings, limits and measurements: ``docs/wire.md``; the codec is
+:mod:`specwarp.wire.codec`, the depth mappings :mod:`specwarp.wire.depth`.
+"""
+from __future__ import annotations
+
+from . import depth
+from .codec import (
+    COMPRESSIONS,
+    DEFAULT_MAX_BYTES,
+    DEFAULT_MAX_NODES,
+    DEFAULT_MAX_PIXELS,
+    HARD_MAX_BYTES,
+    HARD_MAX_PIXELS,
+    MAGIC,
+    VERSION,
+    FrameInfo,
+    PlaneInfo,
+    choose_tone_scale,
+    composite_bound,
+    decode,
+    encode,
+    frame_length,
+    inspect,
+    paper_formula_bits,
+)
+from .depth import MAPPINGS as DEPTH_MAPPINGS
+from .errors import (
+    BadCamera,
+    BadMagic,
+    ChecksumMismatch,
+    CorruptHeader,
+    CorruptPlane,
+    FrameTooLarge,
+    InconsistentTree,
+    TruncatedFrame,
+    UnsupportedVersion,
+    WireError,
+)
+
+__all__ = [
+    "encode",
+    "decode",
+    "inspect",
+    "frame_length",
+    "FrameInfo",
+    "PlaneInfo",
+    "paper_formula_bits",
+    "choose_tone_scale",
+    "composite_bound",
+    "depth",
+    "DEPTH_MAPPINGS",
+    "COMPRESSIONS",
+    "MAGIC",
+    "VERSION",
+    "DEFAULT_MAX_PIXELS",
+    "DEFAULT_MAX_BYTES",
+    "DEFAULT_MAX_NODES",
+    "HARD_MAX_PIXELS",
+    "HARD_MAX_BYTES",
+    "WireError",
+    "TruncatedFrame",
+    "BadMagic",
+    "UnsupportedVersion",
+    "ChecksumMismatch",
+    "FrameTooLarge",
+    "CorruptHeader",
+    "BadCamera",
+    "CorruptPlane",
+    "InconsistentTree",
+]
