@@ -22,6 +22,7 @@ import itertools
 import json
 import logging
 import os
+import socket
 import time
 import urllib.parse
 import zlib
@@ -160,6 +161,10 @@ class StreamServer:
         fut = self.worker.submit(lambda r, cam: r.render_encode(cam), self.info.camera)
         payload, _, ms = await asyncio.wrap_future(fut)
         log.info("warm-up render %.0f ms, %d bytes", ms, len(payload))
+        # per-connection buffering beyond the newest-frame slot: about two frames in the kernel's
+        # send buffer and one in the transport's (write_limit), so a stalled client holds O(frame)
+        self.frame_bytes = len(payload)
+        self.sndbuf = max(32 * 1024, len(payload))  # the kernel doubles it
         self.rss_start = rss_bytes()
         cfg = self.cfg
         self._server = await serve(
@@ -169,7 +174,7 @@ class StreamServer:
             open_timeout=cfg.open_timeout, ping_interval=cfg.ping_interval,
             ping_timeout=cfg.ping_timeout, close_timeout=cfg.close_timeout,
             max_size=P.MAX_CLIENT_MESSAGE, max_queue=32,
-            write_limit=(256 * 1024, 64 * 1024),
+            write_limit=(max(64 * 1024, self.frame_bytes), 16 * 1024),
         )
         self.port = self._server.sockets[0].getsockname()[1]
         return self
@@ -216,6 +221,12 @@ class StreamServer:
 
         cfg = self.cfg
         s = Session(next(self._ids), ws)
+        sock = ws.transport.get_extra_info("socket") if ws.transport is not None else None
+        if sock is not None:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, self.sndbuf)
+            except OSError:
+                pass
         try:
             try:
                 first = await asyncio.wait_for(ws.recv(), cfg.open_timeout)
@@ -370,6 +381,8 @@ class StreamServer:
             "rss_bytes": rss_bytes(),
             "rss_start_bytes": self.rss_start,
             "network": self.cfg.network.describe() if self.cfg.network.active else None,
+            "sessions": [{"id": x.id, "age_s": time.monotonic() - x.connected_at, **x.c}
+                         for x in list(self.sessions.values())[: self.cfg.max_clients]],
         }
 
 

@@ -129,8 +129,9 @@ def run_simulation(cfg: SimConfig, progress=None) -> dict:
     for k, t in enumerate(sch.ticks):
         u = sch.used[k]
         cam = source(t)
-        gt = renderer.ground_truth(cam)
-        row = {"k": k, "t": t, "tree": u}
+        gt_res = renderer.render_tree(cam)
+        gt, spec = gt_res.composite, gt_res.tree.root_specular_mask()
+        row = {"k": k, "t": t, "tree": u, "specular_fraction": float(spec.mean())}
         imgs = {}
         if u is not None:
             if u != cache_i:
@@ -150,6 +151,7 @@ def run_simulation(cfg: SimConfig, progress=None) -> dict:
                 img = warper.warp(cache_prep, cam, method=m, solver=cfg.solver).image
                 imgs[m] = img
                 row[f"psnr_{m}"] = psnr(gt, img)
+                row[f"psnr_spec_{m}"] = psnr(gt, img, spec) if spec.any() else None
         rows.append(row)
         frames_out.append((gt, imgs))
         done += 1
@@ -165,6 +167,8 @@ def run_simulation(cfg: SimConfig, progress=None) -> dict:
         summary[f"psnr_{m}_mean"] = float(np.mean(v)) if v else None
         summary[f"psnr_{m}_median"] = float(np.median(v)) if v else None
         summary[f"psnr_{m}_min"] = float(np.min(v)) if v else None
+        v = [r[f"psnr_spec_{m}"] for r in rows if r.get(f"psnr_spec_{m}") is not None]
+        summary[f"psnr_spec_{m}_mean"] = float(np.mean(v)) if v else None
     ages = [r["tree_age_ms"] for r in rows if "tree_age_ms" in r]
     summary["tree_age_ms_mean"] = float(np.mean(ages)) if ages else None
     result = {"summary": summary, "rows": rows}
@@ -224,7 +228,8 @@ def write_outputs(cfg: SimConfig, result: dict, frames_out) -> None:
     plt.close(fig)
     # table
     with open(os.path.join(cfg.out, "quality.csv"), "w") as f:
-        cols = ["k", "t", "tree", "tree_age_ms"] + [f"psnr_{m}" for m in cfg.methods]
+        cols = (["k", "t", "tree", "tree_age_ms"] + [f"psnr_{m}" for m in cfg.methods]
+                + [f"psnr_spec_{m}" for m in cfg.methods])
         f.write(",".join(cols) + "\n")
         for r in rows:
             f.write(",".join("" if r.get(c) is None else (f"{r[c]:.4f}" if isinstance(r[c], float) else str(r[c])) for c in cols) + "\n")
@@ -245,6 +250,9 @@ def markdown_table(cfg: SimConfig, result: dict, every: int | None = None) -> st
         out.append(f"| {r['t']:.3f} | {age} | " + " | ".join(
             "—" if r.get(f"psnr_{m}") is None else f"{r[f'psnr_{m}']:.2f}" for m in ms) + " |")
     s = result["summary"]
-    out.append("| **mean** | " + ("—" if s["tree_age_ms_mean"] is None else f"{s['tree_age_ms_mean']:.0f}") + " | "
+    age = "—" if s["tree_age_ms_mean"] is None else f"{s['tree_age_ms_mean']:.0f}"
+    out.append(f"| **mean** | {age} | "
                + " | ".join("—" if s[f"psnr_{m}_mean"] is None else f"**{s[f'psnr_{m}_mean']:.2f}**" for m in ms) + " |")
+    out.append(f"| **mean, specular pixels** | {age} | "
+               + " | ".join("—" if s[f"psnr_spec_{m}_mean"] is None else f"**{s[f'psnr_spec_{m}_mean']:.2f}**" for m in ms) + " |")
     return "\n".join(out) + "\n"
