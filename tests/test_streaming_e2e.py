@@ -204,10 +204,15 @@ def test_stalled_client_gets_newest_frames_and_others_keep_being_served(server):
         good, _, _ = await _connect(server.url)
         st0 = await _stats(good)
         got = 0
-        t_end = time.monotonic() + 5.0
+        t_end = time.monotonic() + 30.0  # bound; stops as soon as the stalled session supersedes
         seq = 0
         while time.monotonic() < t_end:
             seq += 1
+            if seq % 10 == 0 and seq >= 40:
+                st = await _stats(good)
+                mine = [x for x in st["sessions"] if x["id"] != st["session"]["id"]]
+                if mine and mine[0]["frames_superseded"] >= 2:
+                    break
             await stalled.send(P.pose_message(seq, 0.0, cam))
             if seq % 10 == 0:  # the good client asks twice a second, the stalled one 20 times
                 await good.send(P.pose_message(seq, 0.0, cam))
@@ -237,11 +242,14 @@ def test_stalled_client_gets_newest_frames_and_others_keep_being_served(server):
     got, st0, st1, mine, buffered, last, seq = asyncio.run(main())
     assert got >= 3, got
     assert mine["frames_rendered"] >= 4
-    assert mine["frames_superseded"] >= 1, mine
+    assert mine["frames_superseded"] >= 2, mine
     # every rendered frame was sent or superseded, but for at most one waiting in the slot and one
     # being written (blocked in ws.send: counted as sent when the write completes)
     assert mine["frames_rendered"] - mine["frames_sent"] - mine["frames_superseded"] in (0, 1, 2)
-    assert buffered <= mine["frames_sent"] + 1 and last is not None and last >= seq - 25
+    # what it then reads is a few frames (the socket buffers: ~2 frames of SO_SNDBUF, 1 of write_limit,
+    # the slot, one render in progress), not one per pose it sent, and it ends at its newest pose
+    assert buffered <= 12 and buffered < mine["poses"] / 3, (buffered, mine)
+    assert last is not None and last >= seq - 25
     assert st1["rss_bytes"] - st0["rss_bytes"] < 100 * 2**20  # bounded: no per-frame backlog
 
 

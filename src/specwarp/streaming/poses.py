@@ -9,7 +9,8 @@
 * :func:`generated`: ``orbit`` (the eye circles the look-at point of the scene's default camera,
   ±``magnitude`` degrees of yaw, period ``period`` s) and ``head`` (an HMD-like head motion: a sum
   of incommensurate sinusoids in yaw/pitch of ±``magnitude`` degrees plus a few centimetres of
-  translation scaled by ``Scene.scale``; deterministic).
+  translation scaled by ``Scene.scale``; deterministic) and ``sway`` (pure sideways translation
+  of ±``magnitude`` % of ``Scene.scale``, no rotation: the parallax case of latency hiding).
 """
 from __future__ import annotations
 
@@ -177,6 +178,14 @@ def generated(name: str, base: Camera, scale: float = 1.0, magnitude: float = 5.
             m[:3, 3] = eye
             return Camera.from_cam_to_world(m, **kw)
         return orbit
+    if name == "sway":
+        amp = float(magnitude) / 100.0 * float(scale)
+
+        def sway(t: float) -> Camera:
+            m = c2w.copy()
+            m[:3, 3] = base.eye + base.right * (amp * math.sin(2 * math.pi * t / period))
+            return Camera.from_cam_to_world(m, **kw)
+        return sway
     if name == "head":
         w = 2 * math.pi / period
 
@@ -190,13 +199,16 @@ def generated(name: str, base: Camera, scale: float = 1.0, magnitude: float = 5.
             m[:3, 3] = base.eye + c2w[:3, :3] @ off
             return Camera.from_cam_to_world(m, **kw)
         return head
-    raise TrajectoryError(f"trajectory: expected a file, 'orbit' or 'head', got {name!r}")
+    raise TrajectoryError(f"trajectory: expected a file, 'orbit', 'head' or 'sway', got {name!r}")
+
+
+GENERATED = ("orbit", "head", "sway")
 
 
 def pose_source(spec: str, base: Camera, scale: float = 1.0, magnitude: float = 5.0,
                 period: float = 4.0) -> PoseSource:
     """``spec`` is a trajectory file path or a generated motion name; cameras get ``base``'s size."""
-    if spec in ("orbit", "head"):
+    if spec in GENERATED:
         return generated(spec, base, scale, magnitude, period)
     traj = Trajectory.load(spec).with_size(base.width, base.height)
     t0 = traj.times[0]
