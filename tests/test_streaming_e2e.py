@@ -128,6 +128,21 @@ def test_proxy_latency_shows_in_tree_age(server, tmp_path):
     assert counts["connections"] == 1 and counts["down_messages"] >= s["frames_received"]
 
 
+def test_client_side_network_simulation_is_seeded(server):
+    """--simulate-network on the client: delays both directions; the k-th frame's fate is fixed by the seed."""
+    from specwarp.streaming.netsim import LinkModel, NetworkConditions
+
+    spec = "latency=50ms,jitter=10ms,drop=30%,seed=2"
+    s = run_client(server.url, "--display-fps", "10", "--simulate-network", spec, duration=3.0)
+    assert s["reconnects"] == 0 and s["frames_received"] >= 3
+    m = LinkModel(NetworkConditions.parse(spec), stream=2001)  # downlink of the first connection
+    expect = sum(m.fate(0.0) is None for _ in range(s["frames_received"]))
+    print("NETSIM client", json.dumps({k: s[k] for k in ("frames_received", "frames_dropped_network", "frames_decoded",
+                                                           "tree_age_ms_median")}))
+    assert s["frames_dropped_network"] == expect
+    assert s["tree_age_ms_median"] is None or s["tree_age_ms_median"] >= 80.0  # >= 2 x (50 - 10) ms
+
+
 # ----------------------------------------------------------------------------- faults (server side)
 def test_garbage_is_answered_and_the_connection_keeps_working(server):
     async def main():
@@ -146,6 +161,7 @@ def test_garbage_is_answered_and_the_connection_keeps_working(server):
         return codes, fr, st
 
     codes, fr, st = asyncio.run(main())
+    print("FAULT garbage", json.dumps({"codes": codes, "session": st["session"]}))
     assert codes == ["bad-json", "bad-message", "bad-pose", "bad-pose", "binary"]
     assert fr.pose_seq == 1
     assert st["session"]["bad_messages"] == 5 and st["session"]["frames_sent"] >= 1
@@ -187,6 +203,7 @@ def test_too_many_errors_oversize_and_version_close_cleanly(server):
         return await closes(flood), await closes(oversize), await version()
 
     c_flood, c_big, (v_code, c_ver) = asyncio.run(main())
+    print("FAULT close codes", c_flood, c_big, v_code, c_ver)
     assert c_flood == 1008 and c_big == 1009 and (v_code, c_ver) == ("version", 1002)
 
 
@@ -240,6 +257,8 @@ def test_stalled_client_gets_newest_frames_and_others_keep_being_served(server):
         return got, st0, st1, mine, buffered, last, seq
 
     got, st0, st1, mine, buffered, last, seq = asyncio.run(main())
+    print("FAULT stall", json.dumps({"good_frames": got, "stalled": mine, "read_after_stall": buffered,
+                                     "rss_before": st0["rss_bytes"], "rss_after": st1["rss_bytes"]}))
     assert got >= 3, got
     assert mine["frames_rendered"] >= 4
     assert mine["frames_superseded"] >= 2, mine
@@ -271,6 +290,7 @@ def test_disconnects_and_reconnects_leave_nothing_behind(server):
         return st0, st1
 
     st0, st1 = asyncio.run(main())
+    print("FAULT reconnect", json.dumps({k: (st0[k], st1[k]) for k in ("connections", "clients", "rss_bytes")}))
     assert st1["connections"] - st0["connections"] == 4
     assert st1["clients"] == st0["clients"]  # the four sessions are gone
 
@@ -335,6 +355,8 @@ def test_client_survives_corrupt_frames_and_a_server_restart(tmp_path):
         a.kill()
     assert client.returncode == 0, err[-2000:]
     s = json.loads(out.strip().splitlines()[-1])
+    print("FAULT restart+corrupt", json.dumps({k: s[k] for k in ("frames_received", "frames_corrupt", "frames_decoded",
+          "reconnects", "connect_failures", "frames_displayed", "ticks", "rss_start_bytes", "rss_end_bytes")}))
     assert s["frames_corrupt"] >= 1 and s["reconnects"] >= 1, s
     log = read_log(rec)
     first = next(i for i, r in enumerate(log) if r["tree_seq"] is not None)
