@@ -206,7 +206,13 @@ def build_material_table(mi_scene) -> tuple[MaterialTable, dict[int, int]]:
             mapping[int(sid)] = seen_bsdfs[key]
             continue
         m = material_of_bsdf(b, notes.append)
-        table, idx = table.add(m)
+        if m.kind == "diffuse":  # every diffuse surface shares entry 0 (keeps the table small)
+            idx = 0
+        elif len(table) >= 256:
+            notes.append(f"more than 255 specular materials; {m.name!r} shaded as diffuse")
+            idx = 0
+        else:
+            table, idx = table.add(m)
         seen_bsdfs[key] = idx
         mapping[int(sid)] = idx
     if notes:
@@ -360,7 +366,7 @@ def _glass_slab() -> dict:
     d = _room()
     d.update(_props())
     del d["green_ball"]
-    d["slab"] = _box([0.0, 0.85, 0.6], [1.1, 0.85, 0.15], {"type": "dielectric", "int_ior": 1.5, "ext_ior": 1.0}, rot_y=-15.0)
+    d["slab"] = _box([0.0, 0.87, 0.6], [1.1, 0.85, 0.15], {"type": "dielectric", "int_ior": 1.5, "ext_ior": 1.0}, rot_y=-15.0)
     d.update(_lights([2.5, 4.5, 3.5], [20.0, 19.0, 17.0], sun_dir=[-0.4, -1.0, -0.3], sun_irr=[1.2, 1.15, 1.0]))
     return _scene(d)
 
@@ -423,7 +429,7 @@ def _showcase() -> dict:
     d = _room(floor_bsdf=floor, size=8.0)
     d["chrome"] = _sphere([-1.6, 0.75, -0.4], 0.75, {"type": "conductor", "material": "Cr"})
     d["glass_ball"] = _sphere([0.2, 0.6, 0.6], 0.6, {"type": "dielectric", "int_ior": 1.5})
-    d["slab"] = _box([1.8, 0.7, -0.3], [0.7, 0.7, 0.12], {"type": "dielectric", "int_ior": 1.5}, rot_y=-30.0)
+    d["slab"] = _box([1.8, 0.72, -0.3], [0.7, 0.7, 0.12], {"type": "dielectric", "int_ior": 1.5}, rot_y=-30.0)
     d["pane"] = _plane([0.0, 0.8, -2.2], "+z", [1.0, 0.8], {"type": "thindielectric", "int_ior": 1.5,
                                                               "specular_transmittance": _rgb([0.7, 0.85, 1.0])})
     d["red_ball"] = _sphere([-0.5, 0.35, -1.2], 0.35, _diffuse([0.8, 0.1, 0.08]))
@@ -471,6 +477,47 @@ def _finish(name: str, mi_scene, cam, scale: float, description: str, ambient, l
     table, mapping = build_material_table(mi_scene)
     return Scene(name=name, mi_scene=mi_scene, scale=float(scale), description=description, materials=table,
                  shape_materials=mapping, ambient=ambient, light_with_environment=light_env, _camera=cam)
+
+
+def scene_from_dict(scene_dict: dict, *, name: str = "custom", camera: Camera | dict | None = None, scale: float | None = None,
+                    ambient: tuple[float, float, float] | None = None, light_with_environment: bool = False) -> Scene:
+    """A :class:`Scene` from a Mitsuba scene dictionary (for tests and analytic set-ups).
+
+    Args:
+        scene_dict: a ``mi.load_dict`` dictionary (``{"type": "scene", ...}``).
+        name: the scene's name.
+        camera: the default camera: a :class:`Camera` or ``{"eye", "target", "up"?, "fov_y_deg"}``;
+            None: a view of the bounding box.
+        scale: typical camera-to-subject distance (default: from the camera and bounding box).
+        ambient: analytic ambient radiance added as ``albedo · ambient`` (noise-free), or None.
+        light_with_environment: let area/environment emitters light diffuse surfaces (sampled).
+    """
+    from .. import backend
+
+    backend.current()
+    import mitsuba as mi
+
+    if not isinstance(scene_dict, dict) or scene_dict.get("type") != "scene":
+        raise SceneError("scene_dict: expected a Mitsuba scene dictionary with type 'scene'")
+    try:
+        ms = mi.load_dict(scene_dict)
+    except Exception as e:
+        msg = str(e).strip().splitlines()
+        raise SceneError(f"scene {name}: Mitsuba cannot build it ({msg[-1] if msg else type(e).__name__})") from None
+    if scale is None:
+        bb = ms.bbox()
+        lo, hi = np.array(bb.min, dtype=np.float64).reshape(-1), np.array(bb.max, dtype=np.float64).reshape(-1)
+        ctr = 0.5 * (lo + hi)
+        if isinstance(camera, Camera):
+            scale = float(np.linalg.norm(ctr - camera.eye))
+        elif isinstance(camera, dict):
+            scale = float(np.linalg.norm(np.asarray(camera["target"], float) - np.asarray(camera["eye"], float)))
+        else:
+            scale = 1.1 * float(np.linalg.norm(hi - lo))
+        if not np.isfinite(scale) or scale <= 0:
+            scale = 1.0
+    amb = tuple(float(x) for x in ambient) if ambient is not None else None
+    return _finish(name, ms, camera, scale, f"custom scene {name}", amb, light_with_environment)
 
 
 def load_scene(name_or_path: str | os.PathLike) -> Scene:
