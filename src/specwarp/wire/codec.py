@@ -68,7 +68,7 @@ MAX_HEADER = 1 << 20
 MAX_META = 256 << 10
 #: magnitude limit of every camera / material float (keeps float32 client kernels finite)
 MAX_ABS = 1e15
-MAX_DEPTH = 1e15
+MAX_DEPTH = dm.MAX_DEPTH
 
 RGB, DEPTH, VALID, MATERIAL = 0, 1, 2, 3
 KIND_NAMES = {RGB: "rgb", DEPTH: "depth", VALID: "valid", MATERIAL: "material"}
@@ -484,8 +484,10 @@ def encode(
     planes: list[tuple[tuple, bytes]] = []
 
     def add(kind, ni, enc, filt, raw: bytes, p0=0.0, p1=0.0):
-        stored = _compress(raw, c, lvl)
-        planes.append(((kind, ni, enc, filt, c, lvl & 0xFF, 0, 0, p0, p1, len(raw), len(stored), zlib.crc32(stored), 0), stored))
+        stored, pc, pl = _compress(raw, c, lvl), c, lvl
+        if pc != C_NONE and len(stored) >= len(raw):  # incompressible (noise, random masks): store raw
+            stored, pc, pl = raw, C_NONE, 0
+        planes.append(((kind, ni, enc, filt, pc, pl & 0xFF, 0, 0, p0, p1, len(raw), len(stored), zlib.crc32(stored), 0), stored))
 
     for ni, p in enumerate(paths):
         n = tree.nodes[p]
@@ -498,8 +500,6 @@ def encode(
         z = np.asarray(n.z, np.float32)
         rng = depth_range
         lo, hi = dm.choose_params(mapping, z, valid, rng)
-        if hi > MAX_DEPTH:
-            lo, hi = min(lo, MAX_DEPTH), MAX_DEPTH
         code = dm.encode(mapping, z, valid, lo, hi)
         f = (F_DELTA_SHUFFLE if shuffle else F_DELTA) if predict else (F_SHUFFLE if shuffle else F_NONE)
         add(DEPTH, ni, mapping, f, _apply_filter(code, f), lo, hi)
@@ -789,6 +789,11 @@ def decode(
     """
     mv = _as_view(data)
     info = inspect(mv, max_pixels=max_pixels, max_bytes=max_bytes, max_nodes=max_nodes)
+    with np.errstate(all="ignore"):
+        return _decode_planes(mv, info, verify)
+
+
+def _decode_planes(mv: memoryview, info: FrameInfo, verify: bool) -> RayTree:
     h, w = info.height, info.width
     P = h * w
     inv_scale = np.float32(1.0 / info.tone_scale)

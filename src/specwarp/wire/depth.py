@@ -40,6 +40,8 @@ HALF_INF = 0x7C00
 HALF_MAX = 65504.0
 _LOG_FLOOR_RATIO = 2.0**-20
 _ABS_FLOOR = 1e-9
+#: largest finite depth a plane may code (larger finite depths clip; keeps float32 kernels finite)
+MAX_DEPTH = 1e15
 
 
 def mapping_id(name: str | int) -> int:
@@ -63,9 +65,11 @@ def choose_params(mapping: int, z: np.ndarray, valid: np.ndarray, depth_range: t
     else:
         fz = z[valid & np.isfinite(z)]
         if fz.size:
-            lo, hi = float(fz.min()), float(fz.max())
+            lo, hi = float(fz.min()), min(float(fz.max()), MAX_DEPTH)
+            lo = min(lo, hi)
         else:
             lo, hi = 1.0, 1.0
+    lo, hi = min(lo, MAX_DEPTH), min(hi, MAX_DEPTH)
     if mapping in (INVERSE, LOG):
         floor = max(hi * _LOG_FLOOR_RATIO, _ABS_FLOOR)
         lo = max(lo, floor)
@@ -81,10 +85,10 @@ def check_params(mapping: int, lo: float, hi: float) -> str | None:
         return f"expected finite near/far, got ({lo}, {hi})"
     if not 0 <= lo <= hi:
         return f"expected 0 <= near <= far, got ({lo}, {hi})"
-    if mapping in (INVERSE, LOG) and lo <= 0:
-        return f"expected near > 0 for the {NAMES[mapping]} mapping, got {lo}"
-    if hi > 1e30:
-        return f"expected far <= 1e30, got {hi}"
+    if mapping in (INVERSE, LOG) and lo < _ABS_FLOOR:
+        return f"expected near >= {_ABS_FLOOR:g} for the {NAMES[mapping]} mapping, got {lo}"
+    if hi > MAX_DEPTH:
+        return f"expected far <= {MAX_DEPTH:g}, got {hi}"
     return None
 
 
