@@ -1,0 +1,77 @@
+"""Property-based round trips (hypothesis) and a fuzz test of the decoder: zero crashes, every
+failure a typed WireError, every accepted frame a valid tree. More cases: benchmarks/fuzz_wire.py."""
+from __future__ import annotations
+
+import time
+from collections import Counter
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from specwarp import Material, MaterialTable, wire
+from specwarp.errors import WireError
+from specwarp.wire import fuzz
+
+from wire_trees import MATERIALS, check_roundtrip, random_tree
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    h=st.integers(1, 24),
+    w=st.integers(1, 24),
+    depth=st.integers(1, 3),
+    drop=st.sampled_from([0.0, 0.3, 0.6]),
+    seed=st.integers(0, 2**31),
+    n_mat=st.integers(1, 5),
+    depth_map=st.sampled_from(["log", "linear", "inverse", "half"]),
+    compress=st.sampled_from(["zstd", None, "zlib", "lzma"]),
+    rgb_max=st.sampled_from([1e-3, 1.0, 50.0]),
+    z_max=st.sampled_from([1e-3, 10.0, 3e4]),
+    inf_frac=st.sampled_from([0.0, 0.1, 1.0]),
+    cam_bits=st.sampled_from([64, 32]),
+)
+def test_property_roundtrip(h, w, depth, drop, seed, n_mat, depth_map, compress, rgb_max, z_max, inf_frac, cam_bits):
+    mats = MaterialTable(MATERIALS.materials[:n_mat])
+    t = random_tree(h=h, w=w, depth=depth, seed=seed, materials=mats, drop=drop, rgb_max=rgb_max, z_max=z_max, inf_frac=inf_frac)
+    check_roundtrip(t, wire.encode(t, depth_map=depth_map, compress=compress, camera_precision=cam_bits),
+                    cam_rtol=0.0 if cam_bits == 64 else 2e-7)
+
+
+def run_fuzz(n: int, seed: int = 0):
+    """Decode n mutated frames; returns (Counter of outcomes, list of crashes, worst seconds)."""
+    rng = np.random.default_rng(seed)
+    frames = [
+        wire.encode(random_tree(h=12, w=20, depth=1, seed=1), compress="zstd"),
+        wire.encode(random_tree(h=9, w=13, depth=2, seed=2), depth_map="half", compress=None),
+        wire.encode(random_tree(h=7, w=11, depth=1, seed=3), depth_map="linear", compress="zlib"),
+        wire.encode(random_tree(h=8, w=8, depth=3, seed=4, drop=0.3), depth_map="inverse", compress="lzma", camera_precision=16),
+    ]
+    stats, crashes, worst = Counter(), [], 0.0
+    for i in range(n):
+        s, g = fuzz.mutate(frames[i % len(frames)], rng)
+        t0 = time.perf_counter()
+        try:
+            t = wire.decode(g)
+        except WireError as e:
+            stats[type(e).__name__] += 1
+        except Exception as e:  # noqa: BLE001 - a crash is what we look for
+            crashes.append((s, repr(e)))
+        else:
+            stats["accepted"] += 1
+            t.validate()  # what a later stage relies on
+            for n_ in t.nodes.values():
+                assert np.isfinite(n_.rgb).all() and not np.isnan(n_.z).any()
+        worst = max(worst, time.perf_counter() - t0)
+    return stats, crashes, worst
+
+
+@pytest.mark.timeout(120)
+def test_fuzz_decoder():
+    stats, crashes, worst = run_fuzz(3000)
+    assert not crashes, crashes[:5]
+    assert sum(stats.values()) == 3000
+    # the mutations reach every layer of the decoder
+    for name in ("TruncatedFrame", "BadMagic", "ChecksumMismatch", "CorruptHeader", "CorruptPlane", "InconsistentTree", "BadCamera"):
+        assert stats[name] > 0, (name, stats)
