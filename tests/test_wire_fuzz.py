@@ -2,16 +2,12 @@
 failure a typed WireError, every accepted frame a valid tree. More cases: benchmarks/fuzz_wire.py."""
 from __future__ import annotations
 
-import time
-from collections import Counter
-
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from specwarp import Material, MaterialTable, wire
-from specwarp.errors import WireError
 from specwarp.wire import fuzz
 
 from wire_trees import MATERIALS, check_roundtrip, random_tree
@@ -39,37 +35,19 @@ def test_property_roundtrip(h, w, depth, drop, seed, n_mat, depth_map, compress,
                     cam_rtol=0.0 if cam_bits == 64 else 2e-7)
 
 
-def run_fuzz(n: int, seed: int = 0):
-    """Decode n mutated frames; returns (Counter of outcomes, list of crashes, worst seconds)."""
-    rng = np.random.default_rng(seed)
-    frames = [
+def fuzz_frames():
+    """A few small frames covering every compression, mapping, depth 1-3 and camera precision."""
+    return [
         wire.encode(random_tree(h=12, w=20, depth=1, seed=1), compress="zstd"),
         wire.encode(random_tree(h=9, w=13, depth=2, seed=2), depth_map="half", compress=None),
         wire.encode(random_tree(h=7, w=11, depth=1, seed=3), depth_map="linear", compress="zlib"),
         wire.encode(random_tree(h=8, w=8, depth=3, seed=4, drop=0.3), depth_map="inverse", compress="lzma", camera_precision=16),
     ]
-    stats, crashes, worst = Counter(), [], 0.0
-    for i in range(n):
-        s, g = fuzz.mutate(frames[i % len(frames)], rng)
-        t0 = time.perf_counter()
-        try:
-            t = wire.decode(g)
-        except WireError as e:
-            stats[type(e).__name__] += 1
-        except Exception as e:  # noqa: BLE001 - a crash is what we look for
-            crashes.append((s, repr(e)))
-        else:
-            stats["accepted"] += 1
-            t.validate()  # what a later stage relies on
-            for n_ in t.nodes.values():
-                assert np.isfinite(n_.rgb).all() and not np.isnan(n_.z).any()
-        worst = max(worst, time.perf_counter() - t0)
-    return stats, crashes, worst
 
 
 @pytest.mark.timeout(120)
 def test_fuzz_decoder():
-    stats, crashes, worst = run_fuzz(3000)
+    stats, crashes, worst, _ = fuzz.run(fuzz_frames(), 3000, seed=0)
     assert not crashes, crashes[:5]
     assert sum(stats.values()) == 3000
     # the mutations reach every layer of the decoder

@@ -144,3 +144,35 @@ def mutate(frame: bytes, rng: np.random.Generator, strategy: str | None = None) 
         _, oj, mj = planes[j]
         return s, _set_stored(b, planes, i, bytes(b[oj : oj + mj]))
     return "flip", mutate(frame, rng, "flip")[1]
+
+
+def run(frames: list[bytes], n: int, seed: int = 0, decode_kw: dict | None = None):
+    """Decode ``n`` mutations of ``frames`` (round robin). Returns ``(outcomes, crashes, worst_s,
+    strategies)``: a Counter of error class names (and ``accepted``), a list of ``(strategy, repr)``
+    for every exception that is not a :class:`WireError` (a crash), the slowest decode in seconds
+    and a Counter of the strategies used. Accepted trees are re-validated."""
+    import time
+    from collections import Counter
+
+    from ..errors import WireError
+
+    rng = np.random.default_rng(seed)
+    outcomes, strategies, crashes, worst = Counter(), Counter(), [], 0.0
+    for i in range(n):
+        s, g = mutate(frames[i % len(frames)], rng)
+        strategies[s] += 1
+        t0 = time.perf_counter()
+        try:
+            t = codec.decode(g, **(decode_kw or {}))
+            t.validate()
+            for node in t.nodes.values():
+                if not (np.isfinite(node.rgb).all() and not np.isnan(node.z).any()):
+                    raise AssertionError("accepted tree holds NaN/Inf radiance or NaN depth")
+        except WireError as e:
+            outcomes[type(e).__name__] += 1
+        except Exception as e:  # noqa: BLE001 - a crash is what we look for
+            crashes.append((s, repr(e)))
+        else:
+            outcomes["accepted"] += 1
+        worst = max(worst, time.perf_counter() - t0)
+    return outcomes, crashes, worst, strategies
