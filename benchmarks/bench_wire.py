@@ -262,8 +262,10 @@ def sec_tone(a, res):
         it = render_cached(a.out, name, w, h, 1)
         t, comp, wts = it["tree"], it["composite"], it["weights"]
         ref = composite_from_nodes(t, wts)
-        for label, kw in (("bound (default)", {}), ("exact composite", {"composite": comp})):
-            s = wire.choose_tone_scale(t, **kw)
+        for label, kw in (("bound p99.9 (default)", {}), ("bound p99", {"tone_percentile": 99.0}),
+                          ("bound p99.99", {"tone_percentile": 99.99}), ("bound max", {"tone_percentile": 100.0}),
+                          ("exact composite p99.9", {"composite": comp})):
+            s = wire.choose_tone_scale(t, kw.get("tone_percentile", 99.9), kw.get("composite"))
             clipped = sum(int((t.nodes[p].rgb[t.nodes[p].valid] * s > 255.5).sum()) for p in t.paths)
             total = sum(int(t.nodes[p].valid.sum()) * 3 for p in t.paths)
             u = wire.decode(wire.encode(t, **kw))
