@@ -129,28 +129,18 @@ def sec_filters(a, res):
     print(md_table(rows, list(rows[0])))
 
 
-def _client_normals():
+def _client():
     try:
-        from specwarp import client  # noqa: F401
-    except Exception:
-        return None
-    for mod, fn in (("specwarp.client.normals", "reconstruct_normals"), ("specwarp.client.normals", "normals"),
-                    ("specwarp.client", "reconstruct_normals")):
-        try:
-            m = __import__(mod, fromlist=[fn])
-            if hasattr(m, fn):
-                return getattr(m, fn)
-        except Exception:
-            continue
-    return None
-
-
-def _warp_fn():
-    try:
-        from specwarp.client import Warper  # noqa: F401
+        from specwarp.client import Warper
     except Exception:
         return None
     return Warper
+
+
+def client_normals(warper, tree) -> np.ndarray:
+    """(H, W, 3) the client's reconstructed D normals (Warper.prepare: DESIGN §4.2 in Dr.Jit)."""
+    n = warper.prepare(tree).nodes["D"].normal
+    return np.stack([np.asarray(c, np.float64) for c in (n.x, n.y, n.z)], -1).reshape(tree.shape + (3,))
 
 
 def _target_camera(cam, scale):
@@ -169,23 +159,31 @@ def sec_depth(a, res):
     from specwarp import server
 
     w, h = (int(x) for x in a.study_size.split("x"))
-    Warper = _warp_fn()
-    cn = _client_normals()
+    Warper = _client()
     rows = []
     for name in a.all_scenes:
         it = render_cached(a.out, name, w, h, 1)
         t, nx = it["tree"], it["normals"]["D"].astype(np.float64)
         D, cam = t.nodes["D"], t.camera
-        nf = study.reference_normals(cam, D.z, D.valid)
-        m = D.valid & np.isfinite(D.z) & np.isfinite(nf).all(-1) & (np.linalg.norm(nx, axis=-1) > 0.5)
-        base = {"scene": name, "mapping": "float32", "normal err °": float(np.nanmean(study.angle_deg(nf, nx)[m])),
-                "raw normal err °": float(np.nanmean(study.angle_deg(study.raw_normals(cam, D.z, D.valid), nx)[m]))}
-        gt = warper = None
-        if Warper is not None:
+        warper = Warper(w, h) if Warper is not None else None
+
+        def normals(tree):
+            if warper is not None:
+                return client_normals(warper, tree)
+            return study.reference_normals(tree.camera, tree.nodes["D"].z, tree.nodes["D"].valid)
+
+        nf = normals(t)
+        m = D.valid & np.isfinite(D.z) & np.isfinite(nf).all(-1) & (np.linalg.norm(nx, axis=-1) > 0.5) & (np.linalg.norm(nf, axis=-1) > 0.5)
+        ang = lambda u, v: float(np.nanmean(study.angle_deg(u, v)[m]))  # noqa: E731
+        base = {"scene": name, "mapping": "float32", "normal err °": ang(nf, nx),
+                "raw normal err °": ang(study.raw_normals(cam, D.z, D.valid), nx)}
+        if warper is not None:
             tc = _target_camera(cam, it["scale"])
-            gt = server.render_composite(server.load_scene(name), tc, depth=1)
-            warper = Warper(w, h)
-            base["warp PSNR dB"] = study.psnr(gt, warper.warp(t, tc).image)
+            gres = server.render(server.load_scene(name), tc, depth=1)
+            gt, spec = gres.composite, gres.tree.root_specular_mask()
+            img = warper.warp(t, tc).image
+            base["warp PSNR dB"] = study.psnr(gt, img)
+            base["specular PSNR dB"] = study.psnr(gt, img, spec)
         rows.append(base)
         for mp in ("log", "linear", "inverse", "half"):
             data = wire.encode(t, depth_map=mp)
@@ -195,37 +193,40 @@ def sec_depth(a, res):
             fin = D.valid & np.isfinite(D.z)
             rel = float(np.max(np.abs(zu[fin].astype(np.float64) - D.z[fin]) / D.z[fin]))
             pl = next(p for p in info.planes if p.kind == 1 and p.path == "D")
-            n = study.reference_normals(cam, zu, D.valid)
-            r = {"scene": name, "mapping": mp, "D near": pl.p0, "D far": pl.p1, "max rel z err": rel,
-                 "normal err °": float(np.nanmean(study.angle_deg(n, nx)[m])),
-                 "raw normal err °": float(np.nanmean(study.angle_deg(study.raw_normals(cam, zu, D.valid), nx)[m])),
-                 "Δ vs float-z normals °": float(np.nanmean(study.angle_deg(n, nf)[m])),
-                 "zstd-3 kB": len(data) / 1e3}
+            n = normals(u)
+            r = {"scene": name, "mapping": mp, "D near": pl.p0 if mp != "half" else "", "D far": pl.p1 if mp != "half" else "",
+                 "max rel z err": rel, "normal err °": ang(n, nx),
+                 "raw normal err °": ang(study.raw_normals(cam, zu, D.valid), nx),
+                 "Δ vs float-z normals °": ang(n, nf), "zstd-3 kB": len(data) / 1e3}
             if warper is not None:
-                r["warp PSNR dB"] = study.psnr(gt, warper.warp(u, tc).image)
+                img = warper.warp(u, tc).image
+                r["warp PSNR dB"] = study.psnr(gt, img)
+                r["specular PSNR dB"] = study.psnr(gt, img, spec)
+                r["Δ PSNR vs float dB"] = r["warp PSNR dB"] - base["warp PSNR dB"]
             rows.append(r)
         print(f"  depth study: {name} done", flush=True)
-    res["depth"] = {"size": a.study_size, "normals": "client" if cn else "reference (specwarp.wire.study, DESIGN §4.2)",
-                    "warp": "client Warper, method=ours" if Warper else "client not available", "rows": rows}
+    res["depth"] = {"size": a.study_size,
+                    "normals": "client Warper.prepare (Dr.Jit)" if Warper else "reference (specwarp.wire.study, DESIGN §4.2)",
+                    "warp": "client Warper.warp, method=ours, solver=gn" if Warper else "client not available", "rows": rows}
     print(f"\n### Depth mappings at {a.study_size}: D-node normals vs the renderer's exact normals "
-          f"({res['depth']['normals']}); warp: {res['depth']['warp']}\n")
+          f"(normals: {res['depth']['normals']}; 'raw' = unsmoothed cross products, NumPy); warp to a moved camera "
+          f"(3% of the scene scale sideways, 1.5% up, 1.5° yaw) vs the server's render there ({res['depth']['warp']})\n")
     cols = ["scene", "mapping", "D near", "D far", "max rel z err", "normal err °", "raw normal err °", "Δ vs float-z normals °", "zstd-3 kB"]
     if Warper is not None:
-        cols.append("warp PSNR dB")
+        cols += ["warp PSNR dB", "Δ PSNR vs float dB", "specular PSNR dB"]
     print(md_table(rows, cols))
-    # summary: mean over scenes per mapping
     summ = []
     for mp in ("float32", "log", "linear", "inverse", "half"):
         rr = [r for r in rows if r["mapping"] == mp]
-        s = {"mapping": mp}
+        s_ = {"mapping": mp}
         for c in cols[4:]:
             vals = [r[c] for r in rr if c in r]
             if vals:
-                s[c] = float(np.mean(vals))
-        summ.append(s)
+                s_[c] = float(np.mean(vals))
+        summ.append(s_)
     res["depth"]["summary"] = summ
     print("\nMean over scenes:\n")
-    print(md_table(summ, [c for c in ["mapping"] + cols[4:] if c != "D near"]))
+    print(md_table(summ, ["mapping"] + cols[4:]))
 
 
 def sec_camera(a, res):
