@@ -119,6 +119,11 @@ def test_frame_length_for_stream_parsers():
     assert wire.frame_length(data[:10]) is None
     assert wire.frame_length(data + b"next frame") == len(data)
     assert wire.decode(memoryview(bytearray(data))).paths == t.paths
+    hdr = wire.inspect(data).header_bytes
+    info = wire.inspect(data[:hdr], partial=True)  # header-only peek before the payload arrives
+    assert info.frame_bytes == len(data) and info.paths == t.paths
+    with pytest.raises(wire.TruncatedFrame):
+        wire.inspect(data[:hdr])
 
 
 # ------------------------------------------------------------------------------ hostile frames

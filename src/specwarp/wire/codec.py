@@ -754,15 +754,21 @@ def _parse_header(mv: memoryview, max_pixels: int, max_bytes: int, max_nodes: in
     return FrameInfo(VERSION, w, h, camera, cprec, float(scale), paths, materials, meta, planes, hdr_len + _PREAMBLE.size, offset)
 
 
-def inspect(data: Any, *, max_pixels: int | None = None, max_bytes: int | None = None, max_nodes: int | None = None) -> FrameInfo:
+def inspect(data: Any, *, max_pixels: int | None = None, max_bytes: int | None = None, max_nodes: int | None = None,
+            partial: bool = False) -> FrameInfo:
     """Parse and validate the header of a frame (sizes, camera, node list, planes, total length)
-    without decoding the planes. Raises the same typed errors as :func:`decode`."""
+    without decoding the planes. Raises the same typed errors as :func:`decode`.
+
+    Args:
+        partial: accept a prefix holding at least the preamble and header (header-only peeking,
+            e.g. before the payload has arrived); the total length is then not checked."""
     mv = _as_view(data)
     return _parse_header(
         mv,
         _limit(max_pixels, DEFAULT_MAX_PIXELS, HARD_MAX_PIXELS, "max_pixels"),
         _limit(max_bytes, DEFAULT_MAX_BYTES, HARD_MAX_BYTES, "max_bytes"),
         _limit(max_nodes, DEFAULT_MAX_NODES, HARD_MAX_NODES, "max_nodes"),
+        check_length=not partial,
     )
 
 
