@@ -68,7 +68,7 @@ MAX_HEADER = 1 << 20
 MAX_META = 256 << 10
 #: magnitude limit of every camera / material float (keeps float32 client kernels finite)
 MAX_ABS = 1e15
-MAX_DEPTH = 1e15
+MAX_DEPTH = dm.MAX_DEPTH
 
 RGB, DEPTH, VALID, MATERIAL = 0, 1, 2, 3
 KIND_NAMES = {RGB: "rgb", DEPTH: "depth", VALID: "valid", MATERIAL: "material"}
@@ -484,8 +484,10 @@ def encode(
     planes: list[tuple[tuple, bytes]] = []
 
     def add(kind, ni, enc, filt, raw: bytes, p0=0.0, p1=0.0):
-        stored = _compress(raw, c, lvl)
-        planes.append(((kind, ni, enc, filt, c, lvl & 0xFF, 0, 0, p0, p1, len(raw), len(stored), zlib.crc32(stored), 0), stored))
+        stored, pc, pl = _compress(raw, c, lvl), c, lvl
+        if pc != C_NONE and len(stored) >= len(raw):  # incompressible (noise, random masks): store raw
+            stored, pc, pl = raw, C_NONE, 0
+        planes.append(((kind, ni, enc, filt, pc, pl & 0xFF, 0, 0, p0, p1, len(raw), len(stored), zlib.crc32(stored), 0), stored))
 
     for ni, p in enumerate(paths):
         n = tree.nodes[p]
@@ -498,8 +500,6 @@ def encode(
         z = np.asarray(n.z, np.float32)
         rng = depth_range
         lo, hi = dm.choose_params(mapping, z, valid, rng)
-        if hi > MAX_DEPTH:
-            lo, hi = min(lo, MAX_DEPTH), MAX_DEPTH
         code = dm.encode(mapping, z, valid, lo, hi)
         f = (F_DELTA_SHUFFLE if shuffle else F_DELTA) if predict else (F_SHUFFLE if shuffle else F_NONE)
         add(DEPTH, ni, mapping, f, _apply_filter(code, f), lo, hi)
@@ -754,15 +754,21 @@ def _parse_header(mv: memoryview, max_pixels: int, max_bytes: int, max_nodes: in
     return FrameInfo(VERSION, w, h, camera, cprec, float(scale), paths, materials, meta, planes, hdr_len + _PREAMBLE.size, offset)
 
 
-def inspect(data: Any, *, max_pixels: int | None = None, max_bytes: int | None = None, max_nodes: int | None = None) -> FrameInfo:
+def inspect(data: Any, *, max_pixels: int | None = None, max_bytes: int | None = None, max_nodes: int | None = None,
+            partial: bool = False) -> FrameInfo:
     """Parse and validate the header of a frame (sizes, camera, node list, planes, total length)
-    without decoding the planes. Raises the same typed errors as :func:`decode`."""
+    without decoding the planes. Raises the same typed errors as :func:`decode`.
+
+    Args:
+        partial: accept a prefix holding at least the preamble and header (header-only peeking,
+            e.g. before the payload has arrived); the total length is then not checked."""
     mv = _as_view(data)
     return _parse_header(
         mv,
         _limit(max_pixels, DEFAULT_MAX_PIXELS, HARD_MAX_PIXELS, "max_pixels"),
         _limit(max_bytes, DEFAULT_MAX_BYTES, HARD_MAX_BYTES, "max_bytes"),
         _limit(max_nodes, DEFAULT_MAX_NODES, HARD_MAX_NODES, "max_nodes"),
+        check_length=not partial,
     )
 
 
@@ -789,6 +795,11 @@ def decode(
     """
     mv = _as_view(data)
     info = inspect(mv, max_pixels=max_pixels, max_bytes=max_bytes, max_nodes=max_nodes)
+    with np.errstate(all="ignore"):
+        return _decode_planes(mv, info, verify)
+
+
+def _decode_planes(mv: memoryview, info: FrameInfo, verify: bool) -> RayTree:
     h, w = info.height, info.width
     P = h * w
     inv_scale = np.float32(1.0 / info.tone_scale)
