@@ -1,0 +1,185 @@
+"""Commands ``specwarp demo``, ``specwarp eval`` and ``specwarp bench``.
+
+Shared conventions: a ``--out DIR`` results folder, ``--json`` prints the results document on stdout
+instead of tables, progress bars (stderr, transient) for long work, and nothing else on success but
+the summary.
+"""
+from __future__ import annotations
+
+import json
+import os
+
+DEFAULT_EVAL_MOTIONS = "sideways-turn,sideways,orbit,turn,forward,head"
+
+
+def _positive(name):
+    def conv(v):
+        try:
+            i = int(v)
+        except ValueError:
+            raise __import__("argparse").ArgumentTypeError(f"{name}: expected a positive integer, got {v!r}") from None
+        if i <= 0 or i > 16384:
+            raise __import__("argparse").ArgumentTypeError(f"{name}: expected an integer in [1, 16384], got {v!r}")
+        return i
+
+    return conv
+
+
+def register(sub) -> None:
+    from specwarp.cli import add_command
+
+    # ------------------------------------------------------------------ demo
+    p = add_command(
+        sub, "demo",
+        help="the first thing to run: warp one ray tree of the pool along a head motion, naive vs ours vs ground truth",
+        description=(
+            "Render ONE ray tree of the built-in `pool` scene, move the head for 150 ms (a few poses at a typical "
+            "head speed), and synthesise every pose from that one tree with the naive depth warp and with our "
+            "reflective/refractive warp; the server's render of each pose is the ground truth. Writes a results "
+            "folder (report.md, side_by_side.gif, comparison.png, metrics table, frames) and prints the table. "
+            "About a minute on a 2-core CPU at the default size."
+        ),
+    )
+    p.add_argument("--out", default="results/demo", help="results folder (default: results/demo)")
+    p.add_argument("--width", type=_positive("width"), default=640, help="image width (default 640)")
+    p.add_argument("--height", type=_positive("height"), default=360, help="image height (default 360)")
+    p.add_argument("--poses", type=_positive("poses"), default=6, help="poses along the 150 ms head motion (default 6)")
+    p.add_argument("--solver", choices=["gn", "gd"], default="gn", help="specular solver of `ours` (default gn)")
+    p.add_argument("--scene", default="pool", help="scene (built-in name or Mitsuba XML; default pool)")
+    p.set_defaults(func=run_demo)
+
+    # ------------------------------------------------------------------ eval
+    p = add_command(
+        sub, "eval",
+        help="scenes x motions x methods against ground truth: PSNR/SSIM/FLIP whole + specular, figures",
+        description=(
+            "For every scene and camera motion: render the ray tree at the start pose and the ground truth at the "
+            "end pose, warp with each method (none, naive, diffuse, ours-gd, ours-gn), and report PSNR, SSIM and "
+            "FLIP over the whole image and over the specular pixels, plus per-stage timings. Writes DIR/results.json, "
+            "DIR/results.md and DIR/figures/ (comparison grids as the paper's Fig. 7, solver convergence as Fig. 8, "
+            "flows, quality versus motion magnitude).\n\nMotions: sideways, forward (fraction of the scene's "
+            "camera-to-subject distance), orbit, turn (degrees), sideways-turn (3 %% + 2°), head (150 ms at a typical "
+            "head speed); NAME=MAGNITUDE overrides the default size."
+        ),
+    )
+    p.add_argument("--out", default="results/eval", help="results folder (default: results/eval)")
+    p.add_argument("--scenes", default=None, help="comma-separated scenes (default: every built-in scene)")
+    p.add_argument("--motions", default=DEFAULT_EVAL_MOTIONS, help=f"comma-separated motions, NAME[=MAG] (default {DEFAULT_EVAL_MOTIONS})")
+    p.add_argument("--methods", default="none,naive,diffuse,ours", help="comma-separated methods; ours = ours-gd,ours-gn (default: all)")
+    p.add_argument("--width", type=_positive("width"), default=320, help="image width (default 320)")
+    p.add_argument("--height", type=_positive("height"), default=180, help="image height (default 180)")
+    p.add_argument("--depth", type=_positive("depth"), default=1, help="ray tree depth (default 1: D, R, T)")
+    p.add_argument("--spp", type=_positive("spp"), default=1, help="samples per pixel of the renders (default 1)")
+    p.add_argument("--sweep", default="chrome-sphere:sideways", help="SCENE:MOTION for quality vs magnitude (x0.25..x4), or none")
+    p.add_argument("--convergence", default="chrome-sphere:sideways-turn", help="SCENE:MOTION for the solver convergence plot, or none")
+    p.add_argument("--repeats", type=_positive("repeats"), default=2, help="warps per method; the last one's timings are reported (default 2)")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.set_defaults(func=run_eval)
+
+    # ------------------------------------------------------------------ bench
+    p = add_command(
+        sub, "bench",
+        help="per-stage warp time (paper Table 1) vs naive warp, re-rendering and a memory-bandwidth floor",
+        description=(
+            "Time, on one frame, after warm-up, the median of N synchronised runs of: the naive depth warp, our full "
+            "warp with each solver (per stage), re-rendering the same view with the renderer, and one pass over the "
+            "ray tree's bytes in memory. Prints the paper's Table 1 layout with ratios and the paper's 18.37 ms."
+        ),
+    )
+    p.add_argument("--out", default=None, help="folder for bench.json and bench.md (default: print only)")
+    p.add_argument("--width", type=_positive("width"), default=1280, help="image width (default 1280)")
+    p.add_argument("--height", type=_positive("height"), default=720, help="image height (default 720)")
+    p.add_argument("--depth", type=_positive("depth"), default=1, help="ray tree depth (default 1)")
+    p.add_argument("--runs", type=_positive("runs"), default=10, help="timed runs, median reported (default 10)")
+    p.add_argument("--warmup", type=int, default=2, help="untimed warm-up runs (default 2)")
+    p.add_argument("--render-runs", type=_positive("render-runs"), default=None, help="timed re-render runs (default min(runs, 3))")
+    p.add_argument("--scene", default="pool", help="scene (default pool)")
+    p.add_argument("--motion", default="sideways-turn", help="motion giving the new pose (default sideways-turn)")
+    p.set_defaults(func=run_bench)
+
+
+def _console():
+    from rich.console import Console
+
+    return Console(stderr=True)
+
+
+def _print_md_table(md: str, title: str | None = None) -> None:
+    """Print a markdown table with rich (stdout)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    lines = [ln for ln in md.strip().splitlines() if ln.startswith("|")]
+    if len(lines) < 2:
+        print(md)
+        return
+    cells = lambda ln: [c.strip().replace("**", "") for c in ln.strip().strip("|").split("|")]  # noqa: E731
+    t = Table(title=title)
+    for h in cells(lines[0]):
+        t.add_column(h)
+    for ln in lines[2:]:
+        t.add_row(*cells(ln))
+    Console().print(t)
+
+
+def run_demo(args) -> int:
+    from .demo import metrics_table, run_demo as _run
+
+    doc = _run(width=args.width, height=args.height, poses=args.poses, out=args.out, scene=args.scene,
+               solver=args.solver, console=_console(), quiet=args.json)
+    if args.json:
+        print(json.dumps(doc, indent=1))
+        return 0
+    _print_md_table(metrics_table(doc, f"ours-{args.solver}"), title=f"specwarp demo: {args.scene}, head motion, "
+                    f"{args.width}x{args.height} (PSNR dB, FLIP; spec = reflective/refractive pixels)")
+    print(f"Results in {os.path.abspath(args.out)}/ : report.md (start here), side_by_side.gif, comparison.png, "
+          f"metrics.md, frames/   ({doc['seconds_total']:.0f} s)")
+    return 0
+
+
+def run_eval(args) -> int:
+    from .evaluate import parse_motions, parse_pair, run_eval as _run
+    from .runner import parse_methods, summary_table
+
+    if args.scenes:
+        scenes = [s.strip() for s in args.scenes.split(",") if s.strip()]
+    else:
+        from ..server import builtin_scenes
+
+        scenes = list(builtin_scenes())
+    doc = _run(scenes=scenes, motions=parse_motions(args.motions), methods=parse_methods(args.methods),
+               width=args.width, height=args.height, depth=args.depth, spp=args.spp, out=args.out,
+               sweep=parse_pair(args.sweep, "sweep"), convergence=parse_pair(args.convergence, "convergence"),
+               repeats=args.repeats, figures=not args.no_figures, console=_console(), quiet=args.json)
+    if args.json:
+        print(json.dumps(doc, indent=1))
+        return 0
+    _print_md_table(summary_table(doc["summary"]),
+                    title=f"specwarp eval: mean over {len(doc['cases'])} cases ({args.width}x{args.height})")
+    print(f"Results in {os.path.abspath(args.out)}/ : results.md, results.json, figures/")
+    return 0
+
+
+def run_bench(args) -> int:
+    from .bench import run_bench as _run, table_markdown
+
+    doc = _run(width=args.width, height=args.height, depth=args.depth, runs=args.runs, warmup=max(0, args.warmup),
+               scene=args.scene, motion=args.motion, render_runs=args.render_runs, console=_console(), quiet=args.json)
+    md = table_markdown(doc)
+    if args.out:
+        os.makedirs(args.out, exist_ok=True)
+        with open(os.path.join(args.out, "bench.json"), "w") as f:
+            json.dump(doc, f, indent=1)
+        with open(os.path.join(args.out, "bench.md"), "w") as f:
+            f.write(md)
+    if args.json:
+        print(json.dumps(doc, indent=1))
+        return 0
+    head, _, rest = md.partition("\n\n")
+    print(head)
+    tables = rest.split("\n\n")
+    for t in tables:
+        _print_md_table(t)
+    if args.out:
+        print(f"Results in {os.path.abspath(args.out)}/ : bench.json, bench.md")
+    return 0

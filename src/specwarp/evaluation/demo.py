@@ -1,0 +1,146 @@
+"""``specwarp demo``: the first thing to run. One ray tree of the ``pool`` scene, a short head motion,
+and for every pose of it the naive depth warp, our warp and the ground truth, side by side.
+
+Writes to ``--out`` (default ``results/demo``)::
+
+    report.md             what you are looking at, the metrics table, timings
+    side_by_side.gif      the animation: naive | ours | ground truth, one frame per pose
+    comparison.png        the last pose as the paper's Fig. 7 (images over ꟻLIP error maps)
+    metrics.md, metrics.json
+    tree.exr              the one ray tree everything is warped from (pose 0)
+    trajectory.json       the head-motion poses (timestamped cameras)
+    frames/pose_<i>_{naive,ours,truth}.png
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import time
+
+import numpy as np
+
+from . import figures as F
+from . import motions as MO
+from .runner import Renderer, jsonable, machine, warp_and_score
+
+DEMO_SCENE = "pool"
+DEMO_MOTION = "head"
+FILES = ("report.md", "side_by_side.gif", "comparison.png", "metrics.md", "metrics.json", "tree.exr", "trajectory.json")
+
+
+def run_demo(*, width: int = 640, height: int = 360, poses: int = 6, out: str = "results/demo",
+             scene: str = DEMO_SCENE, magnitude: float = 1.0, solver: str = "gn", console=None,
+             quiet: bool = False) -> dict:
+    """Run the demo; returns the metrics document (also written to ``metrics.json``)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ..client import Warper
+
+    t_start = time.perf_counter()
+    os.makedirs(os.path.join(out, "frames"), exist_ok=True)
+    renderer = Renderer(depth=1, spp=1)
+    sc = renderer.scene(scene)
+    cams = MO.make(DEMO_MOTION, sc, magnitude, steps=poses, width=width, height=height)
+    ts = MO.times(DEMO_MOTION, poses)
+    MO.save_trajectory(os.path.join(out, "trajectory.json"), cams, ts)
+    ours = f"ours-{solver}"
+    rows, frames = [], []
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=console, transient=True, disable=quiet) as prog:
+        task = prog.add_task("render the ray tree at pose 0", total=poses + 1)
+        start, t_tree = renderer.render(sc, cams[0])
+        start.tree.save(os.path.join(out, "tree.exr"))
+        warper = Warper(width, height)
+        prepared = warper.prepare(start.tree)
+        prog.advance(task)
+        last = None
+        for i, cam in enumerate(cams):
+            prog.update(task, description=f"pose {i + 1}/{poses}: ground truth + warps")
+            gt, t_gt = renderer.render(sc, cam)
+            ref = np.asarray(gt.composite, np.float32)
+            mask = gt.tree.root_specular_mask()
+            res = {lab: warp_and_score(warper, prepared, cam, lab, ref, mask, repeats=2 if i == 0 else 1)
+                   for lab in ("naive", ours)}
+            for lab, name in (("naive", "naive"), (ours, "ours")):
+                F.save_png(os.path.join(out, "frames", f"pose_{i}_{name}.png"), res[lab].image)
+            F.save_png(os.path.join(out, "frames", f"pose_{i}_truth.png"), ref)
+            frames.append(F.labelled_row([(f"naive depth warp  t={1e3 * ts[i]:.0f} ms", res["naive"].image),
+                                          (f"ours ({solver})", res[ours].image), ("ground truth", ref)]))
+            rows.append({"pose": i, "t_ms": 1e3 * ts[i], "eye_shift": float(np.linalg.norm(cam.eye - cams[0].eye)),
+                         "ground_truth_render_s": t_gt,
+                         **{lab: res[lab].to_json() for lab in res}})
+            last = (ref, mask, res)
+            prog.advance(task)
+    F.save_gif(os.path.join(out, "side_by_side.gif"), frames, fps=3.0)
+    ref, mask, res = last
+    F.comparison_grid(os.path.join(out, "comparison.png"), ref, {"naive": res["naive"].image, "ours": res[ours].image},
+                      mask, {"naive": res["naive"].metrics, "ours": res[ours].metrics},
+                      title=f"{scene}, head motion, last pose ({1e3 * ts[-1]:.0f} ms after the ray tree)")
+    doc = jsonable({
+        "format": "specwarp-demo", "version": 1,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "machine": machine(),
+        "settings": {"scene": scene, "motion": DEMO_MOTION, "magnitude": magnitude, "width": width,
+                     "height": height, "poses": poses, "solver": solver, "depth": 1, "spp": 1},
+        "tree_render_s": t_tree, "poses": rows,
+        "seconds_total": time.perf_counter() - t_start,
+        "files": list(FILES),
+    })
+    with open(os.path.join(out, "metrics.json"), "w") as f:
+        json.dump(doc, f, indent=1)
+    table = metrics_table(doc, ours)
+    with open(os.path.join(out, "metrics.md"), "w") as f:
+        f.write(table)
+    with open(os.path.join(out, "report.md"), "w") as f:
+        f.write(report(doc, table, ours))
+    return doc
+
+
+def metrics_table(doc: dict, ours: str) -> str:
+    f = lambda v, nd=2: "–" if v is None else f"{v:.{nd}f}"  # noqa: E731
+    s = ("| pose | t (ms) | PSNR naive | PSNR ours | PSNR spec naive | PSNR spec ours | ꟻLIP spec naive | ꟻLIP spec ours | warp ms ours |\n"
+         "|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n")
+    for r in doc["poses"]:
+        n, o = r["naive"], r[ours]
+        s += (f"| {r['pose']} | {r['t_ms']:.0f} | {f(n['psnr'])} | {f(o['psnr'])} | {f(n['psnr_spec'])} | "
+              f"{f(o['psnr_spec'])} | {f(n['flip_spec'], 4)} | {f(o['flip_spec'], 4)} | {f(o['total_ms'], 1)} |\n")
+    return s
+
+
+def report(doc: dict, table: str, ours: str) -> str:
+    s = doc["settings"]
+    m = doc["machine"]
+    return f"""# specwarp demo: the `{s['scene']}` scene under a head motion
+
+**What you are looking at.** The server rendered *one* RGBZ ray tree of the pool (`tree.exr`: the
+diffuse node D — tiles seen directly —, the reflection node R and the refraction node T of the water
+surface, each with its own depth) at pose 0. The head then keeps moving for
+{doc['poses'][-1]['t_ms']:.0f} ms ({s['poses']} poses, `trajectory.json`: about 0.2 m/s sideways and
+40°/s of yaw, a typical head). For every pose the client synthesises the new view from that one tree,
+without asking the server again, in two ways:
+
+* **naive** (left in `side_by_side.gif`): the finished image warped with its depth, as depth-based
+  timewarp does. Reflections and refractions move as if they were painted on the water surface: the
+  tiles seen *through* the water and the walls seen *in* it slide with the surface.
+* **ours** (middle): every node of the ray tree is warped with its own flow — the diffuse flow for D,
+  and for R and T the position in the old image whose reflected / refracted point is seen along the
+  new specular ray (solver `{ours.split('-')[1]}`), then holes are filled and the nodes are composited
+  with Fresnel weights of the new view.
+* **ground truth** (right): the server's render of that pose, for comparison only.
+
+`comparison.png` shows the last pose with ꟻLIP error maps (brighter = more visible error) and the
+specular pixels (water) over which the "spec" metrics are computed. `frames/` holds every image.
+
+## Metrics (against ground truth; display images sRGB(clip(linear)))
+
+{table}
+PSNR in dB (higher is better), ꟻLIP in [0, 1] (lower is better); "spec" = pixels whose ground-truth
+ray tree has a reflection or refraction. Pose 0 is the tree's own view (a warp to the same pose).
+
+Size {s['width']}×{s['height']}, ray tree rendered in {doc['tree_render_s']:.2f} s; whole demo
+{doc['seconds_total']:.1f} s on {m.get('cpu', '?')} ({m.get('cpu_count')} cores), backend {m.get('backend')}.
+Warp times are the client's per-stage times summed (the first pose includes no compilation: it is warped twice).
+
+Next: `specwarp eval` (all scenes, motions and methods, with figures) and `specwarp bench` (timings).
+"""

@@ -1,0 +1,258 @@
+"""``specwarp eval``: scenes × motions × methods against ground truth, written to a results folder.
+
+Folder layout (``--out DIR``)::
+
+    DIR/results.json      everything below, machine-readable (schema: RESULTS_SCHEMA / docs/evaluation.md)
+    DIR/results.md        the summary table and one row per case and method
+    DIR/figures/<scene>_<motion>_grid.png   naive | ground truth | ours (gd, gn) over ꟻLIP maps (Fig. 7)
+    DIR/figures/<scene>_<motion>_flow.png   colour-wheel flows of every node (ours-gn)
+    DIR/figures/convergence_<scene>_<motion>.png   Δ over solver iterations (Fig. 8)
+    DIR/figures/sweep_<scene>_<motion>.png  quality versus motion magnitude per method
+
+``results.json``::
+
+    {"format": "specwarp-eval", "version": 1, "created": ISO time, "command": argv,
+     "machine": {backend, drjit, mitsuba, llvm_version, cpu, cpu_count, ...},
+     "settings": {"width", "height", "depth", "spp", "methods": [...], "repeats"},
+     "metrics_convention": "...",
+     "cases": [{"id": "scene/motion", "scene", "motion", "magnitude", "unit",
+                "start_camera": camera.json, "end_camera": camera.json,
+                "render_s": {"tree", "ground_truth"}, "prepare_ms", "spec_fraction",
+                "methods": {label: {"psnr", "ssim", "flip", "psnr_spec", "ssim_spec", "flip_spec",
+                                    "spec_fraction", "timings_ms": {stage: ms}, "total_ms", "wall_ms",
+                                    "converged": {node: fraction}, "holes": {node: fraction},
+                                    "iterations": {node: mean}}},
+                "figures": {"grid": path, "flow": path}}],
+     "summary": {label: {"psnr", "psnr_spec", "ssim", "ssim_spec", "flip", "flip_spec", "total_ms", "cases"}},
+     "sweeps": [{"scene", "motion", "unit", "magnitudes": [...], "methods": {label: [metrics dict...]},
+                 "figure": path}],
+     "convergence": [{"scene", "motion", "node", "available": bool, "reason"?,
+                      "solvers": {solver: {"k", "median_deg", "p90_deg", "fraction_below_eps", "pixels"}},
+                      "figure"?: path}]}
+
+Metrics with nothing to measure (no specular pixels) are ``null``; paths are relative to ``DIR``.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import sys
+from typing import Any
+
+import numpy as np
+
+from . import figures as F
+from . import metrics as M
+from . import motions as MO
+from .runner import (EvalError, Renderer, convergence_curves, jsonable, machine, markdown_table,
+                     run_case, summarise_curves, summary, summary_table, warp_and_score)
+
+FORMAT = "specwarp-eval"
+VERSION = 1
+SWEEP_FACTORS = (0.25, 0.5, 1.0, 2.0, 4.0)
+METRICS_CONVENTION = (
+    "display = sRGB(clip(linear, 0, 1)); PSNR (data range 1, capped at 100 dB), SSIM (scikit-image, "
+    "data_range=1, Gaussian σ=1.5), ꟻLIP (LDR, 67 ppd) on display images; *_spec over the pixels whose "
+    "ground-truth root has an R or T child"
+)
+REQUIRED_CASE_KEYS = ("id", "scene", "motion", "magnitude", "unit", "start_camera", "end_camera",
+                      "render_s", "prepare_ms", "spec_fraction", "methods", "figures")
+REQUIRED_METHOD_KEYS = ("psnr", "ssim", "flip", "psnr_spec", "ssim_spec", "flip_spec", "spec_fraction",
+                        "timings_ms", "total_ms", "wall_ms", "converged", "holes", "iterations")
+
+
+def parse_motions(spec: str) -> list[tuple[str, float | None]]:
+    """``"sideways=0.05,turn,head"`` -> [("sideways", 0.05), ("turn", None), ("head", None)]."""
+    out = []
+    for it in (s.strip() for s in spec.split(",")):
+        if not it:
+            continue
+        name, _, mag = it.partition("=")
+        if name not in MO.MOTIONS:
+            raise EvalError(f"motions: expected names among {', '.join(MO.MOTIONS)}, got {name!r}")
+        if mag:
+            try:
+                m = float(mag)
+            except ValueError:
+                raise EvalError(f"motions: {name}: expected a number after '=', got {mag!r}") from None
+            out.append((name, m))
+        else:
+            out.append((name, None))
+    if not out:
+        raise EvalError("motions: expected at least one motion")
+    return out
+
+
+def parse_pair(spec: str | None, what: str) -> tuple[str, str] | None:
+    """``"chrome-sphere:sideways-turn"`` -> (scene, motion); ``none``/empty -> None."""
+    if not spec or spec.lower() == "none":
+        return None
+    scene, sep, motion = spec.partition(":")
+    if not sep or motion not in MO.MOTIONS:
+        raise EvalError(f"{what}: expected SCENE:MOTION with a motion among {', '.join(MO.MOTIONS)}, got {spec!r}")
+    return scene, motion
+
+
+def validate_results(doc: dict) -> list[str]:
+    """Problems with a ``results.json`` document (empty list = matches the schema above)."""
+    errs = []
+    for k in ("format", "version", "created", "machine", "settings", "cases", "summary", "sweeps", "convergence"):
+        if k not in doc:
+            errs.append(f"missing key {k}")
+    if doc.get("format") != FORMAT:
+        errs.append(f"format: expected {FORMAT}")
+    for i, c in enumerate(doc.get("cases", [])):
+        for k in REQUIRED_CASE_KEYS:
+            if k not in c:
+                errs.append(f"cases[{i}]: missing {k}")
+        for m, r in c.get("methods", {}).items():
+            for k in REQUIRED_METHOD_KEYS:
+                if k not in r:
+                    errs.append(f"cases[{i}].methods.{m}: missing {k}")
+            for k in ("psnr", "ssim", "flip"):
+                if not isinstance(r.get(k), (int, float)):
+                    errs.append(f"cases[{i}].methods.{m}.{k}: expected a number")
+    return errs
+
+
+def run_eval(*, scenes: list[str], motions: list[tuple[str, float | None]], methods: list[str], width: int,
+             height: int, depth: int = 1, spp: int = 1, out: str, sweep: tuple[str, str] | None = None,
+             sweep_factors=SWEEP_FACTORS, convergence: tuple[str, str] | None = None, repeats: int = 2,
+             figures: bool = True, console=None, quiet: bool = False) -> dict:
+    """Run the evaluation and write the results folder; returns the ``results.json`` document."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    figdir = os.path.join(out, "figures")
+    os.makedirs(figdir, exist_ok=True)
+    renderer = Renderer(depth=depth, spp=spp)
+    warpers: dict = {}
+    for s in scenes:
+        renderer.scene(s)  # fail early on an unknown scene name
+    if sweep and sweep[0] not in scenes:
+        renderer.scene(sweep[0])
+    n_cases = len(scenes) * len(motions)
+    n_sweep = len(sweep_factors) if sweep else 0
+    n_conv = 1 if convergence else 0
+    doc: dict[str, Any] = {
+        "format": FORMAT, "version": VERSION,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "command": ["specwarp", *sys.argv[1:]] if sys.argv and "specwarp" in sys.argv[0] else sys.argv,
+        "machine": machine(),
+        "settings": {"width": width, "height": height, "depth": depth, "spp": spp, "methods": methods,
+                     "repeats": repeats, "scenes": scenes,
+                     "motions": [{"name": n, "magnitude": m} for n, m in motions]},
+        "metrics_convention": METRICS_CONVENTION,
+        "cases": [], "summary": {}, "sweeps": [], "convergence": [],
+    }
+    keep: dict[tuple[str, str], dict] = {}
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  TextColumn("{task.fields[step]}"), console=console, transient=True, disable=quiet) as prog:
+        task = prog.add_task("eval", total=n_cases + n_sweep + n_conv, step="")
+        for scene in scenes:
+            for motion, mag in motions:
+                prog.update(task, description=f"{scene} / {motion}")
+                case = run_case(renderer, warpers, scene, motion, mag, methods, width, height, repeats=repeats,
+                                on_step=lambda s: prog.update(task, step=s))
+                cj = case["json"]
+                cj["figures"] = {}
+                if figures:
+                    stem = f"{scene}_{motion}"
+                    imgs = {k: v.image for k, v in case["results"].items() if k in ("naive", "ours-gd", "ours-gn")}
+                    if imgs:
+                        p = os.path.join("figures", f"{stem}_grid.png")
+                        F.comparison_grid(os.path.join(out, p), case["ref"], imgs, case["mask"],
+                                          {k: v.metrics for k, v in case["results"].items()},
+                                          title=f"{scene}: {MO.describe(motion, case['magnitude'])}",
+                                          order=("naive", "ours-gd", "ours-gn"))
+                        cj["figures"]["grid"] = p
+                    fr = next((v for v in case["results"].values() if v.flows), None)
+                    if fr is not None:
+                        p = os.path.join("figures", f"{stem}_flow.png")
+                        F.flow_figure(os.path.join(out, p), fr.flows, fr.flow_valid,
+                                      title=f"{scene}: {fr.label} backward flows (new pixel → old pixel)")
+                        cj["figures"]["flow"] = p
+                doc["cases"].append(cj)
+                keep[(scene, motion)] = case
+                prog.advance(task)
+        # ---------------------------------------------------------------- quality vs magnitude
+        if sweep:
+            scene, motion = sweep
+            base = MO.MOTIONS[motion].default
+            mags = [base * f for f in sweep_factors]
+            sw = {"scene": scene, "motion": motion, "unit": MO.MOTIONS[motion].unit, "magnitudes": mags,
+                  "methods": {m: [] for m in methods}}
+            pts: dict[str, list] = {m: [] for m in methods}
+            for mag in mags:
+                prog.update(task, description=f"sweep {scene} / {motion} {mag:g}")
+                case = run_case(renderer, warpers, scene, motion, mag, methods, width, height, repeats=1,
+                                flows_for=None, on_step=lambda s: prog.update(task, step=s))
+                for m in methods:
+                    met = case["json"]["methods"][m]
+                    sw["methods"][m].append({k: met[k] for k in ("psnr", "ssim", "flip", "psnr_spec", "ssim_spec", "flip_spec")})
+                    pts[m].append((mag, met))
+                prog.advance(task)
+            if figures:
+                p = os.path.join("figures", f"sweep_{scene}_{motion}.png")
+                F.sweep_plot(os.path.join(out, p), pts, f"{motion} magnitude ({MO.MOTIONS[motion].unit})",
+                             title=f"{scene}: quality versus motion magnitude")
+                sw["figure"] = p
+            doc["sweeps"].append(sw)
+        # ---------------------------------------------------------------- convergence (Fig. 8)
+        if convergence:
+            scene, motion = convergence
+            prog.update(task, description=f"convergence {scene} / {motion}", step="")
+            case = keep.get((scene, motion)) or run_case(renderer, warpers, scene, motion, None, ["ours-gn"],
+                                                         width, height, repeats=1, flows_for=None)
+            entry: dict[str, Any] = {"scene": scene, "motion": motion, "node": "R"}
+            node = "R" if case["start"].tree.nodes.get("R") is not None and case["start"].tree.nodes["R"].valid.any() else "T"
+            entry["node"] = node
+            cv = convergence_curves(case["warper"], case["prepared"], case["cameras"][-1], node=node)
+            if cv is None:
+                entry.update(available=False, reason="the client exposes no iteration cap / per-pixel Δ")
+            else:
+                entry.update(available=True, solvers=summarise_curves(cv["curves"]), marked_pixels=cv["pixels"])
+                if figures:
+                    p = os.path.join("figures", f"convergence_{scene}_{motion}.png")
+                    F.convergence_plot(os.path.join(out, p), cv["curves"], cv["pixels"], case["ref"],
+                                       title=f"{scene}: Δ of node {node} over solver iterations")
+                    entry["figure"] = p
+            doc["convergence"].append(entry)
+            prog.advance(task)
+    doc["summary"] = summary(doc["cases"], methods)
+    doc = jsonable(doc)
+    with open(os.path.join(out, "results.json"), "w") as f:
+        json.dump(doc, f, indent=1)
+    with open(os.path.join(out, "results.md"), "w") as f:
+        f.write(results_markdown(doc))
+    return doc
+
+
+def results_markdown(doc: dict) -> str:
+    s = doc["settings"]
+    mach = doc["machine"]
+    txt = [f"# specwarp eval — {s['width']}×{s['height']}, tree depth {s['depth']}, {s['spp']} spp\n",
+           f"Machine: {mach.get('cpu', '?')} ({mach.get('cpu_count')} cores), backend {mach.get('backend')}, "
+           f"Dr.Jit {mach.get('drjit')}, Mitsuba {mach.get('mitsuba')}. {doc['created']}.\n",
+           f"Metrics: {doc['metrics_convention']}. Warp ms: the client's synchronised per-stage times summed, "
+           "warm (the last of the repeated calls).\n",
+           "## Mean over all cases\n", summary_table(doc["summary"]),
+           "\n## Per case\n", markdown_table(doc["cases"], s["methods"])]
+    for sw in doc.get("sweeps", []):
+        txt.append(f"\n## Sweep: {sw['scene']} / {sw['motion']} ({sw['unit']})\n")
+        txt.append("| method | " + " | ".join(f"{m:g}" for m in sw["magnitudes"]) + " |\n")
+        txt.append("|---|" + "---:|" * len(sw["magnitudes"]) + "\n")
+        for m, rows in sw["methods"].items():
+            vals = " | ".join("–" if r["psnr_spec"] is None else f"{r['psnr_spec']:.2f}" for r in rows)
+            txt.append(f"| {m} (PSNR spec dB) | {vals} |\n")
+    for cv in doc.get("convergence", []):
+        txt.append(f"\n## Solver convergence: {cv['scene']} / {cv['motion']}, node {cv['node']}\n")
+        if not cv.get("available"):
+            txt.append(f"not available: {cv.get('reason')}\n")
+            continue
+        ks = next(iter(cv["solvers"].values()))["k"]
+        txt.append("| solver | " + " | ".join(f"k={k}" for k in ks) + " |\n|---|" + "---:|" * len(ks) + "\n")
+        for sname, d in cv["solvers"].items():
+            txt.append(f"| {sname} median Δ° | " + " | ".join("–" if v is None else f"{v:.3f}" for v in d["median_deg"]) + " |\n")
+            txt.append(f"| {sname} % Δ<1° | " + " | ".join(f"{100 * v:.0f}" for v in d["fraction_below_eps"]) + " |\n")
+    return "".join(txt)

@@ -1,0 +1,379 @@
+"""Render → warp → measure: the engine behind ``specwarp eval`` and ``specwarp demo``.
+
+For one *case* (a scene, a motion and its magnitude) it renders the ray tree at the start pose and
+the ground truth at the end pose with the server (``specwarp.server.render``), warps the tree with
+every requested *method* of the client (``specwarp.client.Warper``) and scores each result with
+:func:`~specwarp.evaluation.metrics.all_metrics` against the ground truth, over the whole image and
+over the specular pixels (the ground-truth tree's root has an R or T child).
+
+Methods (labels used in every table and in ``results.json``):
+
+==========  ==============================================================================
+``none``    the stale frame (the start composite shown unchanged)
+``naive``   the composite warped with the diffuse flow (what depth-based timewarp does)
+``diffuse`` every node warped with the diffuse flow, then composited with new Fresnel weights
+``ours-gd`` our specular flows, the paper's gradient-descent solver (10 steps, ε = 1°)
+``ours-gn`` our specular flows, the Gauss–Newton / Levenberg–Marquardt solver
+==========  ==============================================================================
+"""
+from __future__ import annotations
+
+import inspect
+import math
+import platform
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from ..camera import Camera
+from ..errors import SpecwarpError
+from . import metrics as M
+from . import motions as MO
+
+METHODS: dict[str, tuple[str, str | None]] = {
+    "none": ("none", None),
+    "naive": ("naive", None),
+    "diffuse": ("diffuse", None),
+    "ours-gd": ("ours", "gd"),
+    "ours-gn": ("ours", "gn"),
+}
+"""Method label -> (client ``method``, client ``solver``)."""
+DEFAULT_METHODS = list(METHODS)
+
+
+class EvalError(SpecwarpError, ValueError):
+    """Bad evaluation settings (unknown method, scene, motion...)."""
+
+
+def parse_methods(spec: str | list[str] | None) -> list[str]:
+    """``"none,naive,ours"`` -> labels; ``ours`` expands to ``ours-gd, ours-gn``."""
+    if spec is None:
+        return list(DEFAULT_METHODS)
+    items = spec.split(",") if isinstance(spec, str) else list(spec)
+    out: list[str] = []
+    for it in (s.strip() for s in items):
+        if not it:
+            continue
+        if it == "ours":
+            cand = ["ours-gd", "ours-gn"]
+        elif it in ("gd", "gn"):
+            cand = [f"ours-{it}"]
+        elif it in METHODS:
+            cand = [it]
+        else:
+            raise EvalError(f"methods: expected some of {', '.join(METHODS)} (or ours), got {it!r}")
+        out += [c for c in cand if c not in out]
+    if not out:
+        raise EvalError("methods: expected at least one method")
+    return out
+
+
+def machine() -> dict:
+    """The machine the numbers come from (backend facts plus CPU)."""
+    from .. import backend
+
+    info = dict(backend.describe())
+    info["cpu_count"] = __import__("os").cpu_count()
+    info["platform"] = platform.platform()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    info["cpu"] = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return info
+
+
+def _jsonable(v: Any) -> Any:
+    """Floats that JSON cannot carry (NaN, inf) become None; numpy scalars become Python numbers."""
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, (np.floating, float)):
+        f = float(v)
+        return f if math.isfinite(f) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.bool_):
+        return bool(v)
+    if isinstance(v, np.ndarray):
+        return _jsonable(v.tolist())
+    return v
+
+
+jsonable = _jsonable
+
+
+# ---------------------------------------------------------------------------------------- warping
+def warp_kwargs(warper, **want) -> dict:
+    """Keep only the keyword arguments ``Warper.warp`` accepts (optional hooks such as an iteration cap)."""
+    try:
+        params = inspect.signature(warper.warp).parameters
+    except (TypeError, ValueError):  # pragma: no cover
+        return want
+    if any(p.kind == p.VAR_KEYWORD for p in params.values()):
+        return want
+    return {k: v for k, v in want.items() if k in params}
+
+
+def do_warp(warper, prepared, camera: Camera, label: str, **extra):
+    """Warp ``prepared`` to ``camera`` with method ``label`` (see :data:`METHODS`); returns the WarpResult."""
+    method, solver = METHODS[label]
+    kw = {"method": method}
+    if solver is not None:
+        kw["solver"] = solver
+    kw.update(extra)
+    return warper.warp(prepared, camera, **kw)
+
+
+def _timings(res) -> dict[str, float]:
+    t = getattr(res, "timings", None) or {}
+    return {str(k): float(v) for k, v in t.items()}
+
+
+def _stats(res, name: str) -> dict:
+    v = getattr(res, name, None) or {}
+    return {str(k): float(x) for k, x in v.items()}
+
+
+@dataclass
+class MethodResult:
+    label: str
+    image: np.ndarray
+    metrics: dict
+    timings_ms: dict[str, float]
+    wall_ms: float
+    converged: dict[str, float] = field(default_factory=dict)
+    holes: dict[str, float] = field(default_factory=dict)
+    iterations: dict[str, float] = field(default_factory=dict)
+    flows: dict[str, np.ndarray] | None = None
+    flow_valid: dict[str, np.ndarray] | None = None
+
+    def to_json(self) -> dict:
+        return _jsonable({
+            **self.metrics,
+            "timings_ms": self.timings_ms,
+            "total_ms": sum(v for k, v in self.timings_ms.items() if k != "total") if "total" not in self.timings_ms else self.timings_ms["total"],
+            "wall_ms": self.wall_ms,
+            "converged": self.converged,
+            "holes": self.holes,
+            "iterations": self.iterations,
+        })
+
+
+def warp_and_score(warper, prepared, camera: Camera, label: str, ref: np.ndarray, mask: np.ndarray,
+                   *, repeats: int = 2, want_flows: bool = False) -> MethodResult:
+    """Warp with ``label`` ``repeats`` times (the last call's timings are reported: warm kernels) and score it."""
+    extra = warp_kwargs(warper, return_flows=True, return_nodes=True) if want_flows else {}
+    res = None
+    wall = 0.0
+    for i in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        res = do_warp(warper, prepared, camera, label, **(extra if i == repeats - 1 else {}))
+        img = np.asarray(res.image)
+        wall = (time.perf_counter() - t0) * 1e3
+    img = np.asarray(res.image, dtype=np.float32)
+    if not np.all(np.isfinite(img)):
+        raise EvalError(f"{label}: the warp returned non-finite pixels ({int((~np.isfinite(img)).sum())})")
+    flows = valid = None
+    if want_flows and getattr(res, "flows", None):
+        flows = {k: np.asarray(v, np.float32) for k, v in res.flows.items()}
+        nodes = getattr(res, "nodes", None) or {}
+        valid = {k: np.asarray(nodes[k][1], bool) for k in flows if k in nodes}
+    return MethodResult(
+        label, img, M.all_metrics(ref, img, mask), _timings(res), wall,
+        _stats(res, "converged"), _stats(res, "holes"), _stats(res, "iterations"), flows, valid,
+    )
+
+
+# ---------------------------------------------------------------------------------------- convergence
+def iteration_cap_kwarg(warper) -> str | None:
+    """The name of ``Warper.warp``'s iteration-cap keyword, if the client exposes one."""
+    try:
+        params = inspect.signature(warper.warp).parameters
+    except (TypeError, ValueError):  # pragma: no cover
+        return None
+    for name in ("max_iterations", "iterations", "max_iter"):
+        if name in params:
+            return name
+    return None
+
+
+def convergence_curves(warper, prepared, camera: Camera, solvers=("gd", "gn"), node: str = "R",
+                       kmax: int = 10, n_marked: int = 4, max_pixels: int = 4000, seed: int = 0) -> dict | None:
+    """Δ (degrees) after k = 0..kmax iterations of each solver at the specular pixels of ``node``.
+
+    The client's solver runs with an iteration cap k (re-running the warp for each k, so each curve is
+    exactly what the solver reaches after k steps); its ``delta[node]`` (final Δ per new pixel) is read
+    at a fixed set of pixels: the ``n_marked`` marked pixels (spread over the node's region, as the
+    paper's Fig. 8) followed by up to ``max_pixels`` random ones. Returns ``None`` when the client
+    exposes no iteration cap or no Δ.
+
+    Returns:
+        ``{"node", "pixels": [(x, y)...] (marked first), "curves": {solver: (kmax+1, N) array}}``.
+    """
+    cap = iteration_cap_kwarg(warper)
+    if cap is None:
+        return None
+    sel = None
+    curves: dict[str, np.ndarray] = {}
+    extra_delta = warp_kwargs(warper, return_delta=True, return_nodes=True)
+    for solver in solvers:
+        rows = []
+        for k in range(kmax + 1):
+            res = warper.warp(prepared, camera, method="ours", solver=solver, **{cap: k}, **extra_delta)
+            delta = (getattr(res, "delta", None) or {}).get(node)
+            if delta is None:
+                return None
+            d = np.asarray(delta, dtype=np.float64)
+            if sel is None:
+                ok = np.isfinite(d)
+                ys, xs = np.nonzero(ok)
+                if len(xs) == 0:
+                    return None
+                rng = np.random.default_rng(seed)
+                # marked pixels: spread over the region from its centre outwards
+                cx, cy = xs.mean(), ys.mean()
+                r = np.hypot(xs - cx, ys - cy)
+                order = np.argsort(r)
+                marked = [order[int(q * (len(order) - 1))] for q in np.linspace(0.0, 0.9, n_marked)]
+                rest = rng.choice(len(xs), size=min(max_pixels, len(xs)), replace=False)
+                idx = np.concatenate([np.asarray(marked, int), rest])
+                sel = (ys[idx], xs[idx])
+            rows.append(d[sel])
+        curves[solver] = np.array(rows)
+    return {"node": node, "pixels": [(int(x) + 0.5, int(y) + 0.5) for y, x in zip(*sel)][:n_marked], "curves": curves}
+
+
+def summarise_curves(curves: dict[str, np.ndarray], eps: float = 1.0) -> dict:
+    """Per solver and iteration: median, 90th percentile of Δ and the fraction below ε (JSON-ready)."""
+    out = {}
+    for s, c in curves.items():
+        with np.errstate(all="ignore"):
+            out[s] = {
+                "k": list(range(c.shape[0])),
+                "median_deg": [float(np.nanmedian(r)) if np.isfinite(r).any() else None for r in c],
+                "p90_deg": [float(np.nanpercentile(r, 90)) if np.isfinite(r).any() else None for r in c],
+                "fraction_below_eps": [float(np.mean(np.nan_to_num(r, nan=np.inf) < eps)) for r in c],
+                "pixels": int(c.shape[1]),
+            }
+    return _jsonable(out)
+
+
+# ---------------------------------------------------------------------------------------- cases
+class Renderer:
+    """Caches loaded scenes; ``render(scene, camera)`` -> (tree, composite, seconds)."""
+
+    def __init__(self, depth: int = 1, spp: int = 1, gi: bool = False):
+        self.depth, self.spp, self.gi = depth, spp, gi
+        self._scenes: dict[str, Any] = {}
+
+    def scene(self, name: str):
+        if name not in self._scenes:
+            from ..server import load_scene
+
+            self._scenes[name] = load_scene(name)
+        return self._scenes[name]
+
+    def render(self, scene, camera: Camera):
+        from ..server import render
+
+        t0 = time.perf_counter()
+        r = render(scene, camera, depth=self.depth, spp=self.spp, gi=self.gi)
+        sec = time.perf_counter() - t0
+        return r, sec
+
+
+def _warper(cache: dict, width: int, height: int):
+    key = (width, height)
+    if key not in cache:
+        from ..client import Warper
+
+        cache[key] = Warper(width, height)
+    return cache[key]
+
+
+def run_case(renderer: Renderer, warpers: dict, scene_name: str, motion: str, magnitude: float | None,
+             methods: list[str], width: int, height: int, *, repeats: int = 2,
+             flows_for: str | None = "ours-gn", on_step: Callable[[str], None] | None = None) -> dict:
+    """One case end to end; returns a dict with the images (numpy) and JSON-ready results."""
+    step = on_step or (lambda s: None)
+    scene = renderer.scene(scene_name)
+    mag = MO.MOTIONS[motion].default if magnitude is None else float(magnitude)
+    cams = MO.make(motion, scene, mag, width=width, height=height)
+    step("render start")
+    start, t_tree = renderer.render(scene, cams[0])
+    step("render ground truth")
+    gt, t_gt = renderer.render(scene, cams[-1])
+    ref = np.asarray(gt.composite, np.float32)
+    mask = gt.tree.root_specular_mask()
+    warper = _warper(warpers, width, height)
+    t0 = time.perf_counter()
+    prepared = warper.prepare(start.tree)
+    t_prep = (time.perf_counter() - t0) * 1e3
+    results: dict[str, MethodResult] = {}
+    for label in methods:
+        step(label)
+        results[label] = warp_and_score(warper, prepared, cams[-1], label, ref, mask, repeats=repeats,
+                                        want_flows=(label == flows_for))
+    return {
+        "scene": scene_name, "motion": motion, "magnitude": mag, "unit": MO.MOTIONS[motion].unit,
+        "cameras": cams, "start": start, "gt": gt, "ref": ref, "mask": mask, "prepared": prepared,
+        "warper": warper, "results": results,
+        "json": _jsonable({
+            "id": f"{scene_name}/{motion}",
+            "scene": scene_name, "motion": motion, "magnitude": mag, "unit": MO.MOTIONS[motion].unit,
+            "start_camera": cams[0].to_dict(), "end_camera": cams[-1].to_dict(),
+            "render_s": {"tree": t_tree, "ground_truth": t_gt}, "prepare_ms": t_prep,
+            "spec_fraction": float(mask.mean()),
+            "methods": {k: v.to_json() for k, v in results.items()},
+        }),
+    }
+
+
+def summary(cases: list[dict], methods: list[str]) -> dict:
+    """Mean of each metric over the cases, per method (``*_spec`` over the cases that have specular pixels)."""
+    out = {}
+    for m in methods:
+        rows = [c["methods"][m] for c in cases if m in c["methods"]]
+        d = {}
+        for k in ("psnr", "ssim", "flip", "psnr_spec", "ssim_spec", "flip_spec", "total_ms"):
+            vals = [r[k] for r in rows if r.get(k) is not None]
+            d[k] = float(np.mean(vals)) if vals else None
+        d["cases"] = len(rows)
+        out[m] = d
+    return out
+
+
+# ---------------------------------------------------------------------------------------- tables
+def markdown_table(cases: list[dict], methods: list[str]) -> str:
+    """One row per case and method: PSNR / SSIM / ꟻLIP whole and specular, and the warp time."""
+    hdr = ("| scene | motion | method | PSNR dB | PSNR spec dB | SSIM | SSIM spec | ꟻLIP | ꟻLIP spec | warp ms |\n"
+           "|---|---|---|---:|---:|---:|---:|---:|---:|---:|\n")
+    lines = []
+    f = lambda v, nd=2: "–" if v is None else f"{v:.{nd}f}"  # noqa: E731
+    for c in cases:
+        for m in methods:
+            r = c["methods"].get(m)
+            if r is None:
+                continue
+            lines.append(
+                f"| {c['scene']} | {c['motion']} {c['magnitude']:g} | {m} | {f(r['psnr'])} | {f(r['psnr_spec'])} | "
+                f"{f(r['ssim'], 4)} | {f(r['ssim_spec'], 4)} | {f(r['flip'], 4)} | {f(r['flip_spec'], 4)} | {f(r['total_ms'], 1)} |"
+            )
+    return hdr + "\n".join(lines) + "\n"
+
+
+def summary_table(summ: dict) -> str:
+    f = lambda v, nd=2: "–" if v is None else f"{v:.{nd}f}"  # noqa: E731
+    s = ("| method | PSNR dB | PSNR spec dB | SSIM | SSIM spec | ꟻLIP | ꟻLIP spec | warp ms | cases |\n"
+         "|---|---:|---:|---:|---:|---:|---:|---:|---:|\n")
+    for m, d in summ.items():
+        s += (f"| {m} | {f(d['psnr'])} | {f(d['psnr_spec'])} | {f(d['ssim'], 4)} | {f(d['ssim_spec'], 4)} | "
+              f"{f(d['flip'], 4)} | {f(d['flip_spec'], 4)} | {f(d['total_ms'], 1)} | {d['cases']} |\n")
+    return s
