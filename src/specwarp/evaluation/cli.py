@@ -58,7 +58,7 @@ def register(sub) -> None:
             "FLIP over the whole image and over the specular pixels, plus per-stage timings. Writes DIR/results.json, "
             "DIR/results.md and DIR/figures/ (comparison grids as the paper's Fig. 7, solver convergence as Fig. 8, "
             "flows, quality versus motion magnitude).\n\nMotions: sideways, forward (fraction of the scene's "
-            "camera-to-subject distance), orbit, turn (degrees), sideways-turn (3 %% + 2°), head (150 ms at a typical "
+            "camera-to-subject distance), orbit, turn (degrees), sideways-turn (3 % + 2°), head (150 ms at a typical "
             "head speed); NAME=MAGNITUDE overrides the default size."
         ),
     )
