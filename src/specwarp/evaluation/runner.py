@@ -192,15 +192,18 @@ def warp_and_score(warper, prepared, camera: Camera, label: str, ref: np.ndarray
 
 
 # ---------------------------------------------------------------------------------------- convergence
-def iteration_cap_kwarg(warper) -> str | None:
-    """The name of ``Warper.warp``'s iteration-cap keyword, if the client exposes one."""
+def _iteration_cap(warper):
+    """How to cap the client's solver iterations: ``("kwarg", name)`` of ``Warper.warp``,
+    ``("attr", "max_iter")`` (the Warper's setting), or None."""
     try:
         params = inspect.signature(warper.warp).parameters
     except (TypeError, ValueError):  # pragma: no cover
-        return None
-    for name in ("max_iterations", "iterations", "max_iter"):
+        params = {}
+    for name in ("max_iterations", "max_iter", "iterations"):
         if name in params:
-            return name
+            return ("kwarg", name)
+    if isinstance(getattr(warper, "max_iter", None), int):
+        return ("attr", "max_iter")
     return None
 
 
@@ -208,45 +211,54 @@ def convergence_curves(warper, prepared, camera: Camera, solvers=("gd", "gn"), n
                        kmax: int = 10, n_marked: int = 4, max_pixels: int = 4000, seed: int = 0) -> dict | None:
     """Δ (degrees) after k = 0..kmax iterations of each solver at the specular pixels of ``node``.
 
-    The client's solver runs with an iteration cap k (re-running the warp for each k, so each curve is
-    exactly what the solver reaches after k steps); its ``delta[node]`` (final Δ per new pixel) is read
-    at a fixed set of pixels: the ``n_marked`` marked pixels (spread over the node's region, as the
+    The client's solver runs with an iteration cap k (``Warper.max_iter``; the warp is re-run for each
+    k, so each curve is exactly what the solver reaches after k steps, including its early stop at
+    convergence); its final Δ per new pixel (``WarpResult.delta[node]``) is read at a fixed set of
+    pixels: ``n_marked`` marked pixels spread over the node's region from its centre outwards (as the
     paper's Fig. 8) followed by up to ``max_pixels`` random ones. Returns ``None`` when the client
     exposes no iteration cap or no Δ.
 
     Returns:
-        ``{"node", "pixels": [(x, y)...] (marked first), "curves": {solver: (kmax+1, N) array}}``.
+        ``{"node", "pixels": [(x, y)...] (marked), "curves": {solver: (kmax+1, N) array}}``.
     """
-    cap = iteration_cap_kwarg(warper)
+    cap = _iteration_cap(warper)
     if cap is None:
         return None
     sel = None
     curves: dict[str, np.ndarray] = {}
-    extra_delta = warp_kwargs(warper, return_delta=True, return_nodes=True)
-    for solver in solvers:
-        rows = []
-        for k in range(kmax + 1):
-            res = warper.warp(prepared, camera, method="ours", solver=solver, **{cap: k}, **extra_delta)
-            delta = (getattr(res, "delta", None) or {}).get(node)
-            if delta is None:
-                return None
-            d = np.asarray(delta, dtype=np.float64)
-            if sel is None:
-                ok = np.isfinite(d)
-                ys, xs = np.nonzero(ok)
-                if len(xs) == 0:
+    extra = warp_kwargs(warper, return_flows=True, return_delta=True)
+    saved = getattr(warper, "max_iter", None)
+    try:
+        for solver in solvers:
+            rows = []
+            for k in range(kmax + 1):
+                kw = dict(extra)
+                if cap[0] == "kwarg":
+                    kw[cap[1]] = k
+                else:
+                    warper.max_iter = k
+                res = warper.warp(prepared, camera, method="ours", solver=solver, **kw)
+                delta = (getattr(res, "delta", None) or {}).get(node)
+                if delta is None:
                     return None
-                rng = np.random.default_rng(seed)
-                # marked pixels: spread over the region from its centre outwards
-                cx, cy = xs.mean(), ys.mean()
-                r = np.hypot(xs - cx, ys - cy)
-                order = np.argsort(r)
-                marked = [order[int(q * (len(order) - 1))] for q in np.linspace(0.0, 0.9, n_marked)]
-                rest = rng.choice(len(xs), size=min(max_pixels, len(xs)), replace=False)
-                idx = np.concatenate([np.asarray(marked, int), rest])
-                sel = (ys[idx], xs[idx])
-            rows.append(d[sel])
-        curves[solver] = np.array(rows)
+                d = np.asarray(delta, dtype=np.float64)
+                d = np.where(d >= 1e8, np.nan, d)  # "not solved" sentinels
+                if sel is None:
+                    ys, xs = np.nonzero(np.isfinite(d))
+                    if len(xs) == 0:
+                        return None
+                    rng = np.random.default_rng(seed)
+                    r = np.hypot(xs - xs.mean(), ys - ys.mean())
+                    order = np.argsort(r)
+                    marked = [order[int(q * (len(order) - 1))] for q in np.linspace(0.0, 0.9, n_marked)]
+                    rest = rng.choice(len(xs), size=min(max_pixels, len(xs)), replace=False)
+                    idx = np.concatenate([np.asarray(marked, int), rest])
+                    sel = (ys[idx], xs[idx])
+                rows.append(d[sel])
+            curves[solver] = np.array(rows)
+    finally:
+        if cap[0] == "attr":
+            warper.max_iter = saved
     return {"node": node, "pixels": [(int(x) + 0.5, int(y) + 0.5) for y, x in zip(*sel)][:n_marked], "curves": curves}
 
 
