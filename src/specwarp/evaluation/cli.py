@@ -115,8 +115,8 @@ def _print_md_table(md: str, title: str | None = None) -> None:
         return
     cells = lambda ln: [c.strip().replace("**", "") for c in ln.strip().strip("|").split("|")]  # noqa: E731
     t = Table(title=title)
-    for h in cells(lines[0]):
-        t.add_column(h)
+    for j, h in enumerate(cells(lines[0])):
+        t.add_column(h, no_wrap=(j == 0), justify="left" if j == 0 else "right")
     for ln in lines[2:]:
         t.add_row(*cells(ln))
     Console().print(t)

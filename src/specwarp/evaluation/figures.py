@@ -258,18 +258,22 @@ def sweep_plot(path: str | os.PathLike, sweep: dict[str, list[tuple[float, dict]
 
 # ---------------------------------------------------------------------------------------- animation
 def labelled_row(panels: Sequence[tuple[str, np.ndarray]], gap: int = 4) -> np.ndarray:
-    """Linear images side by side with a caption strip above each: (H + 18, ΣW + gaps, 3) uint8."""
-    from PIL import Image, ImageDraw
+    """Linear images side by side with a caption strip above each: (H + bar, ΣW + gaps, 3) uint8."""
+    from PIL import Image, ImageDraw, ImageFont
 
     h = max(p[1].shape[0] for p in panels)
-    bar = 18
+    bar = 18 if h < 200 else 24
+    try:
+        font = ImageFont.load_default(size=bar - 6)
+    except TypeError:  # Pillow < 10.1
+        font = ImageFont.load_default()
     width = sum(p[1].shape[1] for p in panels) + gap * (len(panels) - 1)
     out = Image.new("RGB", (width, h + bar), (24, 24, 24))
     draw = ImageDraw.Draw(out)
     x = 0
     for label, img in panels:
         out.paste(Image.fromarray(to_uint8(img)), (x, bar))
-        draw.text((x + 4, 3), label, fill=(235, 235, 235))
+        draw.text((x + 4, 2), label, fill=(235, 235, 235), font=font)
         x += img.shape[1] + gap
     return np.asarray(out)
 
