@@ -1,0 +1,146 @@
+"""`specwarp demo`, `eval` and `bench` end to end at tiny sizes, as a newcomer runs them (subprocesses)."""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from conftest import run_cli
+from specwarp.evaluation.evaluate import REQUIRED_METHOD_KEYS, validate_results
+
+
+def _read_image(path):
+    import imageio.v3 as iio
+
+    assert os.path.getsize(path) > 0, path
+    a = iio.imread(path)
+    return a
+
+
+def _assert_real_image(path, min_w=50, min_h=30):
+    a = _read_image(path)
+    assert a.ndim == 3 and a.shape[1] >= min_w and a.shape[0] >= min_h, (path, a.shape)
+    assert float(a[..., :3].std()) > 1.0, f"{path} is a constant image"
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    r = run_cli("demo", "--width", "160", "--height", "90", "--poses", "3", "--out", str(out), timeout=240)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return out, r
+
+
+def test_demo_writes_what_it_says(demo_run):
+    out, r = demo_run
+    from specwarp.evaluation.demo import FILES
+
+    for f in FILES:
+        assert (out / f).is_file() and (out / f).stat().st_size > 0, f
+    # it says where the results are and prints the table
+    assert str(out) in r.stdout.replace("\n", "") and "report.md" in r.stdout
+    assert "PSNR" in r.stdout and "pose" in r.stdout
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["settings"]["scene"] == "pool" and doc["settings"]["poses"] == 3
+    assert [p["pose"] for p in doc["poses"]] == [0, 1, 2]
+    for p in doc["poses"]:
+        for lab in ("naive", "ours-gn"):
+            assert isinstance(p[lab]["psnr"], float) and isinstance(p[lab]["psnr_spec"], float)
+    # one tree, poses moving away from it: the eye moves monotonically
+    shifts = [p["eye_shift"] for p in doc["poses"]]
+    assert shifts[0] == 0.0 and shifts[1] < shifts[2]
+    # the animation has one frame per pose, three panels side by side
+    import imageio.v3 as iio
+
+    gif = iio.imread(out / "side_by_side.gif")
+    assert gif.shape[0] == 3 and gif.shape[2] >= 3 * 160
+    for i in range(3):
+        for k in ("naive", "ours", "truth"):
+            _assert_real_image(out / "frames" / f"pose_{i}_{k}.png", 160, 90)
+    _assert_real_image(out / "comparison.png")
+    rep = (out / "report.md").read_text()
+    assert "What you are looking at" in rep and "| pose |" in rep
+    # the ray tree it wrote is a valid specwarp tree of the start pose
+    from specwarp.raytree import RayTree
+
+    tree = RayTree.load(out / "tree.exr")
+    assert tree.paths == ["D", "R", "T"] and tree.shape == (90, 160)
+    from specwarp.evaluation.motions import load_trajectory
+
+    ts, cams = load_trajectory(out / "trajectory.json")
+    assert len(cams) == 3 and ts[-1] == pytest.approx(0.15)
+    np.testing.assert_allclose(cams[0].world_to_cam, tree.camera.world_to_cam, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def eval_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval")
+    r = run_cli("eval", "--scenes", "chrome-sphere", "--motions", "sideways-turn", "--methods", "none,naive,ours",
+                "--width", "160", "--height", "90", "--sweep", "chrome-sphere:sideways", "--repeats", "1",
+                "--convergence", "chrome-sphere:sideways-turn", "--out", str(out), "--json", timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return out, r
+
+
+def test_eval_json_schema_and_figures(eval_run):
+    out, r = eval_run
+    doc = json.loads((out / "results.json").read_text())
+    assert json.loads(r.stdout) == doc  # --json prints the same document
+    assert validate_results(doc) == []
+    assert doc["settings"]["methods"] == ["none", "naive", "ours-gd", "ours-gn"]
+    (case,) = doc["cases"]
+    assert case["id"] == "chrome-sphere/sideways-turn" and case["magnitude"] == 0.03
+    assert 0.05 < case["spec_fraction"] < 0.6  # the sphere covers part of the view
+    for m, res in case["methods"].items():
+        assert set(REQUIRED_METHOD_KEYS) <= set(res)
+        assert 0 < res["psnr"] <= 100 and -1 <= res["ssim"] <= 1 and 0 <= res["flip"] <= 1
+        assert res["spec_fraction"] == case["spec_fraction"]
+    assert case["methods"]["ours-gn"]["timings_ms"] and case["methods"]["ours-gn"]["converged"]
+    # the summary of one case is that case
+    assert doc["summary"]["naive"]["psnr"] == pytest.approx(case["methods"]["naive"]["psnr"])
+    # the figures exist and are real images
+    for key in ("grid", "flow"):
+        _assert_real_image(out / case["figures"][key])
+    (sw,) = doc["sweeps"]
+    assert len(sw["magnitudes"]) == 5 and all(len(v) == 5 for v in sw["methods"].values())
+    _assert_real_image(out / sw["figure"])
+    (cv,) = doc["convergence"]
+    assert cv["available"] is True
+    for s in ("gd", "gn"):
+        d = cv["solvers"][s]
+        assert d["k"] == list(range(11)) and d["pixels"] > 10
+        assert all(0 <= f <= 1 for f in d["fraction_below_eps"])
+    _assert_real_image(out / cv["figure"])
+    md = (out / "results.md").read_text()
+    assert "| chrome-sphere | sideways-turn 0.03 | ours-gn |" in md
+
+
+def test_bench_json_fields(tmp_path):
+    r = run_cli("bench", "--width", "160", "--height", "90", "--runs", "2", "--warmup", "1", "--render-runs", "1",
+                "--out", str(tmp_path), "--json", timeout=240)
+    assert r.returncode == 0, r.stderr[-3000:]
+    doc = json.loads(r.stdout)
+    assert doc == json.loads((tmp_path / "bench.json").read_text())
+    assert (tmp_path / "bench.md").read_text().count("|") > 20
+    assert doc["settings"]["width"] == 160 and doc["settings"]["runs"] == 2
+    for lab in ("naive", "ours-gd", "ours-gn"):
+        w = doc["warp"][lab]
+        assert w["total_ms"] > 0 and w["wall_ms"] > 0 and len(w["wall_runs_ms"]) == 2 and w["stages_ms"]
+    assert doc["rerender_ms"] > 0
+    bw = doc["bandwidth_floor"]
+    # D, R, T: rgb + z + valid (5 floats) each, plus the root material index: 16 float32 per pixel
+    assert bw["bytes"] == 160 * 90 * 16 * 4 and bw["ms"] > 0 and bw["check_sum_rel_err"] < 1e-4
+    assert doc["paper_total_ms"] == 18.37
+    for s in ("ours-gd", "ours-gn"):
+        assert set(doc["ratios"][s]) == {"vs_naive", "vs_rerender", "vs_bandwidth_floor", "vs_paper"}
+
+
+def test_bad_arguments_give_one_line_errors():
+    r = run_cli("eval", "--motions", "spin", "--scenes", "pool", "--out", os.devnull, timeout=60)
+    assert r.returncode == 2 and "motions:" in r.stderr and "Traceback" not in r.stderr
+    r = run_cli("eval", "--methods", "best", "--scenes", "pool", timeout=60)
+    assert r.returncode == 2 and "methods:" in r.stderr and "Traceback" not in r.stderr
+    r = run_cli("demo", "--width", "0", timeout=60)
+    assert r.returncode == 2 and "width" in r.stderr
