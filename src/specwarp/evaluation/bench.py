@@ -13,7 +13,10 @@ pose of ``--motion``), after ``--warmup`` untimed calls (kernel compilation excl
   all uploaded planes: RGB, Z, validity per node and the material index, float32), the least any
   per-pixel pass over the tree can cost on this machine.
 
-The paper's Table 1 (GeForce GTX 765M, 2014): 18.37 ms in total for its 3-node tree.
+Decoding (``Warper.prepare``: upload, positions, normals, specular positions, old composite) runs once
+per *received* tree and the warp once per *displayed* frame; both are timed, per stage. The ratios
+divide our warp time by each reference; the paper's Table 1 (GeForce GTX 765M, 2014: 18.37 ms for its
+3-node tree) includes decoding, so it is compared with our decode + warp.
 """
 from __future__ import annotations
 
@@ -143,12 +146,17 @@ def run_bench(*, width: int = 1280, height: int = 720, depth: int = 1, runs: int
         prog.update(task, description="prepare (upload + decode)")
         warper = Warper(width, height)
         prepared = warper.prepare(tree)
-        t_prep = []
-        for _ in range(max(1, min(runs, 3))):
-            t0 = time.perf_counter()
+        t_prep, dec_stages = [], {}
+        for _ in range(max(1, warmup)):
             warper.prepare(tree)
+        for _ in range(max(1, runs)):
+            _sync()
+            t0 = time.perf_counter()
+            pr = warper.prepare(tree)
             _sync()
             t_prep.append((time.perf_counter() - t0) * 1e3)
+            for k, v in (getattr(pr, "timings", None) or {}).items():
+                dec_stages.setdefault(str(k), []).append(float(v))
         prog.advance(task)
         for label in ("naive", "ours-gd", "ours-gn"):
             prog.update(task, description=f"warp {label} ({warmup} warm-up + {runs} runs)")
@@ -168,6 +176,8 @@ def run_bench(*, width: int = 1280, height: int = 720, depth: int = 1, runs: int
                      "scene": scene, "motion": motion, "nodes": tree.paths, "render_runs": rr},
         "tree_render_s": t_tree,
         "prepare_ms": _median(t_prep),
+        "decode_stages_ms": {k: _median(v) for k, v in dec_stages.items()},
+        "full_ms": {lab: _median(t_prep) + out[lab]["total_ms"] for lab in out},
         "warp": out,
         "rerender_ms": rend["ms"], "rerender_runs_ms": rend["runs_ms"],
         "bandwidth_floor": bw,
@@ -177,7 +187,7 @@ def run_bench(*, width: int = 1280, height: int = 720, depth: int = 1, runs: int
                 "vs_naive": out[f"ours-{s}"]["total_ms"] / out["naive"]["total_ms"] if out["naive"]["total_ms"] else None,
                 "vs_rerender": out[f"ours-{s}"]["total_ms"] / rend["ms"] if rend["ms"] else None,
                 "vs_bandwidth_floor": out[f"ours-{s}"]["total_ms"] / bw["ms"] if bw["ms"] else None,
-                "vs_paper": out[f"ours-{s}"]["total_ms"] / PAPER_TOTAL_MS,
+                "vs_paper": (_median(t_prep) + out[f"ours-{s}"]["total_ms"]) / PAPER_TOTAL_MS,
             } for s in ("gd", "gn")
         },
     })
@@ -191,19 +201,26 @@ def table_markdown(doc: dict) -> str:
     keys = [k for k in gd if k != "total"] + [k for k in gn if k not in gd and k != "total"]
     f = lambda v, nd=2: "–" if v is None else f"{v:.{nd}f}"  # noqa: E731
     s = doc["settings"]
-    lines = [f"| stage | ours-gd ms | ours-gn ms |", "|---|---:|---:|"]
+    dec = doc.get("decode_stages_ms") or {}
+    lines = ["| stage | ours-gd ms | ours-gn ms |", "|---|---:|---:|"]
+    for k, v in dec.items():
+        lines.append(f"| decode: {k} | {f(v)} | {f(v)} |")
+    lines.append(f"| decode total (once per received tree) | {f(doc['prepare_ms'])} | {f(doc['prepare_ms'])} |")
     for k in keys:
-        lines.append(f"| {k} | {f(gd.get(k))} | {f(gn.get(k))} |")
-    lines.append(f"| **total (sum of stages)** | **{f(w['ours-gd']['total_ms'])}** | **{f(w['ours-gn']['total_ms'])}** |")
+        lines.append(f"| warp: {k} | {f(gd.get(k))} | {f(gn.get(k))} |")
+    lines.append(f"| warp total (once per displayed frame) | {f(w['ours-gd']['total_ms'])} | {f(w['ours-gn']['total_ms'])} |")
     lines.append(f"| wall time of `warp()` | {f(w['ours-gd']['wall_ms'])} | {f(w['ours-gn']['wall_ms'])} |")
-    lines += ["", "| reference (same frame) | ms | ours-gd / it | ours-gn / it |", "|---|---:|---:|---:|"]
+    full = doc.get("full_ms") or {}
+    lines.append(f"| **total: decode + warp (the paper's Total)** | **{f(full.get('ours-gd'))}** | **{f(full.get('ours-gn'))}** |")
+    lines += ["", "| reference, same frame | ms | ours-gd / ref | ours-gn / ref |", "|---|---:|---:|---:|"]
+    # ratios: our warp total (per displayed frame) over each reference, except the paper's row
     r = doc["ratios"]
     bw = doc["bandwidth_floor"]
     refs = [
         ("naive depth warp", w["naive"]["total_ms"], "vs_naive"),
-        ("re-render the view (server renderer)", doc["rerender_ms"], "vs_rerender"),
+        ("re-render the view (renderer)", doc["rerender_ms"], "vs_rerender"),
         (f"one pass over the tree ({bw['bytes'] / 1e6:.1f} MB, {f(bw['gb_per_s'], 1)} GB/s)", bw["ms"], "vs_bandwidth_floor"),
-        ("paper, Table 1 (GTX 765M, 2014)", PAPER_TOTAL_MS, "vs_paper"),
+        ("paper Table 1 total (GTX 765M; vs our decode+warp)", PAPER_TOTAL_MS, "vs_paper"),
     ]
     for name, ms, key in refs:
         lines.append(f"| {name} | {f(ms)} | {f(r['ours-gd'][key])}× | {f(r['ours-gn'][key])}× |")

@@ -119,7 +119,10 @@ def _print_md_table(md: str, title: str | None = None) -> None:
         t.add_column(h, no_wrap=(j == 0), justify="left" if j == 0 else "right")
     for ln in lines[2:]:
         t.add_row(*cells(ln))
-    Console().print(t)
+    con = Console()
+    if not con.is_terminal:  # piped / captured: do not squeeze the table into 80 columns
+        con = Console(width=140)
+    con.print(t)
 
 
 def run_demo(args) -> int:
