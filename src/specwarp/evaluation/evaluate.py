@@ -26,7 +26,8 @@ Folder layout (``--out DIR``)::
      "summary": {label: {"psnr", "psnr_spec", "ssim", "ssim_spec", "flip", "flip_spec", "total_ms", "cases"}},
      "sweeps": [{"scene", "motion", "unit", "magnitudes": [...], "methods": {label: [metrics dict...]},
                  "figure": path}],
-     "convergence": [{"scene", "motion", "node", "available": bool, "reason"?,
+     "convergence": [{"scene", "motion", "magnitude", "node", "available": bool, "reason"?,
+                      "marked_pixels": [[x, y], ...],
                       "solvers": {solver: {"k", "median_deg", "p90_deg", "fraction_below_eps", "pixels"}},
                       "figure"?: path}]}
 
@@ -84,14 +85,15 @@ def parse_motions(spec: str) -> list[tuple[str, float | None]]:
     return out
 
 
-def parse_pair(spec: str | None, what: str) -> tuple[str, str] | None:
-    """``"chrome-sphere:sideways-turn"`` -> (scene, motion); ``none``/empty -> None."""
+def parse_pair(spec: str | None, what: str) -> tuple[str, str, float | None] | None:
+    """``"chrome-sphere:sideways=0.1"`` -> (scene, motion, magnitude or None); ``none``/empty -> None."""
     if not spec or spec.lower() == "none":
         return None
-    scene, sep, motion = spec.partition(":")
-    if not sep or motion not in MO.MOTIONS:
-        raise EvalError(f"{what}: expected SCENE:MOTION with a motion among {', '.join(MO.MOTIONS)}, got {spec!r}")
-    return scene, motion
+    scene, sep, rest = spec.partition(":")
+    if not sep or not scene:
+        raise EvalError(f"{what}: expected SCENE:MOTION[=MAGNITUDE], got {spec!r}")
+    (motion, mag), = parse_motions(rest)
+    return scene, motion, mag
 
 
 def validate_results(doc: dict) -> list[str]:
@@ -173,12 +175,12 @@ def run_eval(*, scenes: list[str], motions: list[tuple[str, float | None]], meth
                                       title=f"{scene}: {fr.label} backward flows (new pixel → old pixel)")
                         cj["figures"]["flow"] = p
                 doc["cases"].append(cj)
-                keep[(scene, motion)] = case
+                keep[(scene, motion, case["magnitude"])] = case
                 prog.advance(task)
         # ---------------------------------------------------------------- quality vs magnitude
         if sweep:
-            scene, motion = sweep
-            base = MO.MOTIONS[motion].default
+            scene, motion, base = sweep
+            base = MO.MOTIONS[motion].default if base is None else base
             mags = [base * f for f in sweep_factors]
             sw = {"scene": scene, "motion": motion, "unit": MO.MOTIONS[motion].unit, "magnitudes": mags,
                   "methods": {m: [] for m in methods}}
@@ -200,11 +202,12 @@ def run_eval(*, scenes: list[str], motions: list[tuple[str, float | None]], meth
             doc["sweeps"].append(sw)
         # ---------------------------------------------------------------- convergence (Fig. 8)
         if convergence:
-            scene, motion = convergence
-            prog.update(task, description=f"convergence {scene} / {motion}", step="")
-            case = keep.get((scene, motion)) or run_case(renderer, warpers, scene, motion, None, ["ours-gn"],
-                                                         width, height, repeats=1, flows_for=None)
-            entry: dict[str, Any] = {"scene": scene, "motion": motion, "node": "R"}
+            scene, motion, cmag = convergence
+            cmag = MO.MOTIONS[motion].default if cmag is None else cmag
+            prog.update(task, description=f"convergence {scene} / {motion} {cmag:g}", step="")
+            case = keep.get((scene, motion, cmag)) or run_case(renderer, warpers, scene, motion, cmag, ["ours-gn"],
+                                                               width, height, repeats=1, flows_for=None)
+            entry: dict[str, Any] = {"scene": scene, "motion": motion, "magnitude": cmag, "node": "R"}
             node = "R" if case["start"].tree.nodes.get("R") is not None and case["start"].tree.nodes["R"].valid.any() else "T"
             entry["node"] = node
             cv = convergence_curves(case["warper"], case["prepared"], case["cameras"][-1], node=node)
