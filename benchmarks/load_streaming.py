@@ -86,6 +86,8 @@ async def run_n(url: str, n: int, seconds: float, rate: float) -> dict:
     await asyncio.sleep(1.0)  # connect + first frames
     c0 = dict(counts)
     s1 = await stats(url)
+    # long enough for every client to get a few frames: the server renders them in turn
+    seconds = max(seconds, 3.0 * n * (s1["render_ms_median"] or 100.0) / 1e3)
     await asyncio.sleep(seconds)
     c1 = dict(counts)
     s2 = await stats(url)
@@ -93,7 +95,7 @@ async def run_n(url: str, n: int, seconds: float, rate: float) -> dict:
     await asyncio.gather(*tasks, return_exceptions=True)
     per = [c1.get(i, 0) - c0.get(i, 0) for i in range(n)]
     renders = s2["renders"] - s1["renders"]
-    return {"clients": n, "server_fps": renders / seconds, "received_fps_total": sum(per) / seconds,
+    return {"clients": n, "seconds": seconds, "server_fps": renders / seconds, "received_fps_total": sum(per) / seconds,
             "per_client_fps_median": float(np.median(per)) / seconds, "per_client_fps_min": min(per) / seconds,
             "render_ms_median": s2["render_ms_median"], "rss_mib": s2["rss_bytes"] / 2**20,
             "rss_idle_mib": s0["rss_bytes"] / 2**20, "superseded": s2["frames_superseded"] - s1["frames_superseded"]}

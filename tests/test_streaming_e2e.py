@@ -319,9 +319,11 @@ def test_public_bind_requires_token_and_token_is_checked():
     srv = serve("--token", "s3cret-token")
     try:
         codes = asyncio.run(main(srv.url))
+        r = run_cli("client", srv.url, "--duration", "1", "--connect-timeout", "30", timeout=90)
     finally:
         srv.stop()
     assert codes == [401, 401, 101]
+    assert r.returncode == 2 and "refused" in r.stderr and "--token" in r.stderr
 
 
 # ----------------------------------------------------------------------------- faults (client side)

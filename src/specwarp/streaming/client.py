@@ -149,6 +149,7 @@ class NetworkSide:
                       frames_bad=0, frames_replaced_before_decode=0, frames_decoded=0, decode_errors=0,
                       server_errors=0, poses_sent=0, bytes_received=0, frames_dropped_network=0)
         self.server_errors: list[str] = []
+        self.fatal: str | None = None  # a reason to give up (bad URL, refused token)
         self._stop = threading.Event()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._decoder = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="specwarp-decode")
@@ -178,7 +179,7 @@ class NetworkSide:
 
     async def _run(self) -> None:
         from websockets.asyncio.client import connect
-        from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidURI
+        from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidStatus, InvalidURI
 
         cfg = self.cfg
         delay = cfg.backoff_min
@@ -194,7 +195,20 @@ class NetworkSide:
                     max_size=P.MAX_HEADER, max_queue=4, write_limit=64 * 1024,
                 )
             except InvalidURI as e:
-                raise ClientError(f"url: {e}") from None
+                self.fatal = f"url: {e}"
+                self.welcome_event.set()
+                return
+            except InvalidStatus as e:
+                code = e.response.status_code
+                if code in (401, 403):
+                    self.fatal = f"token: the server refused the connection (HTTP {code}); pass the server's --token"
+                    self.welcome_event.set()
+                    return
+                self.c["connect_failures"] += 1
+                log.info("connect refused (HTTP %s); retrying in %.2f s", code, delay)
+                await self._sleep(delay * (0.8 + 0.4 * self._rng.random()))
+                delay = min(cfg.backoff_max, delay * 2)
+                continue
             except (OSError, asyncio.TimeoutError, InvalidHandshake, ConnectionClosed) as e:
                 self.c["connect_failures"] += 1
                 log.info("connect failed (%s); retrying in %.2f s", e, delay)
@@ -443,6 +457,8 @@ def run_client(cfg: ClientConfig, *, progress=None) -> dict:
         if not net.welcome_event.wait(cfg.connect_timeout):
             raise ClientError(f"url: no welcome from {cfg.url} within {cfg.connect_timeout:g} s "
                               f"({net.c['connect_failures']} connection attempts failed)")
+        if net.fatal:
+            raise ClientError(net.fatal)
         w = net.welcome
         width, height = int(w["width"]), int(w["height"])
         base = Camera.from_dict(w["camera"], source="welcome.camera")
