@@ -472,14 +472,27 @@ def run_client(cfg: ClientConfig, *, progress=None) -> dict:
             except ClientError as e:
                 print(f"specwarp client: --window: {e}; continuing without a window"
                       + (" (frames are recorded)" if cfg.record else ""))
-        rss0 = rss_bytes()
-        # the display clock starts now: shift t0 so that t=0 is the first tick
-        start = time.monotonic()
-        net.t0 = t0 = start
-        net.source = source
-        period = 1.0 / cfg.display_fps
+        net.source = source  # the pose stream starts (client clock t = time since t0)
+        # warm-up: wait for the first tree and warp it once (JIT compilation of the warp kernels,
+        # seconds at 640x360 on a CPU) before the display clock starts; not logged
         prepared = None
         cur: Received | None = None
+        deadline = time.monotonic() + cfg.connect_timeout
+        while cur is None and time.monotonic() < deadline and not net.fatal:
+            new = net.trees.take()
+            if new is None:
+                time.sleep(0.01)
+                continue
+            tw = time.perf_counter()
+            prepared = warper.prepare(new.tree)
+            warper.warp(prepared, source(time.monotonic() - t0), method=cfg.method, solver=cfg.solver)
+            warmup_ms = (time.perf_counter() - tw) * 1e3
+            cur = new
+        if cur is None:
+            raise ClientError(f"url: no frame from {cfg.url} within {cfg.connect_timeout:g} s")
+        rss0 = rss_bytes()
+        start = time.monotonic()
+        period = 1.0 / cfg.display_fps
         i = 0
         missed = 0
         lat, warp_ms, ages, prep_ms = [], [], [], []
@@ -546,7 +559,7 @@ def run_client(cfg: ClientConfig, *, progress=None) -> dict:
         summary = {
             "url": cfg.url, "method": cfg.method, "display_fps": cfg.display_fps, "duration_s": cfg.duration,
             "width": width, "height": height, "ticks": i, "ticks_missed": missed, "frames_displayed": shown,
-            "trees_used": len(prep_ms), "warp_errors": warp_errors,
+            "trees_used": len(prep_ms), "warp_errors": warp_errors, "warmup_ms": warmup_ms,
             "latency_ms_median": _median(lat), "latency_ms_p95": _pct(lat, 95),
             "warp_ms_median": _median(warp_ms), "prepare_ms_median": _median(prep_ms),
             "tree_age_ms_median": _median(ages), "tree_age_ms_p95": _pct(ages, 95),

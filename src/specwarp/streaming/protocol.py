@@ -20,7 +20,7 @@ Server -> client:
   "max_frame_bytes", "session"}``
 * text ``{"type": "error", "code": str, "message": str}`` — the connection keeps working unless
   the server then closes it (codes: ``bad-json``, ``bad-message``, ``bad-pose``, ``version``,
-  ``binary``, ``too-many-errors``).
+  ``binary``, ``too-many-errors``, ``render-failed``).
 * text ``{"type": "stats", ...counters}``
 * binary frame: ``MAGIC (4 bytes b"SWF1") | header length (uint32 little-endian) | header (UTF-8
   JSON) | payload`` where the header is ``{"seq": frame number (per connection, from 0),

@@ -144,7 +144,7 @@ class StreamServer:
         self.started = time.monotonic()
         self.render_ms: deque[float] = deque(maxlen=1000)
         self.c = dict(connections=0, rejected_auth=0, rejected_full=0, rejected_version=0,
-                      closed_errors=0, closed_idle=0, renders=0, frames_sent=0, frames_superseded=0,
+                      closed_errors=0, closed_idle=0, renders=0, render_errors=0, frames_sent=0, frames_superseded=0,
                       frames_dropped_network=0, frames_corrupted=0, bad_messages=0, bytes_sent=0,
                       peak_clients=0)
         self.rss_start = 0
@@ -322,7 +322,17 @@ class StreamServer:
                 s.pose_event.clear()
                 pose = s.pose
                 fut = self.worker.submit(lambda r, cam: r.render_encode(cam), pose.camera)
-                payload, cam, ms = await asyncio.wrap_future(fut)
+                try:
+                    payload, cam, ms = await asyncio.wrap_future(fut)
+                except SpecwarpError as e:  # a pose the renderer refuses: tell the client, go on
+                    self.c["render_errors"] += 1
+                    await s.ws.send(P.error_message("bad-pose", f"render: {e}"))
+                    continue
+                except Exception as e:  # a renderer bug must not end the session silently
+                    self.c["render_errors"] += 1
+                    log.exception("render failed for session %d", s.id)
+                    await s.ws.send(P.error_message("render-failed", f"render failed: {type(e).__name__}"))
+                    continue
                 self.c["renders"] += 1
                 s.c["frames_rendered"] += 1
                 self.render_ms.append(ms)
