@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import signal
 import socket
 import time
 
@@ -339,22 +340,38 @@ def test_client_survives_corrupt_frames_and_a_server_restart(tmp_path):
     url = f"ws://127.0.0.1:{port}"
     a = serve("--inject-corrupt", "3", port=port)
     rec = tmp_path / "rec"
-    client = subprocess.Popen([sys.executable, "-m", "specwarp", "client", url, "--duration", "12", "--display-fps", "10",
+    client = subprocess.Popen([sys.executable, "-m", "specwarp", "client", url, "--duration", "60", "--display-fps", "10",
                                "--record", str(rec), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True, env=subprocess_env())
+    b = None
+
+    def lines():
+        return read_log(rec) if (rec / "log.jsonl").exists() else []
+
     try:
-        deadline = time.monotonic() + 60
-        while not (rec / "log.jsonl").exists() or sum(1 for _ in open(rec / "log.jsonl")) < 25:
+        deadline = time.monotonic() + 90  # bound on the whole test
+        while len(lines()) < 20:
             assert time.monotonic() < deadline and client.poll() is None
             time.sleep(0.2)
         a.kill()  # the outage lasts as long as B takes to start
         b = serve(port=port)
-        out, err = client.communicate(timeout=90)
-        b.stop()
+        n_up = len(lines())
+        # B is up: wait until the client has reconnected and displayed a tree from B (seq restarts at 0)
+        while True:
+            log = lines()
+            back = [r for r in log[n_up:] if r["connected"]]
+            if len(back) >= 5:
+                break
+            assert time.monotonic() < deadline and client.poll() is None
+            time.sleep(0.2)
+        client.send_signal(signal.SIGTERM)
+        out, err = client.communicate(timeout=30)
     finally:
         if client.poll() is None:
             client.kill()
         a.kill()
+        if b is not None:
+            b.stop()
     assert client.returncode == 0, err[-2000:]
     s = json.loads(out.strip().splitlines()[-1])
     print("FAULT restart+corrupt", json.dumps({k: s[k] for k in ("frames_received", "frames_corrupt", "frames_decoded",

@@ -146,7 +146,11 @@ def run_client_cmd(args) -> int:
                        solver=args.solver, record=args.record, window=args.window, duration=args.duration,
                        token=args.token, network=_net(args), pose_rate=args.pose_rate, magnitude=args.magnitude,
                        period=args.period, connect_timeout=args.connect_timeout)
-    s = run_client(cfg)
+    import threading
+
+    stop = threading.Event()  # SIGTERM ends the display loop cleanly (summary still written)
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    s = run_client(cfg, stop=stop)
     if args.json:
         print(json.dumps(s))
         return 0

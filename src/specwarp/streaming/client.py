@@ -443,8 +443,9 @@ def _pct(v: list[float], q: float) -> float | None:
     return float(np.percentile(v, q)) if v else None
 
 
-def run_client(cfg: ClientConfig, *, progress=None) -> dict:
-    """Run the client for ``cfg.duration`` seconds of display; returns the summary (also recorded)."""
+def run_client(cfg: ClientConfig, *, progress=None, stop: threading.Event | None = None) -> dict:
+    """Run the client for ``cfg.duration`` seconds of display (or until ``stop`` is set); returns
+    the summary (also written to ``record/summary.json``)."""
     from ..client import Warper
 
     cfg.validate()
@@ -500,7 +501,7 @@ def run_client(cfg: ClientConfig, *, progress=None) -> dict:
         while True:
             tick = start + i * period
             now = time.monotonic()
-            if now - start >= cfg.duration:
+            if now - start >= cfg.duration or (stop is not None and stop.is_set()):
                 break
             if now < tick:
                 time.sleep(tick - now)
