@@ -51,7 +51,7 @@ def register(sub) -> None:
     p.add_argument("--magnitude", type=float, default=5.0, help="generated motions: amplitude in degrees")
     p.add_argument("--period", type=float, default=4.0, help="generated motions: period in seconds")
     p.add_argument("--display-fps", type=float, default=60.0)
-    p.add_argument("--pose-rate", type=float, default=None, help="poses sent per second (default: display fps)")
+    p.add_argument("--pose-rate", type=float, default=None, help="poses sent per second (default: min(display fps, 30))")
     p.add_argument("--method", default="ours", choices=["ours", "naive", "diffuse", "none"])
     p.add_argument("--solver", default="gn", choices=["gn", "gd"])
     p.add_argument("--record", default=None, metavar="DIR", help="write displayed frames, log.jsonl, summary.json")

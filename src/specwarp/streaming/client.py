@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import gc
 import json
 import logging
 import os
@@ -57,7 +58,7 @@ class ClientConfig:
     duration: float = 10.0  # s of display (after the first welcome)
     token: str | None = None
     network: NetworkConditions = field(default_factory=NetworkConditions)
-    pose_rate: float | None = None  # Hz; default = display_fps
+    pose_rate: float | None = None  # Hz; default min(display_fps, 30): the server renders far slower
     magnitude: float = 5.0  # generated motions: degrees
     period: float = 4.0  # generated motions: seconds
     connect_timeout: float = 60.0  # s to wait for the first welcome
@@ -222,6 +223,12 @@ class NetworkSide:
                 await self._session(ws, stopper)
                 ever = ever or self.welcome is not None
                 delay = cfg.backoff_min
+            except ClientError as e:  # the server refused us (e.g. protocol version): give up
+                self.fatal = str(e)
+                self.welcome_event.set()
+                self.connected = False
+                await ws.close()
+                break
             except (ConnectionClosed, OSError, asyncio.TimeoutError, P.ProtocolError) as e:
                 log.info("connection lost: %s", e)
                 ever = ever or self.welcome is not None
@@ -264,7 +271,6 @@ class NetworkSide:
             self.c["poses_sent"] += 1
 
         up = DelayLine(cfg.network, send_pose, stream=1000 + self.c["connects"], capacity=64).start() if cfg.network.active else None
-        handle_q: asyncio.Queue = asyncio.Queue(maxsize=1)
         newest: list = [None]
         wake = asyncio.Event()
 
@@ -277,7 +283,7 @@ class NetworkSide:
         down = DelayLine(cfg.network, arrive, stream=2000 + self.c["connects"], capacity=8).start() if cfg.network.active else None
 
         async def poses() -> None:
-            period = 1.0 / (cfg.pose_rate or cfg.display_fps)
+            period = 1.0 / (cfg.pose_rate or min(cfg.display_fps, 30.0))
             seq = 0
             nxt = time.monotonic()
             while True:
@@ -308,9 +314,9 @@ class NetworkSide:
                     continue
                 try:
                     rec = await loop.run_in_executor(self._decoder, self._decode, fr, arrived)
-                except SpecwarpError as e:
+                except Exception as e:  # hostile payload: any failure is a rejected frame, never fatal
                     self.c["decode_errors"] += 1
-                    log.info("frame %d: decode failed: %s", fr.seq, e)
+                    log.info("frame %d: decode failed: %s: %s", fr.seq, type(e).__name__, e)
                     continue
                 self.c["frames_decoded"] += 1
                 self.trees.put(rec)
@@ -496,7 +502,7 @@ def run_client(cfg: ClientConfig, *, progress=None, stop: threading.Event | None
         period = 1.0 / cfg.display_fps
         i = 0
         missed = 0
-        lat, warp_ms, ages, prep_ms = [], [], [], []
+        lat, warp_ms, ages, prep_ms, gc_ms = [], [], [], [], []
         warp_errors = 0
         while True:
             tick = start + i * period
@@ -517,10 +523,16 @@ def run_client(cfg: ClientConfig, *, progress=None, stop: threading.Event | None
             if new is not None:
                 try:
                     tp = time.perf_counter()
+                    prepared = None  # release the old tree's device arrays first
                     prepared = warper.prepare(new.tree)
                     p_ms = (time.perf_counter() - tp) * 1e3
                     prep_ms.append(p_ms)
                     cur = new
+                    # the warper's results hold Dr.Jit arrays in reference cycles: without a collection
+                    # per tree the client's memory grows ~17 MB per tree at 320x180 (measured)
+                    tg = time.perf_counter()
+                    gc.collect()
+                    gc_ms.append((time.perf_counter() - tg) * 1e3)
                 except SpecwarpError as e:
                     warp_errors += 1
                     log.info("prepare failed: %s", e)
@@ -562,7 +574,7 @@ def run_client(cfg: ClientConfig, *, progress=None, stop: threading.Event | None
             "width": width, "height": height, "ticks": i, "ticks_missed": missed, "frames_displayed": shown,
             "trees_used": len(prep_ms), "warp_errors": warp_errors, "warmup_ms": warmup_ms,
             "latency_ms_median": _median(lat), "latency_ms_p95": _pct(lat, 95),
-            "warp_ms_median": _median(warp_ms), "prepare_ms_median": _median(prep_ms),
+            "warp_ms_median": _median(warp_ms), "prepare_ms_median": _median(prep_ms), "gc_ms_median": _median(gc_ms),
             "tree_age_ms_median": _median(ages), "tree_age_ms_p95": _pct(ages, 95),
             "network": cfg.network.describe() if cfg.network.active else None,
             **net.c, "server_error_messages": net.server_errors,

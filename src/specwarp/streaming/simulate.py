@@ -16,6 +16,7 @@ the newest arrived tree warped to ``pose(t_k)``; the ground truth is the server'
 """
 from __future__ import annotations
 
+import gc
 import json
 import math
 import os
@@ -141,6 +142,8 @@ def run_simulation(cfg: SimConfig, progress=None) -> dict:
                 data = encode(res.tree)
                 wire_bytes.append(len(data))
                 tree = decode(data)
+                cache_prep = None
+                gc.collect()  # the warper's results hold Dr.Jit arrays in reference cycles
                 cache_prep = warper.prepare(tree)
                 cache_i = u
                 done += 1
