@@ -74,10 +74,15 @@ def serve(*extra: str, port: int = 0, stats: str | None = None, log=None) -> Pro
     return Proc(*args, log=log)
 
 
-def run_client(url: str, *extra: str, duration: float = 3.0, timeout: float = 120.0) -> dict:
+def run_client(url: str, *extra: str, duration: float = 3.0, timeout: float = 120.0, stdout: list | None = None) -> dict:
+    env = subprocess_env()
+    env.pop("DISPLAY", None)  # headless, whatever the machine
+    env.pop("WAYLAND_DISPLAY", None)
     r = subprocess.run([sys.executable, "-m", "specwarp", "client", url, "--duration", str(duration), "--json", *extra],
-                       capture_output=True, text=True, timeout=timeout, env=subprocess_env())
+                       capture_output=True, text=True, timeout=timeout, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
+    if stdout is not None:
+        stdout.append(r.stdout)
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 

@@ -129,19 +129,60 @@ def test_proxy_latency_shows_in_tree_age(server, tmp_path):
     assert counts["connections"] == 1 and counts["down_messages"] >= s["frames_received"]
 
 
-def test_client_side_network_simulation_is_seeded(server):
-    """--simulate-network on the client: delays both directions; the k-th frame's fate is fixed by the seed."""
+def test_client_side_network_simulation_trajectory_file_and_headless_window(server, scene, tmp_path):
+    """--simulate-network on the client delays both directions and the k-th frame's fate is fixed by
+    the seed; the pose source is a trajectory file (evaluation's format); --window without a
+    display says so and carries on."""
     from specwarp.streaming.netsim import LinkModel, NetworkConditions
+    from specwarp.streaming.poses import generated, sample
 
+    traj = tmp_path / "trajectory.json"
+    sample(generated("orbit", scene.default_camera(W, H), scene.scale, 4.0, 3.0), 3.0, 20.0).save(traj)
     spec = "latency=50ms,jitter=10ms,drop=30%,seed=2"
-    s = run_client(server.url, "--display-fps", "10", "--simulate-network", spec, duration=3.0)
+    out: list = []
+    s = run_client(server.url, "--display-fps", "10", "--simulate-network", spec, "--trajectory", str(traj),
+                   "--window", "--record", str(tmp_path / "rec"), duration=3.0, stdout=out)
+    assert "no display" in out[0] and "continuing without a window" in out[0]
     assert s["reconnects"] == 0 and s["frames_received"] >= 3
     m = LinkModel(NetworkConditions.parse(spec), stream=2001)  # downlink of the first connection
     expect = sum(m.fate(0.0) is None for _ in range(s["frames_received"]))
     print("NETSIM client", json.dumps({k: s[k] for k in ("frames_received", "frames_dropped_network", "frames_decoded",
                                                            "tree_age_ms_median")}))
     assert s["frames_dropped_network"] == expect
-    assert s["tree_age_ms_median"] is None or s["tree_age_ms_median"] >= 80.0  # >= 2 x (50 - 10) ms
+    assert s["tree_age_ms_median"] >= 80.0  # >= 2 x (50 - 10) ms
+    # the displayed poses follow the file
+    from specwarp.camera import Camera
+    from specwarp.streaming.poses import Trajectory
+
+    tr = Trajectory.load(traj)
+    for r in read_log(tmp_path / "rec")[:5]:
+        np.testing.assert_allclose(Camera.from_dict(r["camera"]).eye, tr(r["t_pose"]).eye, atol=1e-9)
+
+
+def test_server_side_network_simulation_delays_frames(backend_name):
+    """In process: StreamServer with --simulate-network latency=100ms: pose -> frame takes >= 200 ms."""
+    from specwarp.streaming.netsim import NetworkConditions
+    from specwarp.streaming.server import ServerConfig, StreamServer
+
+    async def main():
+        cfg = ServerConfig(scene=SCENE, port=0, width=W, height=H, fps=10,
+                           network=NetworkConditions.parse("latency=100ms,seed=1"))
+        srv = await StreamServer(cfg).start()
+        try:
+            ws, w, cam = await _connect(f"ws://127.0.0.1:{srv.port}")
+            rtts = []
+            for k in range(3):
+                t = time.monotonic()
+                await ws.send(P.pose_message(k, t, cam))
+                fr = await _next_frame(ws)
+                rtts.append((time.monotonic() - t, fr.render_ms / 1e3, fr.pose_seq))
+            await ws.close()
+        finally:
+            await srv.stop()
+        return rtts
+
+    for rtt, render_s, k in asyncio.run(main()):
+        assert rtt >= 0.2 + render_s - 0.005, (rtt, render_s)
 
 
 # ----------------------------------------------------------------------------- faults (server side)
