@@ -58,7 +58,7 @@ class RenderResult:
         cos_theta: {path: (H, W) float32} signed cosine between the direction towards the viewer and
             the surface's *outward* normal at each internal node's hit (negative: the ray hit the
             surface from the interior side), as used for its children's weights.
-        seconds: wall-clock render time (synchronised).
+        seconds: wall-clock time of the whole call (kernels, transfers to NumPy, tree validation).
         spp, gi: shading settings used.
     """
 
@@ -179,8 +179,11 @@ class _Integrator:
     def _sampler(self, n: int):
         import mitsuba as mi
 
+        import drjit as dr
+
         s = mi.load_dict({"type": "independent"})
-        s.seed(self.seed * 7919 + self._calls, n)
+        # the seed is data (opaque), not a literal: a new seed or call must not recompile kernels
+        s.seed(dr.opaque(mi.UInt32, (self.seed * 7919 + self._calls) & 0xFFFFFFFF), n)
         self._calls += 1
         return s
 
@@ -249,21 +252,49 @@ class _Integrator:
                 E += acc / ns
         Lr = rho * E * (1.0 / math.pi)
         if self.gi:
-            integ = self.tab.gi_integrator(self.gi_depth)
-            sampler = self._sampler(dr.width(hit))
-            frame = mi.Frame3f(n)
-            acc = mi.Color3f(0.0)
-            for _ in range(self.spp):
-                wo = mi.warp.square_to_cosine_hemisphere(sampler.next_2d(shade))
-                ray = si.spawn_ray(frame.to_world(wo))
-                Li, _valid, _aov = integ.sample(self.ms, sampler, ray, None, shade)
-                acc += dr.select(shade, mi.Color3f(Li), 0.0)
-                sampler.advance()
-            Lr += rho * acc / self.spp
+            Lr += rho * self._indirect(si, n, shade)
         elif self.tab.ambient is not None:
             Lr += rho * self.tab.ambient
         L += dr.select(shade, Lr, 0.0)
         return L
+
+    def _indirect(self, si, n, shade):
+        """Cosine-weighted ``spp``-sample estimate of the incident radiance E/π at each shading lane,
+        ``(1/N) Σ L_i(ω_k)``, with ``L_i`` from Mitsuba's ``path`` integrator. All samples of all
+        lanes form one wavefront (chunked to about 2^21 paths)."""
+        import drjit as dr
+        import mitsuba as mi
+
+        integ = self.tab.gi_integrator(self.gi_depth)
+        idx = dr.compress(shade)
+        m = dr.width(idx)
+        acc = dr.zeros(mi.Color3f, dr.width(shade))
+        if m == 0:
+            return acc
+        p = dr.gather(mi.Point3f, si.p, idx)
+        nn = mi.Vector3f(dr.gather(type(n), n, idx))
+        eps = (1.0 + dr.max(dr.abs(p))) * mi.math.RayEpsilon
+        dr.eval(p, nn, eps)
+        chunk = max(1, min(self.spp, (1 << 21) // max(m, 1)))
+        done = 0
+        while done < self.spp:
+            k = min(chunk, self.spp - done)
+            j = dr.arange(mi.UInt32, m * k)
+            src = j // k
+            pj = dr.gather(mi.Point3f, p, src)
+            nj = dr.gather(mi.Vector3f, nn, src)
+            ej = dr.gather(mi.Float, eps, src)
+            sampler = self._sampler(m * k)
+            wo = mi.Frame3f(nj).to_world(mi.warp.square_to_cosine_hemisphere(sampler.next_2d()))
+            ray = mi.Ray3f(pj + nj * ej, wo)
+            Li, _valid, _aov = integ.sample(self.ms, sampler, ray, None, True)
+            Li = dr.select(dr.isfinite(Li[0]) & dr.isfinite(Li[1]) & dr.isfinite(Li[2]), mi.Color3f(Li), 0.0)
+            part = dr.zeros(mi.Color3f, m)
+            dr.scatter_add(part, Li, src)
+            dr.scatter_add(acc, part * (1.0 / self.spp), idx)
+            dr.eval(acc)
+            done += k
+        return acc
 
     def children(self, si, d, hit, mat, kind):
         """The specular children of each lane: {event: (active, direction, weight Color3f, filter Color3f)},
@@ -465,7 +496,11 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
 
     paths = all_paths(depth)
     # per node state: ray, active, parent point, path filter, accumulated weight
-    pending: dict[str, tuple] = {"D": (ray0, dr.full(mi.Bool, True, n_px), None, mi.Color3f(1.0), mi.Color3f(1.0), mi.Color3f(1.0))}
+    # per node: ray, active lanes, parent hit point, path filter, own weight, pruning weight,
+    # product of the weights from the root (for the composite)
+    one = mi.Color3f(1.0)
+    pending: dict[str, tuple] = {"D": (ray0, dr.full(mi.Bool, True, n_px), None, one, one, one, one)}
+    comp = dr.zeros(mi.Color3f, n_px)
     nodes: dict[str, Node] = {}
     material: dict[str, np.ndarray] = {}
     normals: dict[str, np.ndarray] = {}
@@ -475,7 +510,7 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
     for i, p in enumerate(paths):
         if p not in pending:
             continue
-        ray, active, parent_p, filt, w_node, thr = pending.pop(p)
+        ray, active, parent_p, filt, w_node, thr, wprod = pending.pop(p)
         si, hit, mat, kind = ig.intersect(ray, active)
         if parent_p is None:
             z = dr.select(hit, si.t, dr.inf)
@@ -493,7 +528,8 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
                 act, cdir, w, cf = ch[ev]
                 act = act & active
                 cray = spawn_along(si, cdir)
-                pending[child_path(p, ev)] = (cray, act, si.p, filt * cf, dr.select(act, w, 0.0), thr * w * cf)
+                w_c = dr.select(act, w, 0.0)
+                pending[child_path(p, ev)] = (cray, act, si.p, filt * cf, w_c, thr * w * cf, wprod * w_c)
             cos_out[p] = _to_np(dr.select(hit, cos_i, 0.0), H, W)
             material[p] = _to_np(mat, H, W).astype(np.int32)
         else:
@@ -501,6 +537,7 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
             if p == "D":  # depth 0: a plain RGBZ image, still with its material index
                 material[p] = _to_np(mat, H, W).astype(np.int32)
         rgb = dr.select(active, rgb, 0.0)
+        comp += wprod * rgb  # the composite I = D + w_R·R + w_T·T, recursively
         dr.eval(rgb, z, nrm)
         valid = _to_np(active, H, W).astype(bool)
         nodes[p] = Node(_to_np(rgb, H, W, 3), _to_np(z, H, W).astype(np.float32), valid)
@@ -510,8 +547,7 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
             weights[p] = _to_np(w_node, H, W, 3)
         if progress is not None:
             progress(i + 1, len(paths))
-    dr.sync_thread()
-    seconds = time.perf_counter() - t0
+    composite = _to_np(comp, H, W, 3)
     meta = {
         "scene": scene.name,
         "renderer": "specwarp.server",
@@ -519,11 +555,11 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
         "spp": int(spp),
         "gi": bool(gi),
         "max_bounces": int(max_bounces),
-        "render_seconds": round(seconds, 4),
     }
     tree = RayTree(camera=camera, nodes=nodes, material=material, materials=scene.materials, meta=meta)
-    comp = composite_from_nodes(tree, weights)
-    return RenderResult(tree=tree, composite=comp, normals=normals, weights=weights, positions=positions,
+    seconds = time.perf_counter() - t0
+    tree.meta["render_seconds"] = round(seconds, 4)
+    return RenderResult(tree=tree, composite=composite, normals=normals, weights=weights, positions=positions,
                         cos_theta=cos_out, seconds=seconds, spp=int(spp), gi=bool(gi))
 
 

@@ -109,6 +109,12 @@ class Scene:
     _camera: dict | Camera | None = None
     _kernel_tables: Any = field(default=None, repr=False)
 
+    @property
+    def native_size(self) -> tuple[int, int] | None:
+        """(width, height) of the XML sensor's film, or None (built-ins, sensorless XML)."""
+        c = self._camera
+        return (c.width, c.height) if isinstance(c, Camera) else None
+
     def default_camera(self, width: int = 640, height: int = 360) -> Camera:
         """The scene's default view at ``width`` × ``height`` (built-ins: a fixed look-at; XML: its sensor)."""
         c = self._camera
@@ -231,8 +237,10 @@ def _rgb(c) -> dict:
     return {"type": "rgb", "value": [float(x) for x in c]}
 
 
-def _checker(c0, c1, n: float) -> dict:
-    return {"type": "checkerboard", "color0": _rgb(c0), "color1": _rgb(c1), "to_uv": _T().scale([n, n, 1.0])}
+def _checker(c0, c1, n: float, nv: float | None = None) -> dict:
+    """Mitsuba's checkerboard: 2·n × 2·nv squares over the shape's uv square (nv defaults to n)."""
+    nv = n if nv is None else nv
+    return {"type": "checkerboard", "color0": _rgb(c0), "color1": _rgb(c1), "to_uv": _T().scale([n, nv, 1.0])}
 
 
 def _diffuse(c) -> dict:
@@ -320,8 +328,8 @@ def _room(floor_bsdf=None, size: float = 6.0, wall: bool = True) -> dict:
         "floor": _plane([0, 0, 0], "+y", [size, size], floor_bsdf or _diffuse(_checker([0.85, 0.85, 0.8], [0.12, 0.12, 0.15], 24))),
     }
     if wall:
-        d["back_wall"] = _plane([0, size * 0.5, -size * 0.5], "+z", [size, size * 0.5], _diffuse(_checker([0.8, 0.35, 0.2], [0.95, 0.9, 0.75], 16)))
-        d["left_wall"] = _plane([-size * 0.7, size * 0.5, 0], "+x", [size, size * 0.5], _diffuse(_checker([0.2, 0.5, 0.8], [0.9, 0.9, 0.95], 16)))
+        d["back_wall"] = _plane([0, size * 0.5, -size * 0.5], "+z", [size, size * 0.5], _diffuse(_checker([0.8, 0.35, 0.2], [0.95, 0.9, 0.75], 16, 8)))
+        d["left_wall"] = _plane([-size * 0.7, size * 0.5, 0], "+x", [size, size * 0.5], _diffuse(_checker([0.2, 0.5, 0.8], [0.9, 0.9, 0.95], 16, 8)))
     return d
 
 
@@ -335,7 +343,7 @@ def _props() -> dict:
 
 
 def _scene(objs: dict) -> dict:
-    d = {"type": "scene", "env": _envmap()}
+    d = {"type": "scene", "env": _envmap(0.8)}
     d.update(objs)
     return d
 
@@ -416,9 +424,9 @@ def _pool() -> dict:
     d["water"] = _plane([0, 0, 0], "+y", [hw, hd], {"type": "dielectric", "int_ior": 1.33, "ext_ior": 1.0,
                                                      "specular_transmittance": _rgb([0.55, 0.9, 0.7])})
     # surroundings to reflect
-    d["wall_far"] = _plane([0, 1.5, -5.5], "+z", [W, 1.5], _diffuse(_checker([0.85, 0.3, 0.2], [0.95, 0.9, 0.8], 20)))
-    d["red_ball"] = _sphere([-1.0, 0.6, -4.2], 0.6, _diffuse([0.85, 0.12, 0.1]))
-    d["yellow_pillar"] = _cylinder([1.4, 0.0, -4.0], [1.4, 2.2, -4.0], 0.3, _diffuse([0.95, 0.8, 0.15]))
+    d["wall_far"] = _plane([0, 1.5, -5.5], "+z", [W, 1.5], _diffuse(_checker([0.85, 0.3, 0.2], [0.95, 0.9, 0.8], 16, 3)))
+    d["red_ball"] = _sphere([-0.8, 0.6, -3.75], 0.6, _diffuse([0.85, 0.12, 0.1]))
+    d["yellow_pillar"] = _cylinder([1.0, 0.0, -3.6], [1.0, 2.2, -3.6], 0.3, _diffuse([0.95, 0.8, 0.15]))
     d["blue_box"] = _box([3.2, 0.5, -1.5], [0.5, 0.5, 0.5], _diffuse(_checker([0.1, 0.25, 0.85], [0.8, 0.85, 1.0], 4)), rot_y=20)
     d.update(_lights([1.0, 5.0, 2.0], [40.0, 38.0, 34.0], sun_dir=[-0.3, -1.0, 0.5], sun_irr=[1.4, 1.3, 1.15]))
     return _scene(d)
@@ -445,12 +453,12 @@ class _Builtin:
     description: str
     camera: dict
     scale: float
-    ambient: tuple[float, float, float] = (0.12, 0.13, 0.16)
+    ambient: tuple[float, float, float] = (0.2, 0.21, 0.25)
 
 
 BUILTINS: dict[str, _Builtin] = {
     "pool": _Builtin(_pool, "water (η 1.33, green filter) over a tiled pool with a deck, props and sky: reflection + refraction (paper Fig. 1)",
-                     {"eye": [0.0, 2.6, 5.6], "target": [0.0, -0.6, -0.6], "fov_y_deg": 50.0}, 6.0),
+                     {"eye": [0.8, 1.2, 5.2], "target": [0.0, -0.2, -1.5], "fov_y_deg": 50.0}, 6.0),
     "coated-floor": _Builtin(_coated_floor, "plastic-coated checker floor reflecting coloured objects: planar reflection",
                              {"eye": [0.4, 1.3, 4.2], "target": [0.0, 0.3, -0.6], "fov_y_deg": 45.0}, 4.5),
     "chrome-sphere": _Builtin(_chrome_sphere, "chromium sphere over a checker floor and walls: curved reflection",
