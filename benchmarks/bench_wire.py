@@ -96,13 +96,13 @@ def sec_sizes(a, res):
 
 def sec_compression(a, res):
     rows = []
-    settings = [("none", None), ("zstd", 1), ("zstd", 3), ("zstd", 9), ("zstd", 19), ("zlib", 1), ("zlib", 6), ("lzma", 0), ("lzma", 6)]
+    settings = [("none", None), ("zstd", -3), ("zstd", 1), ("zstd", 3), ("zstd", 9), ("zstd", 19), ("zlib", 1), ("zlib", 6), ("lzma", 0)]
     for name in a.scenes:
         for depth in (1, 2):
             t = render_cached(a.out, name, 1280, 720, depth)["tree"]
             for comp, lvl in settings:
                 c = None if comp == "none" else comp
-                data, enc_ms = timed(lambda: wire.encode(t, compress=c, level=lvl), a.runs if lvl is None or lvl < 19 else max(1, a.runs // 2))
+                data, enc_ms = timed(lambda: wire.encode(t, compress=c, level=lvl), a.runs if lvl is None or lvl < 19 else 1)
                 _, dec_ms = timed(lambda: wire.decode(data), a.runs)
                 rep = wire.inspect(data).size_report()
                 rows.append({"scene": name, "depth": depth, "compression": comp if lvl is None else f"{comp}-{lvl}",
@@ -118,12 +118,11 @@ def sec_filters(a, res):
     rows = []
     for name in a.scenes:
         t = render_cached(a.out, name, 1280, 720, 1)["tree"]
-        for predict in (False, True):
-            for shuffle in (False, True):
-                data = wire.encode(t, predict=predict, shuffle=shuffle)
-                info = wire.inspect(data)
-                per = {k: sum(p.stored_len for p in info.planes if p.kind == kk) / 1e3 for k, kk in (("rgb kB", 0), ("depth kB", 1), ("valid kB", 2), ("material kB", 3))}
-                rows.append({"scene": name, "delta": predict, "shuffle": shuffle, "MB": len(data) / 1e6, **per})
+        for rgbp, predict, shuffle in ((False, False, False), (False, False, True), (False, True, False), (False, True, True), (True, True, True)):
+            data = wire.encode(t, predict=predict, shuffle=shuffle, rgb_predict=rgbp)
+            info = wire.inspect(data)
+            per = {k: sum(p.stored_len for p in info.planes if p.kind == kk) / 1e3 for k, kk in (("rgb kB", 0), ("depth kB", 1), ("valid kB", 2), ("material kB", 3))}
+            rows.append({"scene": name, "rgb delta": rgbp, "depth delta": predict, "depth shuffle": shuffle, "MB": len(data) / 1e6, **per})
     res["filters"] = rows
     print("\n### Plane filters before zstd-3 (depth 1, 1280×720)\n")
     print(md_table(rows, list(rows[0])))

@@ -30,7 +30,7 @@ def test_roundtrip_smooth_and_filters():
     t = smooth_tree(45, 80)
     for predict in (False, True):
         for shuffle in (False, True):
-            check_roundtrip(t, wire.encode(t, predict=predict, shuffle=shuffle))
+            check_roundtrip(t, wire.encode(t, predict=predict, shuffle=shuffle, rgb_predict=predict))
     # lossless compression of a smooth frame actually compresses
     info = wire.inspect(wire.encode(t))
     assert info.size_report()["compression_ratio"] > 2

@@ -388,6 +388,7 @@ def encode(
     level: int | None = None,
     predict: bool | None = None,
     shuffle: bool | None = None,
+    rgb_predict: bool = False,
     camera_precision: int = 64,
     tone_scale: float | None = None,
     tone_percentile: float = 99.9,
@@ -402,8 +403,9 @@ def encode(
         depth_map: 16-bit depth mapping of every node: ``log`` (default), ``linear``, ``inverse``, ``half``.
         compress: ``"zstd"`` (default), ``"zlib"``, ``"lzma"`` or ``None``/``"none"`` (lossless, per plane).
         level: compression level (zstd -7..22, default 3; zlib 0..9, default 6; lzma 0..9, default 1).
-        predict: row-delta filter on rgb and depth planes; default on when compressing.
+        predict: row-delta filter on the depth planes; default on when compressing.
         shuffle: byte-shuffle the uint16 depth planes; default on when compressing.
+        rgb_predict: row-delta filter on the rgb planes too (default off: measured 9% larger with zstd).
         camera_precision: 64 (default), 32 or 16 bits per view-matrix entry (the paper sends 12 halves).
         tone_scale: the linear tone-map scale (code = round(scale·radiance)); default from
             :func:`choose_tone_scale` with ``tone_percentile`` and ``composite``.
@@ -495,7 +497,7 @@ def encode(
         rgb = np.asarray(n.rgb, np.float32)
         q = np.rint(np.clip(np.moveaxis(rgb, -1, 0) * s32, 0.0, 255.0)).astype(np.uint8)
         q[:, ~valid] = 0
-        f = F_DELTA if predict else F_NONE
+        f = F_DELTA if rgb_predict else F_NONE
         add(RGB, ni, RGB_LINEAR8, f, _apply_filter(q, f))
         z = np.asarray(n.z, np.float32)
         rng = depth_range
