@@ -106,11 +106,15 @@ def test_depth_range_override_clips_within_bound():
 def test_encoder_rejects_bad_options():
     t = random_tree()
     for kw in ({"depth_map": "cubic"}, {"compress": "brotli"}, {"level": 99}, {"camera_precision": 8},
-               {"tone_scale": float("nan")}, {"compress": "zlib", "level": -1}):
+               {"tone_scale": float("nan")}, {"compress": "zlib", "level": -1}, {"tone_percentile": 101},
+               {"composite": np.zeros((2, 2, 3))}, {"depth_range": (5.0, 1.0)}):
         with pytest.raises(wire.WireError):
             wire.encode(t, **kw)
     with pytest.raises(wire.WireError, match="tree"):
         wire.encode("not a tree")
+    t.meta = {"x": float("nan")}
+    with pytest.raises(wire.WireError, match="meta"):
+        wire.encode(t)
 
 
 def test_frame_length_for_stream_parsers():

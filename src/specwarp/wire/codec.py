@@ -432,6 +432,14 @@ def encode(
     lvl = int(lvl)
     if camera_precision not in CAMERA_PRECISIONS:
         raise WireError(f"camera_precision: expected 64, 32 or 16, got {camera_precision!r}")
+    if depth_range is not None:
+        try:
+            lo_r, hi_r = (float(v) for v in depth_range)
+        except (TypeError, ValueError):
+            raise WireError(f"depth_range: expected (near, far), got {depth_range!r}") from None
+        if not (math.isfinite(lo_r) and math.isfinite(hi_r) and 0 <= lo_r <= hi_r):
+            raise WireError(f"depth_range: expected finite 0 <= near <= far, got {depth_range!r}")
+        depth_range = (lo_r, hi_r)
     if predict is None:
         predict = c != C_NONE
     if shuffle is None:
@@ -447,6 +455,8 @@ def encode(
         _check_material(m, f"material {i}", err=WireError)
     # ---- tone map
     if tone_scale is None:
+        if isinstance(tone_percentile, bool) or not isinstance(tone_percentile, (int, float)) or not 0 < tone_percentile <= 100:
+            raise WireError(f"tone_percentile: expected a number in (0, 100], got {tone_percentile!r}")
         scale = choose_tone_scale(tree, tone_percentile, composite)
     else:
         scale = float(np.float32(tone_scale))
@@ -478,7 +488,10 @@ def encode(
             *(m.cond_eta if cond else (0.0, 0.0, 0.0)), *(m.cond_k if cond else (0.0, 0.0, 0.0)),
             *m.specular_reflectance, *m.specular_transmittance, len(name),
         ) + name
-    meta = json.dumps(tree.meta if include_meta else {}, separators=(",", ":"), allow_nan=False).encode("utf-8") if (include_meta and tree.meta) else b""
+    try:
+        meta = json.dumps(tree.meta, separators=(",", ":"), allow_nan=False).encode("utf-8") if (include_meta and tree.meta) else b""
+    except (TypeError, ValueError) as e:
+        raise WireError(f"meta: expected JSON-serialisable metadata without NaN/Inf ({e})") from None
     if len(meta) > MAX_META:
         raise WireError(f"meta: at most {MAX_META} bytes of JSON, got {len(meta)}")
     # ---- planes
