@@ -38,7 +38,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import CameraError, RayTreeError
-from ..materials import KINDS, Material, MaterialTable
+from ..materials import CHILDREN, KINDS, Material, MaterialTable
 from ..raytree import Node, RayTree, preorder
 from . import depth as dm
 from .errors import (
@@ -230,11 +230,16 @@ def _packbits_k(values: np.ndarray, k: int) -> bytes:
 
 def _unpackbits_k(buf: np.ndarray, k: int, count: int) -> np.ndarray:
     if k == 0:
-        return np.zeros(count, np.int32)
-    bits = np.unpackbits(buf, count=count * k).reshape(count, k)
-    full = np.zeros((count, 8), np.uint8)
-    full[:, 8 - k :] = bits
-    return np.packbits(full, axis=1).reshape(count).astype(np.int32)
+        return np.zeros(count, np.uint8)
+    # every 8 values fill exactly k bytes (MSB first): read each group as one big-endian uint64
+    groups = (count + 7) // 8
+    g = np.zeros((groups, 8), np.uint8)
+    flat = np.zeros(groups * k, np.uint8)
+    flat[: buf.size] = buf[: groups * k]
+    g[:, 8 - k :] = flat.reshape(groups, k)
+    words = g.view(">u8").reshape(groups, 1).astype(np.uint64)
+    shifts = (np.arange(7, -1, -1, dtype=np.uint64) * np.uint64(k))[None, :]
+    return ((words >> shifts) & np.uint64((1 << k) - 1)).astype(np.uint8).reshape(-1)[:count]
 
 
 def _padding_clear(buf: np.ndarray, nbits: int) -> bool:
@@ -341,14 +346,17 @@ def composite_bound(tree: RayTree) -> np.ndarray:
 
     def rec(p: str) -> np.ndarray:
         n = tree.nodes[p]
-        out = np.where(n.valid[..., None], n.rgb, 0.0).astype(np.float32)
+        out = np.multiply(n.rgb, n.valid[..., None], dtype=np.float32)
         ch = [rec(c) for c in tree.children(p)]
-        if not ch:
-            return out
         if len(ch) == 1:
-            return out + ch[0]
-        sp = split[tree.material[p]][..., None]
-        return out + np.where(sp, np.maximum(ch[0], ch[1]), ch[0] + ch[1])
+            out += ch[0]
+        elif len(ch) == 2:
+            sp = split[tree.material[p]]
+            if sp.all():
+                out += np.maximum(ch[0], ch[1])
+            else:
+                out += np.where(sp[..., None], np.maximum(ch[0], ch[1]), ch[0] + ch[1])
+        return out
 
     return rec("D")
 
@@ -508,8 +516,11 @@ def encode(
         n = tree.nodes[p]
         valid = np.asarray(n.valid, bool)
         rgb = np.asarray(n.rgb, np.float32)
-        q = np.rint(np.clip(np.moveaxis(rgb, -1, 0) * s32, 0.0, 255.0)).astype(np.uint8)
-        q[:, ~valid] = 0
+        t = np.multiply(rgb, s32)  # round half up: floor(clip(s·L) + 0.5), error <= 0.5 LSB
+        np.clip(t, 0.0, 255.0, out=t)
+        t += 0.5
+        t *= valid[..., None]
+        q = np.ascontiguousarray(np.moveaxis(t.astype(np.uint8), -1, 0))
         f = F_DELTA if rgb_predict else F_NONE
         add(RGB, ni, RGB_LINEAR8, f, _apply_filter(q, f))
         z = np.asarray(n.z, np.float32)
@@ -829,7 +840,9 @@ def _decode_planes(mv: memoryview, info: FrameInfo, verify: bool) -> RayTree:
         raw = _decompress(stored, pl.compression, pl.raw_len, pl.name)
         if pl.kind == RGB:
             q = _undo_filter(raw, pl.filter, np.uint8, (3, h, w))
-            rgb[pl.path] = np.moveaxis(q, 0, -1).astype(np.float32) * inv_scale
+            out = np.empty((h, w, 3), np.float32)
+            np.multiply(np.moveaxis(q, 0, -1), inv_scale, out=out)
+            rgb[pl.path] = out
         elif pl.kind == DEPTH:
             code = _undo_filter(raw, pl.filter, np.uint16, (h, w))
             bad = dm.illegal_codes(pl.encoding, code)
@@ -847,8 +860,39 @@ def _decode_planes(mv: memoryview, info: FrameInfo, verify: bool) -> RayTree:
             if not _padding_clear(b, P * k):
                 raise CorruptPlane(f"plane {pl.name}: padding bits after the last pixel are not zero")
             mat[pl.path] = _unpackbits_k(b, k, P).reshape(h, w)
-    nodes = {p: Node(rgb[p], zs[p], valid[p]) for p in info.paths}
-    try:
-        return RayTree(info.camera, nodes, mat, info.materials, info.meta)
-    except RayTreeError as e:
-        raise InconsistentTree(f"tree: {e}") from None
+    return _build_tree(info, rgb, zs, valid, mat)
+
+
+def _build_tree(info: FrameInfo, rgb: dict, zs: dict, valid: dict, mat: dict) -> RayTree:
+    """The checks of :meth:`RayTree.validate` that decoded planes can fail, vectorised on the
+    decoder's own dtypes (radiance is finite and >= 0 and depths are >= 0 or +inf by construction),
+    then the tree. ``tests/test_wire_fuzz.py`` re-validates every accepted tree with ``validate()``."""
+    n_mat = len(info.materials)
+    kinds = [m.kind for m in info.materials]
+    for p in info.paths:
+        v = valid[p]
+        par = None if p == "D" else ("D" if len(p) == 1 else p[:-1])
+        if par is not None:
+            bad = v & ~valid[par]
+            if bad.any():
+                raise InconsistentTree(f"node {p} valid: {int(bad.sum())} pixels valid where parent {par} is not")
+            lut = np.zeros(256, bool)
+            lut[:n_mat] = [p[-1] in CHILDREN[k] for k in kinds]
+            bad = v & ~lut[mat[par]]
+            if bad.any():
+                raise InconsistentTree(f"node {p} valid: {int(bad.sum())} pixels where the material of {par} has no {p[-1]} child")
+        elif (v & ~(zs[p] > 0)).any():
+            raise InconsistentTree("node D z: expected ray lengths > 0 on valid pixels")
+        np.copyto(zs[p], np.inf, where=~v)
+        rgb[p] *= v[..., None]
+    material = {}
+    for p, m8 in mat.items():
+        m8 = np.where(valid[p], m8, 0)
+        if m8.max(initial=0) >= n_mat:
+            raise InconsistentTree(f"material {p}: expected indices in [0, {n_mat - 1}], got up to {int(m8.max())}")
+        material[p] = m8.astype(np.int32)
+    tree = RayTree.__new__(RayTree)  # every check of RayTree.validate has been made above
+    tree.camera, tree.materials, tree.meta = info.camera, info.materials, info.meta
+    tree.nodes = {p: Node(rgb[p], zs[p], valid[p]) for p in info.paths}
+    tree.material = material
+    return tree

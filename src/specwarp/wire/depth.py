@@ -123,6 +123,8 @@ def decode(mapping: int, code: np.ndarray, lo: float, hi: float) -> np.ndarray:
 
     For ``half``, codes of NaN or negative values are reported by :func:`illegal_codes`."""
     code = np.asarray(code, dtype=np.uint16)
+    if code.size > 1 << 16:  # one table of all 65536 codes, then a gather
+        return decode(mapping, np.arange(1 << 16, dtype=np.uint16), lo, hi)[code]
     if mapping == HALF:
         return code.view(np.float16).astype(np.float32)
     u = code.astype(np.float64) * (1.0 / MAX_CODE)
