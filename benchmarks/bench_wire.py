@@ -45,13 +45,17 @@ def render_cached(out: str, name: str, w: int, h: int, depth: int):
     return item
 
 
-def timed(fn, runs: int):
+def timed(fn, runs: int, cpu: bool = False):
+    """(result, median wall ms[, median CPU ms of this process]) over ``runs`` warm runs."""
     fn()  # warm
-    ts = []
+    ts, cs = [], []
     for _ in range(runs):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         r = fn()
         ts.append(time.perf_counter() - t0)
+        cs.append(time.process_time() - c0)
+    if cpu:
+        return r, statistics.median(ts) * 1e3, statistics.median(cs) * 1e3
     return r, statistics.median(ts) * 1e3
 
 
@@ -102,15 +106,16 @@ def sec_compression(a, res):
             t = render_cached(a.out, name, 1280, 720, depth)["tree"]
             for comp, lvl in settings:
                 c = None if comp == "none" else comp
-                data, enc_ms = timed(lambda: wire.encode(t, compress=c, level=lvl), a.runs if lvl is None or lvl < 19 else 1)
-                _, dec_ms = timed(lambda: wire.decode(data), a.runs)
+                data, enc_ms, enc_cpu = timed(lambda: wire.encode(t, compress=c, level=lvl), a.runs if lvl is None or lvl < 19 else 1, cpu=True)
+                _, dec_ms, dec_cpu = timed(lambda: wire.decode(data), a.runs, cpu=True)
                 rep = wire.inspect(data).size_report()
                 rows.append({"scene": name, "depth": depth, "compression": comp if lvl is None else f"{comp}-{lvl}",
                              "MB": len(data) / 1e6, "ratio": rep["compression_ratio"], "bit/px": rep["bits_per_pixel"],
-                             "encode ms": enc_ms, "decode ms": dec_ms})
-                print(f"  {name} d{depth} {rows[-1]['compression']}: {len(data)/1e6:.3f} MB, {enc_ms:.0f}/{dec_ms:.0f} ms", flush=True)
+                             "encode ms": enc_ms, "encode CPU ms": enc_cpu, "decode ms": dec_ms, "decode CPU ms": dec_cpu})
+                print(f"  {name} d{depth} {rows[-1]['compression']}: {len(data)/1e6:.3f} MB, {enc_ms:.0f}/{dec_ms:.0f} ms "
+                      f"(CPU {enc_cpu:.0f}/{dec_cpu:.0f})", flush=True)
     res["compression"] = rows
-    print("\n### Lossless compression at 1280×720 (median of %d runs)\n" % a.runs)
+    print("\n### Lossless compression at 1280×720 (median of %d warm runs; wall and process CPU time)\n" % a.runs)
     print(md_table(rows, list(rows[0])))
 
 
