@@ -209,7 +209,7 @@ def sec_depth(a, res):
                 r["Δ PSNR vs float dB"] = r["warp PSNR dB"] - base["warp PSNR dB"]
             rows.append(r)
         print(f"  depth study: {name} done", flush=True)
-    res["depth"] = {"size": a.study_size,
+    res["depth_" + a.study_size] = res["depth"] = {"size": a.study_size,
                     "normals": "client Warper.prepare (Dr.Jit)" if Warper else "reference (specwarp.wire.study, DESIGN §4.2)",
                     "warp": "client Warper.warp, method=ours, solver=gn" if Warper else "client not available", "rows": rows}
     print(f"\n### Depth mappings at {a.study_size}: D-node normals vs the renderer's exact normals "
@@ -299,12 +299,17 @@ def main() -> int:
     a.scenes = a.scenes.split(",")
     a.all_scenes = server.builtin_scenes() if a.study_scenes == "all" else a.study_scenes.split(",")
     os.makedirs(a.out, exist_ok=True)
-    res = {"machine": f"{platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cores (shared)",
-           "backend": backend.describe() if hasattr(backend, "describe") else "", "numpy": np.__version__}
+    path = os.path.join(a.out, "bench_wire.json")
+    res = {}
+    if os.path.exists(path):  # keep the sections of earlier runs
+        with open(path) as f:
+            res = json.load(f)
+    res.update({"machine": f"{platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cores (shared)",
+                "backend": str(backend.describe()) if hasattr(backend, "describe") else "", "numpy": np.__version__})
     for s in a.sections.split(","):
         {"sizes": sec_sizes, "compression": sec_compression, "filters": sec_filters, "depth": sec_depth,
          "camera": sec_camera, "tone": sec_tone}[s](a, res)
-        with open(os.path.join(a.out, "bench_wire.json"), "w") as f:
+        with open(path, "w") as f:
             json.dump(res, f, indent=2, default=str)
     return 0
 

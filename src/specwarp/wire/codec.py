@@ -340,22 +340,17 @@ def _check_material(m: Material, where: str, err=CorruptHeader) -> None:
 # ---------------------------------------------------------------------------------- tone map
 def composite_bound(tree: RayTree) -> np.ndarray:
     """(H, W, 3) an upper bound of the composite ``D + w_R·R + w_T·T`` (recursively) without normals:
-    a dielectric's ``F·R + (1−F)·T <= max(R, T)``, every other weight <= 1."""
-    kinds = np.array([KINDS.index(m.kind) for m in tree.materials], np.int64)
-    split = np.isin(kinds, [KINDS.index("dielectric"), KINDS.index("thindielectric")])
+    ``B(p) = rgb(p) + max(B(R), B(T))``. Exact reason: both children are valid only under a
+    dielectric, where ``F·R + (1−F)·T <= max(R, T)``; elsewhere at most one child is valid (the other
+    is zero in a validated tree) and every weight is <= 1."""
 
     def rec(p: str) -> np.ndarray:
-        n = tree.nodes[p]
-        out = np.multiply(n.rgb, n.valid[..., None], dtype=np.float32)
+        out = np.array(tree.nodes[p].rgb, np.float32)  # invalid pixels are zero in a validated tree
         ch = [rec(c) for c in tree.children(p)]
         if len(ch) == 1:
             out += ch[0]
         elif len(ch) == 2:
-            sp = split[tree.material[p]]
-            if sp.all():
-                out += np.maximum(ch[0], ch[1])
-            else:
-                out += np.where(sp[..., None], np.maximum(ch[0], ch[1]), ch[0] + ch[1])
+            out += np.maximum(ch[0], ch[1], out=ch[0])
         return out
 
     return rec("D")
@@ -369,7 +364,7 @@ def choose_tone_scale(tree: RayTree, percentile: float = 99.9, composite: np.nda
     c = composite_bound(tree) if composite is None else np.asarray(composite, np.float32)
     if c.shape != tree.shape + (3,):
         raise WireError(f"composite: expected shape {tree.shape + (3,)}, got {c.shape}")
-    v = c.max(axis=-1)[tree.nodes["D"].valid]
+    v = np.maximum(np.maximum(c[..., 0], c[..., 1]), c[..., 2])[tree.nodes["D"].valid]
     v = v[np.isfinite(v)]
     top = float(np.percentile(v, percentile)) if v.size else 0.0
     if not math.isfinite(top) or top <= 1e-12:
@@ -519,8 +514,8 @@ def encode(
         t = np.multiply(rgb, s32)  # round half up: floor(clip(s·L) + 0.5), error <= 0.5 LSB
         np.clip(t, 0.0, 255.0, out=t)
         t += 0.5
-        t *= valid[..., None]
         q = np.ascontiguousarray(np.moveaxis(t.astype(np.uint8), -1, 0))
+        q *= valid
         f = F_DELTA if rgb_predict else F_NONE
         add(RGB, ni, RGB_LINEAR8, f, _apply_filter(q, f))
         z = np.asarray(n.z, np.float32)
@@ -839,10 +834,7 @@ def _decode_planes(mv: memoryview, info: FrameInfo, verify: bool) -> RayTree:
             raise ChecksumMismatch(f"plane {pl.name} crc32: expected {pl.crc:#010x}, got {zlib.crc32(stored):#010x}")
         raw = _decompress(stored, pl.compression, pl.raw_len, pl.name)
         if pl.kind == RGB:
-            q = _undo_filter(raw, pl.filter, np.uint8, (3, h, w))
-            out = np.empty((h, w, 3), np.float32)
-            np.multiply(np.moveaxis(q, 0, -1), inv_scale, out=out)
-            rgb[pl.path] = out
+            rgb[pl.path] = _undo_filter(raw, pl.filter, np.uint8, (3, h, w))  # planar codes; radiance below
         elif pl.kind == DEPTH:
             code = _undo_filter(raw, pl.filter, np.uint16, (h, w))
             bad = dm.illegal_codes(pl.encoding, code)
@@ -860,10 +852,10 @@ def _decode_planes(mv: memoryview, info: FrameInfo, verify: bool) -> RayTree:
             if not _padding_clear(b, P * k):
                 raise CorruptPlane(f"plane {pl.name}: padding bits after the last pixel are not zero")
             mat[pl.path] = _unpackbits_k(b, k, P).reshape(h, w)
-    return _build_tree(info, rgb, zs, valid, mat)
+    return _build_tree(info, rgb, zs, valid, mat, inv_scale)
 
 
-def _build_tree(info: FrameInfo, rgb: dict, zs: dict, valid: dict, mat: dict) -> RayTree:
+def _build_tree(info: FrameInfo, rgb: dict, zs: dict, valid: dict, mat: dict, inv_scale: np.float32) -> RayTree:
     """The checks of :meth:`RayTree.validate` that decoded planes can fail, vectorised on the
     decoder's own dtypes (radiance is finite and >= 0 and depths are >= 0 or +inf by construction),
     then the tree. ``tests/test_wire_fuzz.py`` re-validates every accepted tree with ``validate()``."""
@@ -884,7 +876,13 @@ def _build_tree(info: FrameInfo, rgb: dict, zs: dict, valid: dict, mat: dict) ->
         elif (v & ~(zs[p] > 0)).any():
             raise InconsistentTree("node D z: expected ray lengths > 0 on valid pixels")
         np.copyto(zs[p], np.inf, where=~v)
-        rgb[p] *= v[..., None]
+        q = rgb[p]
+        if not q.flags.writeable:
+            q = q.copy()
+        q *= v  # zero radiance on invalid pixels (planar: no size-3 inner loops)
+        out = np.empty(q.shape[1:] + (3,), np.float32)
+        np.multiply(np.moveaxis(q, 0, -1), inv_scale, out=out)
+        rgb[p] = out
     material = {}
     for p, m8 in mat.items():
         m8 = np.where(valid[p], m8, 0)

@@ -101,19 +101,26 @@ def encode(mapping: int, z: np.ndarray, valid: np.ndarray, lo: float, hi: float)
         code = zz.view(np.uint16).copy()
         code[inf] = HALF_INF
         return code
-    z64 = np.where(inf, lo, z).astype(np.float64)
-    z64 = np.clip(z64, lo, hi)
+    u = np.array(z, np.float64)  # in place from here: u = (mapped z − mapped lo)·MAX_CODE / span
+    np.clip(u, lo, hi, out=u)  # +inf -> hi (overwritten below)
     if hi <= lo:
-        u = np.zeros_like(z64)
+        u[...] = 0.0
     elif mapping == LINEAR:
-        u = (z64 - lo) / (hi - lo)
+        u -= lo
+        u *= MAX_CODE / (hi - lo)
     elif mapping == INVERSE:
-        u = (1.0 / lo - 1.0 / z64) / (1.0 / lo - 1.0 / hi)
+        np.reciprocal(u, out=u)
+        np.subtract(1.0 / lo, u, out=u)
+        u *= MAX_CODE / (1.0 / lo - 1.0 / hi)
     elif mapping == LOG:
-        u = np.log(z64 / lo) / math.log(hi / lo)
+        np.log(u, out=u)
+        u -= math.log(lo)
+        u *= MAX_CODE / math.log(hi / lo)
     else:
         raise ValueError(f"depth mapping id {mapping}: unknown")
-    code = np.rint(np.clip(u, 0.0, 1.0) * MAX_CODE).astype(np.uint16)
+    np.clip(u, 0.0, MAX_CODE, out=u)
+    np.rint(u, out=u)
+    code = u.astype(np.uint16)
     code[inf] = INF_CODE
     return code
 
