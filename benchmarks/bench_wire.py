@@ -88,9 +88,9 @@ def sec_sizes(a, res):
             rows.append({
                 "scene": name, "depth": depth, "nodes": raw["nodes"], "M (specular)": raw["specular_materials"],
                 "index bits": raw["material_bits"],
-                "formula MB": raw["paper_formula_bytes"] / 1e6, "raw MB": raw["raw_bytes"] / 1e6,
+                "formula B": int(raw["paper_formula_bytes"]), "raw B": raw["raw_bytes"], "header B": raw["header_bytes"],
                 "raw/formula": raw["raw_vs_paper"], "raw bit/px": raw["raw_bits_per_pixel"],
-                "zstd-3 MB": z["frame_bytes"] / 1e6, "zstd-3 ratio": z["compression_ratio"],
+                "zstd-3 B": z["frame_bytes"], "zstd-3 ratio": z["compression_ratio"],
                 "zstd-3 bit/px": z["bits_per_pixel"],
             })
     res["sizes"] = rows
