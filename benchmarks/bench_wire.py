@@ -45,13 +45,17 @@ def render_cached(out: str, name: str, w: int, h: int, depth: int):
     return item
 
 
-def timed(fn, runs: int):
+def timed(fn, runs: int, cpu: bool = False):
+    """(result, median wall ms[, median CPU ms of this process]) over ``runs`` warm runs."""
     fn()  # warm
-    ts = []
+    ts, cs = [], []
     for _ in range(runs):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         r = fn()
         ts.append(time.perf_counter() - t0)
+        cs.append(time.process_time() - c0)
+    if cpu:
+        return r, statistics.median(ts) * 1e3, statistics.median(cs) * 1e3
     return r, statistics.median(ts) * 1e3
 
 
@@ -84,9 +88,9 @@ def sec_sizes(a, res):
             rows.append({
                 "scene": name, "depth": depth, "nodes": raw["nodes"], "M (specular)": raw["specular_materials"],
                 "index bits": raw["material_bits"],
-                "formula MB": raw["paper_formula_bytes"] / 1e6, "raw MB": raw["raw_bytes"] / 1e6,
+                "formula B": int(raw["paper_formula_bytes"]), "raw B": raw["raw_bytes"], "header B": raw["header_bytes"],
                 "raw/formula": raw["raw_vs_paper"], "raw bit/px": raw["raw_bits_per_pixel"],
-                "zstd-3 MB": z["frame_bytes"] / 1e6, "zstd-3 ratio": z["compression_ratio"],
+                "zstd-3 B": z["frame_bytes"], "zstd-3 ratio": z["compression_ratio"],
                 "zstd-3 bit/px": z["bits_per_pixel"],
             })
     res["sizes"] = rows
@@ -96,21 +100,22 @@ def sec_sizes(a, res):
 
 def sec_compression(a, res):
     rows = []
-    settings = [("none", None), ("zstd", 1), ("zstd", 3), ("zstd", 9), ("zstd", 19), ("zlib", 1), ("zlib", 6), ("lzma", 0), ("lzma", 6)]
+    settings = [("none", None), ("zstd", -3), ("zstd", 1), ("zstd", 3), ("zstd", 9), ("zstd", 19), ("zlib", 1), ("zlib", 6), ("lzma", 0)]
     for name in a.scenes:
         for depth in (1, 2):
             t = render_cached(a.out, name, 1280, 720, depth)["tree"]
             for comp, lvl in settings:
                 c = None if comp == "none" else comp
-                data, enc_ms = timed(lambda: wire.encode(t, compress=c, level=lvl), a.runs if lvl is None or lvl < 19 else max(1, a.runs // 2))
-                _, dec_ms = timed(lambda: wire.decode(data), a.runs)
+                data, enc_ms, enc_cpu = timed(lambda: wire.encode(t, compress=c, level=lvl), a.runs if lvl is None or lvl < 19 else 1, cpu=True)
+                _, dec_ms, dec_cpu = timed(lambda: wire.decode(data), a.runs, cpu=True)
                 rep = wire.inspect(data).size_report()
                 rows.append({"scene": name, "depth": depth, "compression": comp if lvl is None else f"{comp}-{lvl}",
                              "MB": len(data) / 1e6, "ratio": rep["compression_ratio"], "bit/px": rep["bits_per_pixel"],
-                             "encode ms": enc_ms, "decode ms": dec_ms})
-                print(f"  {name} d{depth} {rows[-1]['compression']}: {len(data)/1e6:.3f} MB, {enc_ms:.0f}/{dec_ms:.0f} ms", flush=True)
+                             "encode ms": enc_ms, "encode CPU ms": enc_cpu, "decode ms": dec_ms, "decode CPU ms": dec_cpu})
+                print(f"  {name} d{depth} {rows[-1]['compression']}: {len(data)/1e6:.3f} MB, {enc_ms:.0f}/{dec_ms:.0f} ms "
+                      f"(CPU {enc_cpu:.0f}/{dec_cpu:.0f})", flush=True)
     res["compression"] = rows
-    print("\n### Lossless compression at 1280×720 (median of %d runs)\n" % a.runs)
+    print("\n### Lossless compression at 1280×720 (median of %d warm runs; wall and process CPU time)\n" % a.runs)
     print(md_table(rows, list(rows[0])))
 
 
@@ -118,12 +123,11 @@ def sec_filters(a, res):
     rows = []
     for name in a.scenes:
         t = render_cached(a.out, name, 1280, 720, 1)["tree"]
-        for predict in (False, True):
-            for shuffle in (False, True):
-                data = wire.encode(t, predict=predict, shuffle=shuffle)
-                info = wire.inspect(data)
-                per = {k: sum(p.stored_len for p in info.planes if p.kind == kk) / 1e3 for k, kk in (("rgb kB", 0), ("depth kB", 1), ("valid kB", 2), ("material kB", 3))}
-                rows.append({"scene": name, "delta": predict, "shuffle": shuffle, "MB": len(data) / 1e6, **per})
+        for rgbp, predict, shuffle in ((False, False, False), (False, False, True), (False, True, False), (False, True, True), (True, True, True)):
+            data = wire.encode(t, predict=predict, shuffle=shuffle, rgb_predict=rgbp)
+            info = wire.inspect(data)
+            per = {k: sum(p.stored_len for p in info.planes if p.kind == kk) / 1e3 for k, kk in (("rgb kB", 0), ("depth kB", 1), ("valid kB", 2), ("material kB", 3))}
+            rows.append({"scene": name, "rgb delta": rgbp, "depth delta": predict, "depth shuffle": shuffle, "MB": len(data) / 1e6, **per})
     res["filters"] = rows
     print("\n### Plane filters before zstd-3 (depth 1, 1280×720)\n")
     print(md_table(rows, list(rows[0])))
@@ -205,7 +209,7 @@ def sec_depth(a, res):
                 r["Δ PSNR vs float dB"] = r["warp PSNR dB"] - base["warp PSNR dB"]
             rows.append(r)
         print(f"  depth study: {name} done", flush=True)
-    res["depth"] = {"size": a.study_size,
+    res["depth_" + a.study_size] = res["depth"] = {"size": a.study_size,
                     "normals": "client Warper.prepare (Dr.Jit)" if Warper else "reference (specwarp.wire.study, DESIGN §4.2)",
                     "warp": "client Warper.warp, method=ours, solver=gn" if Warper else "client not available", "rows": rows}
     print(f"\n### Depth mappings at {a.study_size}: D-node normals vs the renderer's exact normals "
@@ -295,12 +299,17 @@ def main() -> int:
     a.scenes = a.scenes.split(",")
     a.all_scenes = server.builtin_scenes() if a.study_scenes == "all" else a.study_scenes.split(",")
     os.makedirs(a.out, exist_ok=True)
-    res = {"machine": f"{platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cores (shared)",
-           "backend": backend.describe() if hasattr(backend, "describe") else "", "numpy": np.__version__}
+    path = os.path.join(a.out, "bench_wire.json")
+    res = {}
+    if os.path.exists(path):  # keep the sections of earlier runs
+        with open(path) as f:
+            res = json.load(f)
+    res.update({"machine": f"{platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} cores (shared)",
+                "backend": str(backend.describe()) if hasattr(backend, "describe") else "", "numpy": np.__version__})
     for s in a.sections.split(","):
         {"sizes": sec_sizes, "compression": sec_compression, "filters": sec_filters, "depth": sec_depth,
          "camera": sec_camera, "tone": sec_tone}[s](a, res)
-        with open(os.path.join(a.out, "bench_wire.json"), "w") as f:
+        with open(path, "w") as f:
             json.dump(res, f, indent=2, default=str)
     return 0
 

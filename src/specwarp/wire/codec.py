@@ -38,7 +38,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import CameraError, RayTreeError
-from ..materials import KINDS, Material, MaterialTable
+from ..materials import CHILDREN, KINDS, Material, MaterialTable
 from ..raytree import Node, RayTree, preorder
 from . import depth as dm
 from .errors import (
@@ -230,11 +230,16 @@ def _packbits_k(values: np.ndarray, k: int) -> bytes:
 
 def _unpackbits_k(buf: np.ndarray, k: int, count: int) -> np.ndarray:
     if k == 0:
-        return np.zeros(count, np.int32)
-    bits = np.unpackbits(buf, count=count * k).reshape(count, k)
-    full = np.zeros((count, 8), np.uint8)
-    full[:, 8 - k :] = bits
-    return np.packbits(full, axis=1).reshape(count).astype(np.int32)
+        return np.zeros(count, np.uint8)
+    # every 8 values fill exactly k bytes (MSB first): read each group as one big-endian uint64
+    groups = (count + 7) // 8
+    g = np.zeros((groups, 8), np.uint8)
+    flat = np.zeros(groups * k, np.uint8)
+    flat[: buf.size] = buf[: groups * k]
+    g[:, 8 - k :] = flat.reshape(groups, k)
+    words = g.view(">u8").reshape(groups, 1).astype(np.uint64)
+    shifts = (np.arange(7, -1, -1, dtype=np.uint64) * np.uint64(k))[None, :]
+    return ((words >> shifts) & np.uint64((1 << k) - 1)).astype(np.uint8).reshape(-1)[:count]
 
 
 def _padding_clear(buf: np.ndarray, nbits: int) -> bool:
@@ -335,20 +340,18 @@ def _check_material(m: Material, where: str, err=CorruptHeader) -> None:
 # ---------------------------------------------------------------------------------- tone map
 def composite_bound(tree: RayTree) -> np.ndarray:
     """(H, W, 3) an upper bound of the composite ``D + w_R·R + w_T·T`` (recursively) without normals:
-    a dielectric's ``F·R + (1−F)·T <= max(R, T)``, every other weight <= 1."""
-    kinds = np.array([KINDS.index(m.kind) for m in tree.materials], np.int64)
-    split = np.isin(kinds, [KINDS.index("dielectric"), KINDS.index("thindielectric")])
+    ``B(p) = rgb(p) + max(B(R), B(T))``. Exact reason: both children are valid only under a
+    dielectric, where ``F·R + (1−F)·T <= max(R, T)``; elsewhere at most one child is valid (the other
+    is zero in a validated tree) and every weight is <= 1."""
 
     def rec(p: str) -> np.ndarray:
-        n = tree.nodes[p]
-        out = np.where(n.valid[..., None], n.rgb, 0.0).astype(np.float32)
+        out = np.array(tree.nodes[p].rgb, np.float32)  # invalid pixels are zero in a validated tree
         ch = [rec(c) for c in tree.children(p)]
-        if not ch:
-            return out
         if len(ch) == 1:
-            return out + ch[0]
-        sp = split[tree.material[p]][..., None]
-        return out + np.where(sp, np.maximum(ch[0], ch[1]), ch[0] + ch[1])
+            out += ch[0]
+        elif len(ch) == 2:
+            out += np.maximum(ch[0], ch[1], out=ch[0])
+        return out
 
     return rec("D")
 
@@ -361,7 +364,7 @@ def choose_tone_scale(tree: RayTree, percentile: float = 99.9, composite: np.nda
     c = composite_bound(tree) if composite is None else np.asarray(composite, np.float32)
     if c.shape != tree.shape + (3,):
         raise WireError(f"composite: expected shape {tree.shape + (3,)}, got {c.shape}")
-    v = c.max(axis=-1)[tree.nodes["D"].valid]
+    v = np.maximum(np.maximum(c[..., 0], c[..., 1]), c[..., 2])[tree.nodes["D"].valid]
     v = v[np.isfinite(v)]
     top = float(np.percentile(v, percentile)) if v.size else 0.0
     if not math.isfinite(top) or top <= 1e-12:
@@ -388,6 +391,7 @@ def encode(
     level: int | None = None,
     predict: bool | None = None,
     shuffle: bool | None = None,
+    rgb_predict: bool = False,
     camera_precision: int = 64,
     tone_scale: float | None = None,
     tone_percentile: float = 99.9,
@@ -402,8 +406,9 @@ def encode(
         depth_map: 16-bit depth mapping of every node: ``log`` (default), ``linear``, ``inverse``, ``half``.
         compress: ``"zstd"`` (default), ``"zlib"``, ``"lzma"`` or ``None``/``"none"`` (lossless, per plane).
         level: compression level (zstd -7..22, default 3; zlib 0..9, default 6; lzma 0..9, default 1).
-        predict: row-delta filter on rgb and depth planes; default on when compressing.
+        predict: row-delta filter on the depth planes; default on when compressing.
         shuffle: byte-shuffle the uint16 depth planes; default on when compressing.
+        rgb_predict: row-delta filter on the rgb planes too (default off: measured 9% larger with zstd).
         camera_precision: 64 (default), 32 or 16 bits per view-matrix entry (the paper sends 12 halves).
         tone_scale: the linear tone-map scale (code = round(scale·radiance)); default from
             :func:`choose_tone_scale` with ``tone_percentile`` and ``composite``.
@@ -430,6 +435,14 @@ def encode(
     lvl = int(lvl)
     if camera_precision not in CAMERA_PRECISIONS:
         raise WireError(f"camera_precision: expected 64, 32 or 16, got {camera_precision!r}")
+    if depth_range is not None:
+        try:
+            lo_r, hi_r = (float(v) for v in depth_range)
+        except (TypeError, ValueError):
+            raise WireError(f"depth_range: expected (near, far), got {depth_range!r}") from None
+        if not (math.isfinite(lo_r) and math.isfinite(hi_r) and 0 <= lo_r <= hi_r):
+            raise WireError(f"depth_range: expected finite 0 <= near <= far, got {depth_range!r}")
+        depth_range = (lo_r, hi_r)
     if predict is None:
         predict = c != C_NONE
     if shuffle is None:
@@ -445,6 +458,8 @@ def encode(
         _check_material(m, f"material {i}", err=WireError)
     # ---- tone map
     if tone_scale is None:
+        if isinstance(tone_percentile, bool) or not isinstance(tone_percentile, (int, float)) or not 0 < tone_percentile <= 100:
+            raise WireError(f"tone_percentile: expected a number in (0, 100], got {tone_percentile!r}")
         scale = choose_tone_scale(tree, tone_percentile, composite)
     else:
         scale = float(np.float32(tone_scale))
@@ -476,7 +491,10 @@ def encode(
             *(m.cond_eta if cond else (0.0, 0.0, 0.0)), *(m.cond_k if cond else (0.0, 0.0, 0.0)),
             *m.specular_reflectance, *m.specular_transmittance, len(name),
         ) + name
-    meta = json.dumps(tree.meta if include_meta else {}, separators=(",", ":"), allow_nan=False).encode("utf-8") if (include_meta and tree.meta) else b""
+    try:
+        meta = json.dumps(tree.meta, separators=(",", ":"), allow_nan=False).encode("utf-8") if (include_meta and tree.meta) else b""
+    except (TypeError, ValueError) as e:
+        raise WireError(f"meta: expected JSON-serialisable metadata without NaN/Inf ({e})") from None
     if len(meta) > MAX_META:
         raise WireError(f"meta: at most {MAX_META} bytes of JSON, got {len(meta)}")
     # ---- planes
@@ -493,9 +511,12 @@ def encode(
         n = tree.nodes[p]
         valid = np.asarray(n.valid, bool)
         rgb = np.asarray(n.rgb, np.float32)
-        q = np.rint(np.clip(np.moveaxis(rgb, -1, 0) * s32, 0.0, 255.0)).astype(np.uint8)
-        q[:, ~valid] = 0
-        f = F_DELTA if predict else F_NONE
+        t = np.multiply(rgb, s32)  # round half up: floor(clip(s·L) + 0.5), error <= 0.5 LSB
+        np.clip(t, 0.0, 255.0, out=t)
+        t += 0.5
+        q = np.ascontiguousarray(np.moveaxis(t.astype(np.uint8), -1, 0))
+        q *= valid
+        f = F_DELTA if rgb_predict else F_NONE
         add(RGB, ni, RGB_LINEAR8, f, _apply_filter(q, f))
         z = np.asarray(n.z, np.float32)
         rng = depth_range
@@ -813,8 +834,7 @@ def _decode_planes(mv: memoryview, info: FrameInfo, verify: bool) -> RayTree:
             raise ChecksumMismatch(f"plane {pl.name} crc32: expected {pl.crc:#010x}, got {zlib.crc32(stored):#010x}")
         raw = _decompress(stored, pl.compression, pl.raw_len, pl.name)
         if pl.kind == RGB:
-            q = _undo_filter(raw, pl.filter, np.uint8, (3, h, w))
-            rgb[pl.path] = np.moveaxis(q, 0, -1).astype(np.float32) * inv_scale
+            rgb[pl.path] = _undo_filter(raw, pl.filter, np.uint8, (3, h, w))  # planar codes; radiance below
         elif pl.kind == DEPTH:
             code = _undo_filter(raw, pl.filter, np.uint16, (h, w))
             bad = dm.illegal_codes(pl.encoding, code)
@@ -832,8 +852,45 @@ def _decode_planes(mv: memoryview, info: FrameInfo, verify: bool) -> RayTree:
             if not _padding_clear(b, P * k):
                 raise CorruptPlane(f"plane {pl.name}: padding bits after the last pixel are not zero")
             mat[pl.path] = _unpackbits_k(b, k, P).reshape(h, w)
-    nodes = {p: Node(rgb[p], zs[p], valid[p]) for p in info.paths}
-    try:
-        return RayTree(info.camera, nodes, mat, info.materials, info.meta)
-    except RayTreeError as e:
-        raise InconsistentTree(f"tree: {e}") from None
+    return _build_tree(info, rgb, zs, valid, mat, inv_scale)
+
+
+def _build_tree(info: FrameInfo, rgb: dict, zs: dict, valid: dict, mat: dict, inv_scale: np.float32) -> RayTree:
+    """The checks of :meth:`RayTree.validate` that decoded planes can fail, vectorised on the
+    decoder's own dtypes (radiance is finite and >= 0 and depths are >= 0 or +inf by construction),
+    then the tree. ``tests/test_wire_fuzz.py`` re-validates every accepted tree with ``validate()``."""
+    n_mat = len(info.materials)
+    kinds = [m.kind for m in info.materials]
+    for p in info.paths:
+        v = valid[p]
+        par = None if p == "D" else ("D" if len(p) == 1 else p[:-1])
+        if par is not None:
+            bad = v & ~valid[par]
+            if bad.any():
+                raise InconsistentTree(f"node {p} valid: {int(bad.sum())} pixels valid where parent {par} is not")
+            lut = np.zeros(256, bool)
+            lut[:n_mat] = [p[-1] in CHILDREN[k] for k in kinds]
+            bad = v & ~lut[mat[par]]
+            if bad.any():
+                raise InconsistentTree(f"node {p} valid: {int(bad.sum())} pixels where the material of {par} has no {p[-1]} child")
+        elif (v & ~(zs[p] > 0)).any():
+            raise InconsistentTree("node D z: expected ray lengths > 0 on valid pixels")
+        np.copyto(zs[p], np.inf, where=~v)
+        q = rgb[p]
+        if not q.flags.writeable:
+            q = q.copy()
+        q *= v  # zero radiance on invalid pixels (planar: no size-3 inner loops)
+        out = np.empty(q.shape[1:] + (3,), np.float32)
+        np.multiply(np.moveaxis(q, 0, -1), inv_scale, out=out)
+        rgb[p] = out
+    material = {}
+    for p, m8 in mat.items():
+        m8 = np.where(valid[p], m8, 0)
+        if m8.max(initial=0) >= n_mat:
+            raise InconsistentTree(f"material {p}: expected indices in [0, {n_mat - 1}], got up to {int(m8.max())}")
+        material[p] = m8.astype(np.int32)
+    tree = RayTree.__new__(RayTree)  # every check of RayTree.validate has been made above
+    tree.camera, tree.materials, tree.meta = info.camera, info.materials, info.meta
+    tree.nodes = {p: Node(rgb[p], zs[p], valid[p]) for p in info.paths}
+    tree.material = material
+    return tree
