@@ -39,6 +39,8 @@ U64_MAX = 0xFFFF_FFFF_FFFF_FFFF
 #: relative depth spread beyond which four bilinear taps are treated as a discontinuity
 TAU_DIFFUSE = 0.10
 TAU_SPECULAR = 0.15
+#: specular fetches: require four continuous taps (True) or fall back to the nearest valid tap
+STRICT_FETCH = False
 
 
 @dataclass
@@ -224,12 +226,10 @@ def specular_positions(m, mats: MaterialArrays, event: str, parent: OldNode, z, 
 def forward_project(m, cam: CamParams, node: OldNode):
     """Forward flow target of every old root pixel in the new camera: ``(target Array2f, dist, ok)``
     (``dist = +inf`` for environment pixels, which project by direction only)."""
-    x, y, dist, front = cam.project(node.P)
-    xd, yd, front_d = cam.project_dir(node.P)
-    x = dr.select(node.inf, xd, x)
-    y = dr.select(node.inf, yd, y)
+    # one projection for both: a point relative to the eye, or the direction itself
+    x, y, dist, front = cam.project(dr.select(node.inf, node.P + cam.eye, node.P))
     dist = dr.select(node.inf, dr.inf, dist)
-    ok = node.valid & dr.select(node.inf, front_d, front)
+    ok = node.valid & front
     return m.Array2f(x, y), dist, ok
 
 
@@ -292,10 +292,11 @@ def fixed_point(m, width: int, height: int, buf, target, fwd_key, iterations: in
         r = xnew - taps.lerp(m.Array2f, target)
         l = dr.select(active & taps.valid, l + r, l)
         it += 1
-        active &= taps.valid & (dr.squared_norm(r) > 1e-4) & (it < iterations)
+        active &= taps.valid & (dr.squared_norm(r) > 0.05 * 0.05) & (it < iterations)
         return l, it, active
 
-    l, it, active = dr.while_loop((l, it, active), cond, body, labels=("l", "it", "active"), label="diffuse FPI")
+    l, it, active = dr.while_loop((l, it, active), cond, body, label="diffuse FPI")
+    # the convergence test: the residual at the final location
     taps = Taps(m, width, height, fwd_key, l.x, l.y, TAU_DIFFUSE, seeded)
     res = dr.norm(xnew - taps.lerp(m.Array2f, target))
     converged = seeded & taps.valid & (res < tol)
@@ -316,7 +317,7 @@ def diffuse_flow(m, width: int, height: int, cam_new: CamParams, root: OldNode, 
     return fixed_point(m, width, height, buf, target, fwd_key, iterations, tol)
 
 
-def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float = TAU_DIFFUSE) -> dict:
+def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float = TAU_DIFFUSE, with_dir: bool = True) -> dict:
     """Read every attribute of an old node at old-image locations ``loc`` (bilinear within a
     surface, nearest across edges). Returns a dict of the :class:`NewNode` fields plus ``ok``."""
     taps = Taps(m, width, height, old.key, loc.x, loc.y, tau, active)
@@ -326,8 +327,9 @@ def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float
         "rgb": taps.lerp(m.Array3f, old.rgb),
         "P": taps.lerp(m.Array3f, old.P),
         "inf": dr.select(ok, taps.nearest(m.Bool, old.inf), False),
-        "dir_in": dr.normalize(taps.lerp(m.Array3f, old.dir_in)),
     }
+    if with_dir:
+        out["dir_in"] = dr.normalize(taps.lerp(m.Array3f, old.dir_in))
     if old.material is not None:
         out["material"] = dr.select(ok, taps.nearest(m.UInt32, old.material), 0)
         n = taps.lerp(m.Array3f, old.normal)
@@ -338,7 +340,7 @@ def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float
 
 def warp_root(m, width: int, height: int, cam_new: CamParams, root: OldNode, loc, valid) -> NewNode:
     """The root node read through the diffuse flow; ``dir_in`` becomes the new view ray."""
-    f = fetch_node(m, width, height, root, loc, valid)
+    f = fetch_node(m, width, height, root, loc, valid, with_dir=False)
     ok = f["ok"]
     _, x, y = pixel_grid(m, width, height)
     ray = cam_new.ray_dir(x, y)
@@ -373,7 +375,7 @@ def _direction_at(m, width, height, old: OldNode, w, p, active):
     q = taps.lerp(m.Array3f, old.P)
     is_inf = dr.isinf(dr.gather(m.Float, old.key, taps.idx[0], taps.ok[0]))
     d = dr.normalize(dr.select(is_inf, q, q - w))
-    ok = active & taps.cont & (dr.squared_norm(d) > 0.0)
+    ok = active & (taps.cont if STRICT_FETCH else taps.valid) & (dr.squared_norm(d) > 0.0)
     return d, ok
 
 
@@ -381,7 +383,8 @@ def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str
     """The blended initial guess of DESIGN §4: the diffuse guess ``p_d`` and a specular guess
     (reflection: mirror ``w + Z_s·ω`` about the tangent plane (w, n) and project it into the old
     camera; refraction: project ``w + Z_s·v`` as if η = 1), blended with
-    ``λ = 1 − Δd/(Δd + Δs)``; the best of {blend, p_d, p_s} is returned with its direction."""
+    ``λ = 1 − Δd/(Δd + Δs)``. Returns the best of {blend, p_d, p_s}: ``(p0, Δ0, d0, ok0)`` with the
+    direction ``d0`` found there."""
     taps = Taps(m, width, height, old.key, p_d.x, p_d.y, TAU_SPECULAR, active)
     zs = taps.nearest(m.Float, old.key)
     has_z = active & taps.valid
@@ -409,41 +412,44 @@ def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str
     p_b = lam * p_d + (1.0 - lam) * p_s
     d_b, ok_b = _direction_at(m, width, height, old, w, p_b, active)
     e_b = dr.select(ok_b, angle_deg(d_b, omega), big)
-    p0, e0 = p_b, e_b
+    p0, e0, d0, ok0 = p_b, e_b, d_b, ok_b
     better = e_d < e0
-    p0, e0 = dr.select(better, p_d, p0), dr.select(better, e_d, e0)
+    p0, e0, d0, ok0 = dr.select(better, p_d, p0), dr.select(better, e_d, e0), dr.select(better, d_d, d0), dr.select(better, ok_d, ok0)
     better = e_s < e0
-    p0, e0 = dr.select(better, p_s, p0), dr.select(better, e_s, e0)
-    return p0, e0
+    p0, e0, d0, ok0 = dr.select(better, p_s, p0), dr.select(better, e_s, e0), dr.select(better, d_s, d0), dr.select(better, ok_s, ok0)
+    return p0, e0, d0, ok0
 
 
 def solve_gd(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, h: float = 0.75, tol_deg: float = 0.01):
     """The paper's solver: ``max_iter`` gradient steps on ``Δ(p) = ∠(ω, Ws(p) − w)`` with
     forward finite differences in image space (backward where the forward fetch is invalid). The
     step is the Polyak step ``s·Δ/|∇Δ|²`` scaled by ``s ∈ (0, 1]``; a step that does not decrease
-    Δ, or lands on an invalid or discontinuous fetch, is rejected and ``s`` halves. Converged lanes
-    stop (``Δ < tol_deg``). Returns ``(p, Δ, iterations)``."""
+    Δ, or lands on an invalid fetch, is rejected and ``s`` halves. The difference step follows the
+    step length (``h ∈ [0.02, 0.75]`` px), since Δ is cone-shaped at its minimum and a wide
+    difference across the apex points nowhere. Converged lanes stop (``Δ < tol_deg``).
+    Returns ``(p, Δ, iterations)``."""
     max_step = 0.25 * max(width, height)
 
     def delta(p, act):
         d, ok = _direction_at(m, width, height, old, w, p, act)
         return dr.select(ok, angle_deg(d, omega), 1e9), ok
 
-    def fd(p, e, off, act):
+    def fd(p, e, off, hh, act):
         ef, okf = delta(p + off, act)
         eb, okb = delta(p - off, act & ~okf)
-        return dr.select(okf, (ef - e) / h, (e - eb) / h), act & (okf | okb)
+        return dr.select(okf, (ef - e) / hh, (e - eb) / hh), act & (okf | okb)
 
     s = m.Float(1.0)
+    hh = m.Float(h)
     it = m.UInt32(0)
     act = m.Bool(active) & (e0 > tol_deg) & (e0 < 1e8)
 
-    def cond(p, e, s, it, act):
+    def cond(p, e, s, hh, it, act):
         return act
 
-    def body(p, e, s, it, act):
-        gx, okx = fd(p, e, m.Array2f(h, 0.0), act)
-        gy, oky = fd(p, e, m.Array2f(0.0, h), act)
+    def body(p, e, s, hh, it, act):
+        gx, okx = fd(p, e, m.Array2f(hh, 0.0), hh, act)
+        gy, oky = fd(p, e, m.Array2f(0.0, hh), hh, act)
         g = m.Array2f(gx, gy)
         g2 = dr.squared_norm(g)
         step = -(s * e / dr.maximum(g2, 1e-20)) * g
@@ -454,19 +460,21 @@ def solve_gd(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
         p = dr.select(acc, p + step, p)
         e = dr.select(acc, et, e)
         s = dr.select(acc, dr.minimum(s * 2.0, 1.0), s * 0.5)
+        hh = dr.clip(dr.select(acc, 0.5 * dr.norm(step), 0.5 * hh), 0.02, h)
         it = dr.select(act, it + 1, it)
         act &= (it < max_iter) & (e > tol_deg) & (s > 1e-3) & okx & oky
-        return p, e, s, it, act
+        return p, e, s, hh, it, act
 
-    p, e, s, it, act = dr.while_loop((m.Array2f(p0), m.Float(e0), s, it, act), cond, body, label="specular GD")
+    p, e, s, hh, it, act = dr.while_loop((m.Array2f(p0), m.Float(e0), s, hh, it, act), cond, body, label="specular GD")
     return p, e, it
 
 
-def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, h: float = 0.75, tol_deg: float = 0.01):
+def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, h: float = 0.75, tol_deg: float = 0.01,
+             d0=None, ok0=None):
     """Beyond the paper: Gauss–Newton / Levenberg–Marquardt on the 3-vector residual
     ``r(p) = normalize(Ws(p) − w) − ω`` with a 3×2 forward-difference Jacobian ``J``:
     ``δ = −(JᵀJ + μ·diag(JᵀJ))⁻¹ Jᵀ r``; accepted steps shrink μ, rejected ones (no decrease,
-    invalid or discontinuous fetch) grow it. Converged lanes stop (``Δ < tol_deg``).
+    invalid fetch) grow it; the difference step follows the step length (``h ∈ [0.02, 0.75]`` px). Converged lanes stop (``Δ < tol_deg``).
     Returns ``(p, Δ, iterations)``."""
     max_step = 0.25 * max(width, height)
     tol_chord = 2.0 * math.sin(math.radians(tol_deg) / 2.0)
@@ -475,23 +483,27 @@ def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
         d, ok = _direction_at(m, width, height, old, w, p, act)
         return d - omega, ok
 
-    def jac(p, r, off, act):
+    def jac(p, r, off, hh, act):
         rf, okf = resid(p + off, act)
         rb, okb = resid(p - off, act & ~okf)
-        return dr.select(okf, (rf - r) * (1.0 / h), (r - rb) * (1.0 / h)), act & (okf | okb)
+        return dr.select(okf, (rf - r) / hh, (r - rb) / hh), act & (okf | okb)
 
-    r0, ok0 = resid(p0, active)
+    if d0 is None:
+        r0, ok0 = resid(p0, active)
+    else:  # the initial guess already fetched the direction at p0
+        r0, ok0 = d0 - omega, active & ok0
     act = m.Bool(active) & ok0 & (e0 > tol_deg)
     err = dr.select(ok0, dr.squared_norm(r0), 1e9)
     mu = m.Float(1e-3)
+    hh = m.Float(h)
     it = m.UInt32(0)
 
-    def cond(p, r, err, mu, it, act):
+    def cond(p, r, err, mu, hh, it, act):
         return act
 
-    def body(p, r, err, mu, it, act):
-        jx, okx = jac(p, r, m.Array2f(h, 0.0), act)
-        jy, oky = jac(p, r, m.Array2f(0.0, h), act)
+    def body(p, r, err, mu, hh, it, act):
+        jx, okx = jac(p, r, m.Array2f(hh, 0.0), hh, act)
+        jy, oky = jac(p, r, m.Array2f(0.0, hh), hh, act)
         a11 = dr.dot(jx, jx)
         a12 = dr.dot(jx, jy)
         a22 = dr.dot(jy, jy)
@@ -513,11 +525,12 @@ def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
         r = dr.select(acc, rt, r)
         err = dr.select(acc, et, err)
         mu = dr.select(acc, dr.maximum(mu * 0.2, 1e-7), mu * 8.0)
+        hh = dr.clip(dr.select(acc, 0.5 * dr.norm(step), 0.5 * hh), 0.02, h)
         it = dr.select(act, it + 1, it)
         act &= (it < max_iter) & (err > tol_chord * tol_chord) & (mu < 1e6) & okx & oky
-        return p, r, err, mu, it, act
+        return p, r, err, mu, hh, it, act
 
-    p, r, err, mu, it, act = dr.while_loop((m.Array2f(p0), r0, err, mu, it, act), cond, body, label="specular GN")
+    p, r, err, mu, hh, it, act = dr.while_loop((m.Array2f(p0), r0, err, mu, hh, it, act), cond, body, label="specular GN")
     e = dr.select(err < 1e8, dr.rad2deg(2.0 * dr.safe_asin(dr.minimum(dr.sqrt(err) * 0.5, 1.0))), 1e9)
     return p, e, it
 
@@ -532,17 +545,10 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     ``dr.compress`` and gathered); ``Δ(p*) > eps_deg`` marks the pixel undefined."""
     N = width * height
     needed = parent.valid & ~parent.inf & mats.has_child(parent.material, event, parent.valid)
-    idx = dr.compress(needed)
-    count = len(idx) if dr.width(idx) > 0 else 0
-    zero3 = dr.zeros(m.Array3f, N)
-    if count == 0:
-        return NewNode(valid=m.Bool(needed) & False, needed=needed, loc=dr.zeros(m.Array2f, N), P=zero3,
-                       inf=dr.zeros(m.Bool, N), dir_in=zero3, rgb=zero3,
-                       material=dr.zeros(m.UInt32, N) if old.material is not None else None,
-                       normal=zero3 if old.material is not None else None,
-                       inside=dr.zeros(m.Bool, N) if old.material is not None else None,
-                       delta=dr.full(m.Float, 1e9, N), iterations=0.0, solved=0)
-    act = dr.full(m.Bool, True, count)
+    # compact the lanes to solve; the last pixel always joins (masked off unless needed), so the
+    # lane count is never 0 and no Python branch depends on data (the warp can be frozen)
+    idx = dr.compress(needed | (dr.arange(m.UInt32, N) == N - 1))
+    act = dr.gather(m.Bool, needed, idx)
     w = dr.gather(m.Array3f, parent.P, idx)
     n = dr.gather(m.Array3f, parent.normal, idx)
     v = dr.gather(m.Array3f, parent.dir_in, idx)
@@ -551,12 +557,12 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     p_d = dr.gather(m.Array2f, parent.loc, idx)
     omega, ok, child_inside = specular_direction(m, mats, event, v, n, mat, ins, act)
     act &= ok
-    p0, e0 = initial_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act)
-    dr.eval(p0, e0, omega, w, act)
+    p0, e0, d0, ok0 = initial_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act)
+    dr.eval(p0, e0, d0, ok0, omega, w, act)
     if solver == "gd":
         p, e, it = solve_gd(m, width, height, old, w, omega, p0, e0, act, max_iter)
     elif solver == "gn":
-        p, e, it = solve_gn(m, width, height, old, w, omega, p0, e0, act, max_iter)
+        p, e, it = solve_gn(m, width, height, old, w, omega, p0, e0, act, max_iter, d0=d0, ok0=ok0)
     else:  # validated at the boundary
         raise ValueError(solver)
     conv = act & (e < eps_deg)
@@ -567,19 +573,19 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
 
     def put(tp, val, default=0):
         out = dr.full(tp, default, N) if default != 0 else dr.zeros(tp, N)
-        dr.scatter(out, val, idx)
+        dr.scatter(out, val, idx, act)
         return out
 
     rgb = taps.lerp(m.Array3f, old.rgb)
-    P = taps.lerp(m.Array3f, old.P)
-    inf = taps.nearest(m.Bool, old.inf) & conv
     res = NewNode(
-        valid=put(m.Bool, conv), needed=needed, loc=put(m.Array2f, p), P=put(m.Array3f, P), inf=put(m.Bool, inf),
-        dir_in=put(m.Array3f, omega), rgb=put(m.Array3f, dr.select(conv, rgb, 0.0)),
-        delta=put(m.Float, dr.select(act, e, 1e9), 1e9),
-        iterations=float(dr.mean(m.Float(it))[0]) if count else 0.0, solved=count,
+        valid=put(m.Bool, conv), needed=needed, loc=put(m.Array2f, p), P=None, inf=None, dir_in=None,
+        rgb=put(m.Array3f, dr.select(conv, rgb, 0.0)), delta=put(m.Float, dr.select(act, e, 1e9), 1e9),
     )
-    if old.material is not None:
+    res.extra = {"it": put(m.Float, m.Float(it))}
+    if old.material is not None:  # an internal node: its children need its warped geometry
+        res.P = put(m.Array3f, taps.lerp(m.Array3f, old.P))
+        res.inf = put(m.Bool, taps.nearest(m.Bool, old.inf) & conv)
+        res.dir_in = put(m.Array3f, omega)
         nn = taps.lerp(m.Array3f, old.normal)
         nn = dr.select(dr.squared_norm(nn) > 1e-12, dr.normalize(nn), -omega)
         nn = dr.select(dr.dot(nn, omega) > 0.0, -nn, nn)
@@ -632,34 +638,39 @@ def push_pull(m, width: int, height: int, rgb, valid):
         fx, fy = cx - m.Float(x0), cy - m.Float(y0)
         x1 = dr.minimum(x0 + 1, w1 - 1)
         y1 = dr.minimum(y0 + 1, h1 - 1)
-        up = ((1 - fx) * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x0) \
-            + (fx * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x1) \
-            + ((1 - fx) * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x0) \
-            + (fx * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x1)
+        need = a0 < 1.0  # only pixels that are not fully valid read the coarser level
+        up = ((1 - fx) * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x0, need) \
+            + (fx * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x1, need) \
+            + ((1 - fx) * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x0, need) \
+            + (fx * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x1, need)
         c_up = a0 * c0 + (1.0 - a0) * up
         dr.eval(c_up)
     return dr.select(valid, rgb, c_up)
 
 
 # =================================================================================== 7. composite
+def _radiance(m, mats: MaterialArrays, p: str, nodes: dict, filled: dict):
+    from ..raytree import child_path
+
+    node = nodes[p]
+    c = filled[p]
+    kids = [(e, child_path(p, e)) for e in "RT" if child_path(p, e) in nodes]
+    if not kids or node.material is None:
+        return c
+    cos_i = dr.abs(dr.dot(node.dir_in, node.normal))
+    cos_i = dr.select(node.inside, -cos_i, cos_i)
+    w_r, w_t = mats.weights(node.material, cos_i, node.valid)
+    for e, cp in kids:
+        wgt = w_r if e == "R" else w_t
+        c = c + dr.select(nodes[cp].needed, wgt * _radiance(m, mats, cp, nodes, filled), 0.0)
+    return c
+
+
 def node_radiance(m, mats: MaterialArrays, paths: list[str], nodes: dict, filled: dict):
     """Stage 7: ``I(node) = rgb(node) + Σ_c w_c·I(c)`` from the leaves up (DESIGN §3), with Fresnel
     weights of the node's material at ``cos θ = −dir_in·n`` (negative when the ray travels inside
-    the medium). ``filled``: hole-filled rgb per path. Returns the root radiance (Array3f)."""
-    from ..raytree import child_path
+    the medium). ``filled``: hole-filled rgb per path. Returns the root radiance (Array3f).
 
-    def rad(p):
-        node = nodes[p]
-        c = filled[p]
-        kids = [(e, child_path(p, e)) for e in "RT" if child_path(p, e) in nodes]
-        if not kids or node.material is None:
-            return c
-        cos_i = dr.abs(dr.dot(node.dir_in, node.normal))
-        cos_i = dr.select(node.inside, -cos_i, cos_i)
-        w_r, w_t = mats.weights(node.material, cos_i, node.valid)
-        for e, cp in kids:
-            wgt = w_r if e == "R" else w_t
-            c = c + dr.select(nodes[cp].needed, wgt * rad(cp), 0.0)
-        return c
-
-    return rad("D")
+    (A module-level recursion, not a recursive closure: a closure that refers to itself is a
+    reference cycle that would keep every array of the frame alive until the next GC pass.)"""
+    return _radiance(m, mats, "D", nodes, filled)
