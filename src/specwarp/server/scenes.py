@@ -206,7 +206,13 @@ def build_material_table(mi_scene) -> tuple[MaterialTable, dict[int, int]]:
             mapping[int(sid)] = seen_bsdfs[key]
             continue
         m = material_of_bsdf(b, notes.append)
-        table, idx = table.add(m)
+        if m.kind == "diffuse":  # every diffuse surface shares entry 0 (keeps the table small)
+            idx = 0
+        elif len(table) >= 256:
+            notes.append(f"more than 255 specular materials; {m.name!r} shaded as diffuse")
+            idx = 0
+        else:
+            table, idx = table.add(m)
         seen_bsdfs[key] = idx
         mapping[int(sid)] = idx
     if notes:
@@ -225,8 +231,10 @@ def _rgb(c) -> dict:
     return {"type": "rgb", "value": [float(x) for x in c]}
 
 
-def _checker(c0, c1, n: float) -> dict:
-    return {"type": "checkerboard", "color0": _rgb(c0), "color1": _rgb(c1), "to_uv": _T().scale([n, n, 1.0])}
+def _checker(c0, c1, n: float, nv: float | None = None) -> dict:
+    """Mitsuba's checkerboard: 2·n × 2·nv squares over the shape's uv square (nv defaults to n)."""
+    nv = n if nv is None else nv
+    return {"type": "checkerboard", "color0": _rgb(c0), "color1": _rgb(c1), "to_uv": _T().scale([n, nv, 1.0])}
 
 
 def _diffuse(c) -> dict:
@@ -314,8 +322,8 @@ def _room(floor_bsdf=None, size: float = 6.0, wall: bool = True) -> dict:
         "floor": _plane([0, 0, 0], "+y", [size, size], floor_bsdf or _diffuse(_checker([0.85, 0.85, 0.8], [0.12, 0.12, 0.15], 24))),
     }
     if wall:
-        d["back_wall"] = _plane([0, size * 0.5, -size * 0.5], "+z", [size, size * 0.5], _diffuse(_checker([0.8, 0.35, 0.2], [0.95, 0.9, 0.75], 16)))
-        d["left_wall"] = _plane([-size * 0.7, size * 0.5, 0], "+x", [size, size * 0.5], _diffuse(_checker([0.2, 0.5, 0.8], [0.9, 0.9, 0.95], 16)))
+        d["back_wall"] = _plane([0, size * 0.5, -size * 0.5], "+z", [size, size * 0.5], _diffuse(_checker([0.8, 0.35, 0.2], [0.95, 0.9, 0.75], 16, 8)))
+        d["left_wall"] = _plane([-size * 0.7, size * 0.5, 0], "+x", [size, size * 0.5], _diffuse(_checker([0.2, 0.5, 0.8], [0.9, 0.9, 0.95], 16, 8)))
     return d
 
 
@@ -329,7 +337,7 @@ def _props() -> dict:
 
 
 def _scene(objs: dict) -> dict:
-    d = {"type": "scene", "env": _envmap()}
+    d = {"type": "scene", "env": _envmap(0.8)}
     d.update(objs)
     return d
 
@@ -360,7 +368,7 @@ def _glass_slab() -> dict:
     d = _room()
     d.update(_props())
     del d["green_ball"]
-    d["slab"] = _box([0.0, 0.85, 0.6], [1.1, 0.85, 0.15], {"type": "dielectric", "int_ior": 1.5, "ext_ior": 1.0}, rot_y=-15.0)
+    d["slab"] = _box([0.0, 0.87, 0.6], [1.1, 0.85, 0.15], {"type": "dielectric", "int_ior": 1.5, "ext_ior": 1.0}, rot_y=-15.0)
     d.update(_lights([2.5, 4.5, 3.5], [20.0, 19.0, 17.0], sun_dir=[-0.4, -1.0, -0.3], sun_irr=[1.2, 1.15, 1.0]))
     return _scene(d)
 
@@ -410,9 +418,9 @@ def _pool() -> dict:
     d["water"] = _plane([0, 0, 0], "+y", [hw, hd], {"type": "dielectric", "int_ior": 1.33, "ext_ior": 1.0,
                                                      "specular_transmittance": _rgb([0.55, 0.9, 0.7])})
     # surroundings to reflect
-    d["wall_far"] = _plane([0, 1.5, -5.5], "+z", [W, 1.5], _diffuse(_checker([0.85, 0.3, 0.2], [0.95, 0.9, 0.8], 20)))
-    d["red_ball"] = _sphere([-1.0, 0.6, -4.2], 0.6, _diffuse([0.85, 0.12, 0.1]))
-    d["yellow_pillar"] = _cylinder([1.4, 0.0, -4.0], [1.4, 2.2, -4.0], 0.3, _diffuse([0.95, 0.8, 0.15]))
+    d["wall_far"] = _plane([0, 1.5, -5.5], "+z", [W, 1.5], _diffuse(_checker([0.85, 0.3, 0.2], [0.95, 0.9, 0.8], 16, 3)))
+    d["red_ball"] = _sphere([-0.8, 0.6, -3.75], 0.6, _diffuse([0.85, 0.12, 0.1]))
+    d["yellow_pillar"] = _cylinder([1.0, 0.0, -3.6], [1.0, 2.2, -3.6], 0.3, _diffuse([0.95, 0.8, 0.15]))
     d["blue_box"] = _box([3.2, 0.5, -1.5], [0.5, 0.5, 0.5], _diffuse(_checker([0.1, 0.25, 0.85], [0.8, 0.85, 1.0], 4)), rot_y=20)
     d.update(_lights([1.0, 5.0, 2.0], [40.0, 38.0, 34.0], sun_dir=[-0.3, -1.0, 0.5], sun_irr=[1.4, 1.3, 1.15]))
     return _scene(d)
@@ -423,7 +431,7 @@ def _showcase() -> dict:
     d = _room(floor_bsdf=floor, size=8.0)
     d["chrome"] = _sphere([-1.6, 0.75, -0.4], 0.75, {"type": "conductor", "material": "Cr"})
     d["glass_ball"] = _sphere([0.2, 0.6, 0.6], 0.6, {"type": "dielectric", "int_ior": 1.5})
-    d["slab"] = _box([1.8, 0.7, -0.3], [0.7, 0.7, 0.12], {"type": "dielectric", "int_ior": 1.5}, rot_y=-30.0)
+    d["slab"] = _box([1.8, 0.72, -0.3], [0.7, 0.7, 0.12], {"type": "dielectric", "int_ior": 1.5}, rot_y=-30.0)
     d["pane"] = _plane([0.0, 0.8, -2.2], "+z", [1.0, 0.8], {"type": "thindielectric", "int_ior": 1.5,
                                                               "specular_transmittance": _rgb([0.7, 0.85, 1.0])})
     d["red_ball"] = _sphere([-0.5, 0.35, -1.2], 0.35, _diffuse([0.8, 0.1, 0.08]))
@@ -439,12 +447,12 @@ class _Builtin:
     description: str
     camera: dict
     scale: float
-    ambient: tuple[float, float, float] = (0.12, 0.13, 0.16)
+    ambient: tuple[float, float, float] = (0.2, 0.21, 0.25)
 
 
 BUILTINS: dict[str, _Builtin] = {
     "pool": _Builtin(_pool, "water (η 1.33, green filter) over a tiled pool with a deck, props and sky: reflection + refraction (paper Fig. 1)",
-                     {"eye": [0.0, 2.6, 5.6], "target": [0.0, -0.6, -0.6], "fov_y_deg": 50.0}, 6.0),
+                     {"eye": [0.8, 1.2, 5.2], "target": [0.0, -0.2, -1.5], "fov_y_deg": 50.0}, 6.0),
     "coated-floor": _Builtin(_coated_floor, "plastic-coated checker floor reflecting coloured objects: planar reflection",
                              {"eye": [0.4, 1.3, 4.2], "target": [0.0, 0.3, -0.6], "fov_y_deg": 45.0}, 4.5),
     "chrome-sphere": _Builtin(_chrome_sphere, "chromium sphere over a checker floor and walls: curved reflection",
@@ -471,6 +479,47 @@ def _finish(name: str, mi_scene, cam, scale: float, description: str, ambient, l
     table, mapping = build_material_table(mi_scene)
     return Scene(name=name, mi_scene=mi_scene, scale=float(scale), description=description, materials=table,
                  shape_materials=mapping, ambient=ambient, light_with_environment=light_env, _camera=cam)
+
+
+def scene_from_dict(scene_dict: dict, *, name: str = "custom", camera: Camera | dict | None = None, scale: float | None = None,
+                    ambient: tuple[float, float, float] | None = None, light_with_environment: bool = False) -> Scene:
+    """A :class:`Scene` from a Mitsuba scene dictionary (for tests and analytic set-ups).
+
+    Args:
+        scene_dict: a ``mi.load_dict`` dictionary (``{"type": "scene", ...}``).
+        name: the scene's name.
+        camera: the default camera: a :class:`Camera` or ``{"eye", "target", "up"?, "fov_y_deg"}``;
+            None: a view of the bounding box.
+        scale: typical camera-to-subject distance (default: from the camera and bounding box).
+        ambient: analytic ambient radiance added as ``albedo · ambient`` (noise-free), or None.
+        light_with_environment: let area/environment emitters light diffuse surfaces (sampled).
+    """
+    from .. import backend
+
+    backend.current()
+    import mitsuba as mi
+
+    if not isinstance(scene_dict, dict) or scene_dict.get("type") != "scene":
+        raise SceneError("scene_dict: expected a Mitsuba scene dictionary with type 'scene'")
+    try:
+        ms = mi.load_dict(scene_dict)
+    except Exception as e:
+        msg = str(e).strip().splitlines()
+        raise SceneError(f"scene {name}: Mitsuba cannot build it ({msg[-1] if msg else type(e).__name__})") from None
+    if scale is None:
+        bb = ms.bbox()
+        lo, hi = np.array(bb.min, dtype=np.float64).reshape(-1), np.array(bb.max, dtype=np.float64).reshape(-1)
+        ctr = 0.5 * (lo + hi)
+        if isinstance(camera, Camera):
+            scale = float(np.linalg.norm(ctr - camera.eye))
+        elif isinstance(camera, dict):
+            scale = float(np.linalg.norm(np.asarray(camera["target"], float) - np.asarray(camera["eye"], float)))
+        else:
+            scale = 1.1 * float(np.linalg.norm(hi - lo))
+        if not np.isfinite(scale) or scale <= 0:
+            scale = 1.0
+    amb = tuple(float(x) for x in ambient) if ambient is not None else None
+    return _finish(name, ms, camera, scale, f"custom scene {name}", amb, light_with_environment)
 
 
 def load_scene(name_or_path: str | os.PathLike) -> Scene:
