@@ -162,6 +162,15 @@ def run_bench(*, width: int = 1280, height: int = 720, depth: int = 1, runs: int
             prog.update(task, description=f"warp {label} ({warmup} warm-up + {runs} runs)")
             out[label] = time_warp(warper, prepared, cams[-1], label, runs, warmup)
             prog.advance(task)
+        # the production path: kernels recorded once with dr.freeze and replayed (no per-frame tracing)
+        import inspect
+
+        if "frozen" in inspect.signature(Warper).parameters:
+            fw = Warper(width, height, frozen=True)
+            fprep = fw.prepare(tree)
+            for label in ("naive", "ours-gd", "ours-gn"):
+                prog.update(task, description=f"warp {label}, frozen ({warmup} warm-up + {runs} runs)")
+                out[f"{label} (frozen)"] = time_warp(fw, fprep, cams[-1], label, runs, max(1, warmup))
         prog.update(task, description=f"re-render the view ({1} warm-up + {rr} runs)")
         rend = time_render(sc, cams[-1], depth, rr, 1)
         prog.advance(task)
@@ -178,6 +187,7 @@ def run_bench(*, width: int = 1280, height: int = 720, depth: int = 1, runs: int
         "prepare_ms": _median(t_prep),
         "decode_stages_ms": {k: _median(v) for k, v in dec_stages.items()},
         "full_ms": {lab: _median(t_prep) + out[lab]["total_ms"] for lab in out},
+        "frozen_available": "ours-gn (frozen)" in out,
         "warp": out,
         "rerender_ms": rend["ms"], "rerender_runs_ms": rend["runs_ms"],
         "bandwidth_floor": bw,
@@ -212,12 +222,14 @@ def table_markdown(doc: dict) -> str:
     lines.append(f"| wall time of `warp()` | {f(w['ours-gd']['wall_ms'])} | {f(w['ours-gn']['wall_ms'])} |")
     full = doc.get("full_ms") or {}
     lines.append(f"| **total: decode + warp (the paper's Total)** | **{f(full.get('ours-gd'))}** | **{f(full.get('ours-gn'))}** |")
+    if "ours-gn (frozen)" in w:
+        lines.append(f"| warp, frozen (`Warper(frozen=True)`, wall) | {f(w['ours-gd (frozen)']['wall_ms'])} | {f(w['ours-gn (frozen)']['wall_ms'])} |")
     lines += ["", "| reference, same frame | ms | ours-gd / ref | ours-gn / ref |", "|---|---:|---:|---:|"]
     # ratios: our warp total (per displayed frame) over each reference, except the paper's row
     r = doc["ratios"]
     bw = doc["bandwidth_floor"]
     refs = [
-        ("naive depth warp", w["naive"]["total_ms"], "vs_naive"),
+        ("naive depth warp (instrumented)", w["naive"]["total_ms"], "vs_naive"),
         ("re-render the view (renderer)", doc["rerender_ms"], "vs_rerender"),
         (f"one pass over the tree ({bw['bytes'] / 1e6:.1f} MB, {f(bw['gb_per_s'], 1)} GB/s)", bw["ms"], "vs_bandwidth_floor"),
         ("paper Table 1 total (GTX 765M; vs our decode+warp)", PAPER_TOTAL_MS, "vs_paper"),
