@@ -63,6 +63,14 @@ REQUIRED_METHOD_KEYS = ("psnr", "ssim", "flip", "psnr_spec", "ssim_spec", "flip_
                         "timings_ms", "total_ms", "wall_ms", "converged", "holes", "iterations")
 
 
+def _stem(*parts: str) -> str:
+    """A file-name stem from scene names / XML paths and motion names."""
+    import re
+
+    return "_".join(re.sub(r"[^A-Za-z0-9.-]+", "-", os.path.splitext(os.path.basename(p))[0] if p.endswith(".xml") else p)
+                    for p in parts)
+
+
 def parse_motions(spec: str) -> list[tuple[str, float | None]]:
     """``"sideways=0.05,turn,head"`` -> [("sideways", 0.05), ("turn", None), ("head", None)]."""
     out = []
@@ -159,7 +167,7 @@ def run_eval(*, scenes: list[str], motions: list[tuple[str, float | None]], meth
                 cj = case["json"]
                 cj["figures"] = {}
                 if figures:
-                    stem = f"{scene}_{motion}"
+                    stem = _stem(scene, motion)
                     imgs = {k: v.image for k, v in case["results"].items() if k in ("naive", "ours-gd", "ours-gn")}
                     if imgs:
                         p = os.path.join("figures", f"{stem}_grid.png")
@@ -195,7 +203,7 @@ def run_eval(*, scenes: list[str], motions: list[tuple[str, float | None]], meth
                     pts[m].append((mag, met))
                 prog.advance(task)
             if figures:
-                p = os.path.join("figures", f"sweep_{scene}_{motion}.png")
+                p = os.path.join("figures", f"sweep_{_stem(scene, motion)}.png")
                 F.sweep_plot(os.path.join(out, p), pts, f"{motion} magnitude ({MO.MOTIONS[motion].unit})",
                              title=f"{scene}: quality versus motion magnitude")
                 sw["figure"] = p
@@ -216,7 +224,7 @@ def run_eval(*, scenes: list[str], motions: list[tuple[str, float | None]], meth
             else:
                 entry.update(available=True, solvers=summarise_curves(cv["curves"]), marked_pixels=cv["pixels"])
                 if figures:
-                    p = os.path.join("figures", f"convergence_{scene}_{motion}.png")
+                    p = os.path.join("figures", f"convergence_{_stem(scene, motion)}.png")
                     F.convergence_plot(os.path.join(out, p), cv["curves"], cv["pixels"], case["ref"],
                                        title=f"{scene}: Δ of node {node} over solver iterations")
                     entry["figure"] = p
