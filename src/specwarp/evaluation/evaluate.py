@@ -24,6 +24,7 @@ Folder layout (``--out DIR``)::
                                     "iterations": {node: mean}}},
                 "figures": {"grid": path, "flow": path}}],
      "summary": {label: {"psnr", "psnr_spec", "ssim", "ssim_spec", "flip", "flip_spec", "total_ms", "cases"}},
+     "per_scene": {scene: {label: {"psnr", "psnr_spec", "flip_spec"}}},
      "sweeps": [{"scene", "motion", "unit", "magnitudes": [...], "methods": {label: [metrics dict...]},
                  "figure": path}],
      "convergence": [{"scene", "motion", "magnitude", "node", "available": bool, "reason"?,
@@ -46,8 +47,8 @@ import numpy as np
 from . import figures as F
 from . import metrics as M
 from . import motions as MO
-from .runner import (EvalError, Renderer, convergence_curves, jsonable, machine, markdown_table,
-                     run_case, summarise_curves, summary, summary_table, warp_and_score)
+from .runner import (EvalError, Renderer, convergence_curves, jsonable, machine, markdown_table, per_scene,
+                     per_scene_table, run_case, summarise_curves, summary, summary_table)
 
 FORMAT = "specwarp-eval"
 VERSION = 1
@@ -231,6 +232,7 @@ def run_eval(*, scenes: list[str], motions: list[tuple[str, float | None]], meth
             doc["convergence"].append(entry)
             prog.advance(task)
     doc["summary"] = summary(doc["cases"], methods)
+    doc["per_scene"] = per_scene(doc["cases"], methods)
     doc = jsonable(doc)
     with open(os.path.join(out, "results.json"), "w") as f:
         json.dump(doc, f, indent=1)
@@ -240,24 +242,30 @@ def run_eval(*, scenes: list[str], motions: list[tuple[str, float | None]], meth
 
 
 def results_markdown(doc: dict) -> str:
+    """``results.md``: the summary, per-scene tables, every case, sweeps and solver convergence."""
     s = doc["settings"]
     mach = doc["machine"]
-    txt = [f"# specwarp eval — {s['width']}×{s['height']}, tree depth {s['depth']}, {s['spp']} spp\n",
+    ps = doc.get("per_scene", {})
+    txt = [f"# specwarp eval — {s['width']}×{s['height']}, tree depth {s['depth']}, {s['spp']} spp\n\n",
            f"Machine: {mach.get('cpu', '?')} ({mach.get('cpu_count')} cores), backend {mach.get('backend')}, "
-           f"Dr.Jit {mach.get('drjit')}, Mitsuba {mach.get('mitsuba')}. {doc['created']}.\n",
+           f"Dr.Jit {mach.get('drjit')}, Mitsuba {mach.get('mitsuba')}. {doc['created']}.\n\n",
            f"Metrics: {doc['metrics_convention']}. Warp ms: the client's synchronised per-stage times summed, "
-           "warm (the last of the repeated calls).\n",
-           "## Mean over all cases\n", summary_table(doc["summary"]),
-           "\n## Per case\n", markdown_table(doc["cases"], s["methods"])]
+           "warm (the last of the repeated calls).\n\n",
+           "## Mean over all cases\n\n", summary_table(doc["summary"]),
+           "\n## PSNR over the specular pixels (dB), mean over each scene's motions\n\n",
+           per_scene_table(ps, s["methods"], "psnr_spec"),
+           "\n## PSNR over the whole image (dB), mean over each scene's motions\n\n",
+           per_scene_table(ps, s["methods"], "psnr"),
+           "\n## Per case\n\n", markdown_table(doc["cases"], s["methods"])]
     for sw in doc.get("sweeps", []):
-        txt.append(f"\n## Sweep: {sw['scene']} / {sw['motion']} ({sw['unit']})\n")
+        txt.append(f"\n## Sweep: {sw['scene']} / {sw['motion']} ({sw['unit']}), PSNR over the specular pixels (dB)\n\n")
         txt.append("| method | " + " | ".join(f"{m:g}" for m in sw["magnitudes"]) + " |\n")
         txt.append("|---|" + "---:|" * len(sw["magnitudes"]) + "\n")
         for m, rows in sw["methods"].items():
             vals = " | ".join("–" if r["psnr_spec"] is None else f"{r['psnr_spec']:.2f}" for r in rows)
-            txt.append(f"| {m} (PSNR spec dB) | {vals} |\n")
+            txt.append(f"| {m} | {vals} |\n")
     for cv in doc.get("convergence", []):
-        txt.append(f"\n## Solver convergence: {cv['scene']} / {cv['motion']}, node {cv['node']}\n")
+        txt.append(f"\n## Solver convergence: {cv['scene']} / {cv['motion']} {cv.get('magnitude', '')}, node {cv['node']}\n\n")
         if not cv.get("available"):
             txt.append(f"not available: {cv.get('reason')}\n")
             continue
@@ -266,4 +274,6 @@ def results_markdown(doc: dict) -> str:
         for sname, d in cv["solvers"].items():
             txt.append(f"| {sname} median Δ° | " + " | ".join("–" if v is None else f"{v:.3f}" for v in d["median_deg"]) + " |\n")
             txt.append(f"| {sname} % Δ<1° | " + " | ".join(f"{100 * v:.0f}" for v in d["fraction_below_eps"]) + " |\n")
+        txt.append("\nk is the client's iteration cap (`Warper.max_iter`); Δ is read at the same pixels for every k; "
+                   "pixels the solver leaves undefined count as not below 1°.\n")
     return "".join(txt)

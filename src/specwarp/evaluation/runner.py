@@ -362,6 +362,29 @@ def summary(cases: list[dict], methods: list[str]) -> dict:
     return out
 
 
+def per_scene(cases: list[dict], methods: list[str]) -> dict:
+    """{scene: {method: {"psnr", "psnr_spec", "flip_spec"} mean over that scene's motions}}."""
+    out: dict = {}
+    for scene in dict.fromkeys(c["scene"] for c in cases):
+        sc = [c for c in cases if c["scene"] == scene]
+        out[scene] = {}
+        for m in methods:
+            rows = [c["methods"][m] for c in sc if m in c["methods"]]
+            out[scene][m] = {k: (float(np.mean([r[k] for r in rows if r.get(k) is not None]))
+                                 if any(r.get(k) is not None for r in rows) else None)
+                             for k in ("psnr", "psnr_spec", "flip_spec")}
+    return out
+
+
+def per_scene_table(ps: dict, methods: list[str], key: str = "psnr_spec") -> str:
+    """Scenes × methods of the mean ``key`` over each scene's motions."""
+    f = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
+    s = "| scene | " + " | ".join(methods) + " |\n|---|" + "---:|" * len(methods) + "\n"
+    for scene, d in ps.items():
+        s += f"| {scene} | " + " | ".join(f(d[m][key]) for m in methods) + " |\n"
+    return s
+
+
 # ---------------------------------------------------------------------------------------- tables
 def markdown_table(cases: list[dict], methods: list[str]) -> str:
     """One row per case and method: PSNR / SSIM / ꟻLIP whole and specular, and the warp time."""
