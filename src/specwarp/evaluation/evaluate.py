@@ -45,7 +45,6 @@ from typing import Any
 import numpy as np
 
 from . import figures as F
-from . import metrics as M
 from . import motions as MO
 from .runner import (EvalError, Renderer, convergence_curves, jsonable, machine, markdown_table, per_scene,
                      per_scene_table, run_case, summarise_curves, summary, summary_table)

@@ -191,7 +191,11 @@ def flow_figure(path: str | os.PathLike, flows: dict[str, np.ndarray], valid: di
                 title: str = "") -> None:
     """One panel per node flow (colour wheel, common saturation scale) plus the wheel's legend."""
     plt = _plt()
-    names = list(flows)
+    # nodes without a single defined flow vector (no T in a scene without glass) are left out
+    names = [n for n in flows if np.isfinite(flows[n]).all(axis=-1).any()
+             and (valid is None or n not in valid or np.asarray(valid[n]).any())]
+    if not names:
+        names = list(flows)[:1]
     if not names:
         return
     allmag = []
