@@ -24,6 +24,7 @@ Folder layout (``--out DIR``)::
                                     "iterations": {node: mean}}},
                 "figures": {"grid": path, "flow": path}}],
      "summary": {label: {"psnr", "psnr_spec", "ssim", "ssim_spec", "flip", "flip_spec", "total_ms", "cases"}},
+     "per_scene": {scene: {label: {"psnr", "psnr_spec", "flip_spec"}}},
      "sweeps": [{"scene", "motion", "unit", "magnitudes": [...], "methods": {label: [metrics dict...]},
                  "figure": path}],
      "convergence": [{"scene", "motion", "magnitude", "node", "available": bool, "reason"?,
@@ -44,10 +45,9 @@ from typing import Any
 import numpy as np
 
 from . import figures as F
-from . import metrics as M
 from . import motions as MO
-from .runner import (EvalError, Renderer, convergence_curves, jsonable, machine, markdown_table,
-                     run_case, summarise_curves, summary, summary_table, warp_and_score)
+from .runner import (EvalError, Renderer, convergence_curves, jsonable, machine, markdown_table, per_scene,
+                     per_scene_table, run_case, summarise_curves, summary, summary_table)
 
 FORMAT = "specwarp-eval"
 VERSION = 1
@@ -61,6 +61,14 @@ REQUIRED_CASE_KEYS = ("id", "scene", "motion", "magnitude", "unit", "start_camer
                       "render_s", "prepare_ms", "spec_fraction", "methods", "figures")
 REQUIRED_METHOD_KEYS = ("psnr", "ssim", "flip", "psnr_spec", "ssim_spec", "flip_spec", "spec_fraction",
                         "timings_ms", "total_ms", "wall_ms", "converged", "holes", "iterations")
+
+
+def _stem(*parts: str) -> str:
+    """A file-name stem from scene names / XML paths and motion names."""
+    import re
+
+    return "_".join(re.sub(r"[^A-Za-z0-9.-]+", "-", os.path.splitext(os.path.basename(p))[0] if p.endswith(".xml") else p)
+                    for p in parts)
 
 
 def parse_motions(spec: str) -> list[tuple[str, float | None]]:
@@ -159,7 +167,7 @@ def run_eval(*, scenes: list[str], motions: list[tuple[str, float | None]], meth
                 cj = case["json"]
                 cj["figures"] = {}
                 if figures:
-                    stem = f"{scene}_{motion}"
+                    stem = _stem(scene, motion)
                     imgs = {k: v.image for k, v in case["results"].items() if k in ("naive", "ours-gd", "ours-gn")}
                     if imgs:
                         p = os.path.join("figures", f"{stem}_grid.png")
@@ -195,7 +203,7 @@ def run_eval(*, scenes: list[str], motions: list[tuple[str, float | None]], meth
                     pts[m].append((mag, met))
                 prog.advance(task)
             if figures:
-                p = os.path.join("figures", f"sweep_{scene}_{motion}.png")
+                p = os.path.join("figures", f"sweep_{_stem(scene, motion)}.png")
                 F.sweep_plot(os.path.join(out, p), pts, f"{motion} magnitude ({MO.MOTIONS[motion].unit})",
                              title=f"{scene}: quality versus motion magnitude")
                 sw["figure"] = p
@@ -216,13 +224,14 @@ def run_eval(*, scenes: list[str], motions: list[tuple[str, float | None]], meth
             else:
                 entry.update(available=True, solvers=summarise_curves(cv["curves"]), marked_pixels=cv["pixels"])
                 if figures:
-                    p = os.path.join("figures", f"convergence_{scene}_{motion}.png")
+                    p = os.path.join("figures", f"convergence_{_stem(scene, motion)}.png")
                     F.convergence_plot(os.path.join(out, p), cv["curves"], cv["pixels"], case["ref"],
                                        title=f"{scene}: Δ of node {node} over solver iterations")
                     entry["figure"] = p
             doc["convergence"].append(entry)
             prog.advance(task)
     doc["summary"] = summary(doc["cases"], methods)
+    doc["per_scene"] = per_scene(doc["cases"], methods)
     doc = jsonable(doc)
     with open(os.path.join(out, "results.json"), "w") as f:
         json.dump(doc, f, indent=1)
@@ -232,24 +241,30 @@ def run_eval(*, scenes: list[str], motions: list[tuple[str, float | None]], meth
 
 
 def results_markdown(doc: dict) -> str:
+    """``results.md``: the summary, per-scene tables, every case, sweeps and solver convergence."""
     s = doc["settings"]
     mach = doc["machine"]
-    txt = [f"# specwarp eval — {s['width']}×{s['height']}, tree depth {s['depth']}, {s['spp']} spp\n",
+    ps = doc.get("per_scene", {})
+    txt = [f"# specwarp eval — {s['width']}×{s['height']}, tree depth {s['depth']}, {s['spp']} spp\n\n",
            f"Machine: {mach.get('cpu', '?')} ({mach.get('cpu_count')} cores), backend {mach.get('backend')}, "
-           f"Dr.Jit {mach.get('drjit')}, Mitsuba {mach.get('mitsuba')}. {doc['created']}.\n",
+           f"Dr.Jit {mach.get('drjit')}, Mitsuba {mach.get('mitsuba')}. {doc['created']}.\n\n",
            f"Metrics: {doc['metrics_convention']}. Warp ms: the client's synchronised per-stage times summed, "
-           "warm (the last of the repeated calls).\n",
-           "## Mean over all cases\n", summary_table(doc["summary"]),
-           "\n## Per case\n", markdown_table(doc["cases"], s["methods"])]
+           "warm (the last of the repeated calls).\n\n",
+           "## Mean over all cases\n\n", summary_table(doc["summary"]),
+           "\n## PSNR over the specular pixels (dB), mean over each scene's motions\n\n",
+           per_scene_table(ps, s["methods"], "psnr_spec"),
+           "\n## PSNR over the whole image (dB), mean over each scene's motions\n\n",
+           per_scene_table(ps, s["methods"], "psnr"),
+           "\n## Per case\n\n", markdown_table(doc["cases"], s["methods"])]
     for sw in doc.get("sweeps", []):
-        txt.append(f"\n## Sweep: {sw['scene']} / {sw['motion']} ({sw['unit']})\n")
+        txt.append(f"\n## Sweep: {sw['scene']} / {sw['motion']} ({sw['unit']}), PSNR over the specular pixels (dB)\n\n")
         txt.append("| method | " + " | ".join(f"{m:g}" for m in sw["magnitudes"]) + " |\n")
         txt.append("|---|" + "---:|" * len(sw["magnitudes"]) + "\n")
         for m, rows in sw["methods"].items():
             vals = " | ".join("–" if r["psnr_spec"] is None else f"{r['psnr_spec']:.2f}" for r in rows)
-            txt.append(f"| {m} (PSNR spec dB) | {vals} |\n")
+            txt.append(f"| {m} | {vals} |\n")
     for cv in doc.get("convergence", []):
-        txt.append(f"\n## Solver convergence: {cv['scene']} / {cv['motion']}, node {cv['node']}\n")
+        txt.append(f"\n## Solver convergence: {cv['scene']} / {cv['motion']} {cv.get('magnitude', '')}, node {cv['node']}\n\n")
         if not cv.get("available"):
             txt.append(f"not available: {cv.get('reason')}\n")
             continue
@@ -258,4 +273,6 @@ def results_markdown(doc: dict) -> str:
         for sname, d in cv["solvers"].items():
             txt.append(f"| {sname} median Δ° | " + " | ".join("–" if v is None else f"{v:.3f}" for v in d["median_deg"]) + " |\n")
             txt.append(f"| {sname} % Δ<1° | " + " | ".join(f"{100 * v:.0f}" for v in d["fraction_below_eps"]) + " |\n")
+        txt.append("\nk is the client's iteration cap (`Warper.max_iter`); Δ is read at the same pixels for every k; "
+                   "pixels the solver leaves undefined count as not below 1°.\n")
     return "".join(txt)
