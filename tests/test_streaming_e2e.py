@@ -365,7 +365,7 @@ def test_public_bind_requires_token_and_token_is_checked():
     finally:
         srv.stop()
     assert codes == [401, 401, 101]
-    assert r.returncode == 2 and "refused" in r.stderr and "--token" in r.stderr
+    assert r.returncode == 2 and "refused" in r.stderr and "--token" in r.stderr, r.stderr[-2000:]
 
 
 # ----------------------------------------------------------------------------- faults (client side)

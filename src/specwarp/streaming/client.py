@@ -167,7 +167,10 @@ class NetworkSide:
         self._stop.set()
         loop = self._loop
         if loop is not None:
-            loop.call_soon_threadsafe(lambda: None)
+            try:
+                loop.call_soon_threadsafe(lambda: None)  # wake it up
+            except RuntimeError:  # already finished and closed (e.g. it gave up)
+                pass
         self._thread.join(timeout=10)
         self._decoder.shutdown(wait=True, cancel_futures=True)
 
@@ -180,12 +183,21 @@ class NetworkSide:
 
     async def _run(self) -> None:
         from websockets.asyncio.client import connect
+
+        cfg = self.cfg
+        headers = {"Authorization": f"Bearer {cfg.token}"} if cfg.token else None
+        stopper = asyncio.ensure_future(self._wait_stop())
+        try:
+            await self._connect_loop(connect, headers, stopper)
+        finally:
+            stopper.cancel()
+            await asyncio.gather(stopper, return_exceptions=True)
+
+    async def _connect_loop(self, connect, headers, stopper) -> None:
         from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidStatus, InvalidURI
 
         cfg = self.cfg
         delay = cfg.backoff_min
-        headers = {"Authorization": f"Bearer {cfg.token}"} if cfg.token else None
-        stopper = asyncio.ensure_future(self._wait_stop())
         ever = False
         while not self._stop.is_set():
             try:
@@ -238,7 +250,6 @@ class NetworkSide:
             if not self._stop.is_set():
                 await self._sleep(delay * (0.8 + 0.4 * self._rng.random()))
                 delay = min(cfg.backoff_max, delay * 2)
-        stopper.cancel()
 
     async def _wait_stop(self) -> None:
         while not self._stop.is_set():
