@@ -508,6 +508,11 @@ def run_client(cfg: ClientConfig, *, progress=None, stop: threading.Event | None
             cur = new
         if cur is None:
             raise ClientError(f"url: no frame from {cfg.url} within {cfg.connect_timeout:g} s")
+        # everything alive now (modules, scene-independent state) is long-lived: move it out of the
+        # collector's sight, so the per-tree gc.collect() below scans only new objects (~0 ms, vs
+        # 150-300 ms for a full collection on this machine)
+        gc.collect()
+        gc.freeze()
         rss0 = rss_bytes()
         start = time.monotonic()
         period = 1.0 / cfg.display_fps

@@ -144,6 +144,8 @@ def run_simulation(cfg: SimConfig, progress=None) -> dict:
                 tree = decode(data)
                 cache_prep = None
                 gc.collect()  # the warper's results hold Dr.Jit arrays in reference cycles
+                if cache_i is None:
+                    gc.freeze()  # long-lived state out of the collector's sight (cheap collections)
                 cache_prep = warper.prepare(tree)
                 cache_i = u
                 done += 1
