@@ -316,3 +316,24 @@ def test_decompression_bombs(frame, kind):
 def test_trailing_bytes(frame):
     with pytest.raises(wire.CorruptHeader, match="after the last plane"):
         wire.decode(frame + b"\0")
+
+
+def test_depth_mapping_normals_on_a_ground_plane():
+    """Analytic: a ground plane to the horizon (exact normal +Y, depth range ~200:1). Normals from
+    the decoded depth (NumPy reference of DESIGN §4.2) against the exact normal: float depth gives
+    ~1e-5°, the default log mapping ~0.01°; linear spends its codes on the far range (~0.8°, over
+    ten times log's), half floats have 4.9e-4 relative precision everywhere."""
+    from specwarp.wire import study
+
+    t = smooth_tree(90, 160)
+    D = t.nodes["D"]
+    up = np.array([0.0, 1.0, 0.0])
+    nf = study.reference_normals(t.camera, D.z, D.valid)
+    m = D.valid & np.isfinite(nf).all(-1)
+    err = {"float": np.mean(study.angle_deg(nf, up)[m])}
+    for mp in ("log", "linear", "inverse", "half"):
+        u = wire.decode(wire.encode(t, depth_map=mp))
+        err[mp] = np.mean(study.angle_deg(study.reference_normals(t.camera, u.nodes["D"].z, D.valid), up)[m])
+    assert err["float"] < 1e-3, err
+    assert err["log"] < 0.05 and err["inverse"] < 0.05, err
+    assert err["linear"] > 10 * err["log"] and err["half"] > 5 * err["log"], err
