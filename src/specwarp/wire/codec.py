@@ -646,7 +646,10 @@ def _parse_header(mv: memoryview, max_pixels: int, max_bytes: int, max_nodes: in
     m4 = np.eye(4)
     m4[:3] = vm.reshape(3, 4)
     if cprec < 64:  # re-orthonormalise the rotation (nearest rotation: polar decomposition)
-        u, _, vt = np.linalg.svd(m4[:3, :3])
+        try:
+            u, _, vt = np.linalg.svd(m4[:3, :3])
+        except np.linalg.LinAlgError:
+            raise BadCamera("camera view_matrix: rotation is not decomposable") from None
         rot = u @ vt
         if np.linalg.det(rot) > 0 and np.abs(rot - m4[:3, :3]).max() < 5e-3:
             m4[:3, :3] = rot
