@@ -1,8 +1,10 @@
 """The wire's loss seen through the client: the warp of a decoded tree against the warp of the float
 tree, both against the server's ground truth of the new view (issue 5, "Must show").
 
-Every built-in scene, default encoder settings (log depth, zstd), 160×90, a move of 3% of
-``Scene.scale`` sideways and 1.5% up with a 1.5° turn. Tolerance: at most 0.5 dB lost.
+Every built-in scene, default encoder settings (log depth, zstd), 320×180, a move of 3% of
+``Scene.scale`` sideways and 1.5% up with a 1.5° turn. Tolerance: at most 0.5 dB lost per scene
+(the issue's bound); measured at most 0.04 dB (chrome-sphere), so the mean over the scenes must
+also stay within 0.1 dB (half-float depth loses up to 0.35 dB here).
 """
 from __future__ import annotations
 
@@ -13,7 +15,7 @@ import specwarp  # noqa: F401
 from specwarp import Camera, wire
 from specwarp.wire import study
 
-W, H = 160, 90
+W, H = 320, 180
 
 
 def moved(cam: Camera, scale: float) -> Camera:
@@ -25,13 +27,6 @@ def moved(cam: Camera, scale: float) -> Camera:
     return Camera.from_cam_to_world(c2w, width=cam.width, height=cam.height, fov_y_deg=cam.fov_y_deg, near=cam.near, far=cam.far)
 
 
-@pytest.fixture(scope="module")
-def warper(backend_name):
-    from specwarp.client import Warper
-
-    return Warper(W, H)
-
-
 def _scenes():
     try:
         from specwarp.server import builtin_scenes
@@ -41,18 +36,33 @@ def _scenes():
         return []
 
 
-@pytest.mark.parametrize("name", _scenes())
-def test_decoded_tree_warps_within_half_a_db(name, warper, backend_name):
+@pytest.fixture(scope="module")
+def psnrs(backend_name):
+    """{scene: (PSNR of the float tree's warp, PSNR of the decoded tree's warp)} against ground truth."""
+    from specwarp.client import Warper
     from specwarp.server import load_scene, render, render_composite
 
-    sc = load_scene(name)
-    cam = sc.default_camera(W, H)
-    tree = render(sc, cam, depth=1).tree
-    cam2 = moved(cam, sc.scale)
-    gt = render_composite(sc, cam2, depth=1)
-    data = wire.encode(tree)
-    dec = wire.decode(data)
-    p_float = study.psnr(gt, warper.warp(tree, cam2).image)
-    p_wire = study.psnr(gt, warper.warp(dec, cam2).image)
+    warper = Warper(W, H)
+    out = {}
+    for name in _scenes():
+        sc = load_scene(name)
+        cam = sc.default_camera(W, H)
+        tree = render(sc, cam, depth=1).tree
+        cam2 = moved(cam, sc.scale)
+        gt = render_composite(sc, cam2, depth=1)
+        dec = wire.decode(wire.encode(tree))
+        out[name] = (study.psnr(gt, warper.warp(tree, cam2).image), study.psnr(gt, warper.warp(dec, cam2).image))
+    return out
+
+
+@pytest.mark.parametrize("name", _scenes())
+def test_decoded_tree_warps_within_half_a_db(name, psnrs):
+    p_float, p_wire = psnrs[name]
     assert np.isfinite(p_float) and p_float > 15, p_float  # the warp itself works on this scene
     assert p_wire >= p_float - 0.5, (name, p_float, p_wire)
+
+
+@pytest.mark.skipif(not _scenes(), reason="the server area is not merged")
+def test_mean_warp_loss_is_small(psnrs):
+    loss = [f - w for f, w in psnrs.values()]
+    assert np.mean(loss) <= 0.1, psnrs
