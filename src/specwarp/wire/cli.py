@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 
 from ..errors import WireError
@@ -47,7 +48,7 @@ def _print_report(args, rep: dict, title: str, extra: dict | None = None) -> Non
         rows.append((k, str(v)))
     for r in rows:
         t.add_row(*r)
-    Console().print(t)
+    Console(width=None if sys.stdout.isatty() else 132).print(t)
 
 
 def run_encode(args) -> int:
@@ -109,7 +110,7 @@ def run_inspect(args) -> int:
         d = p.to_dict()
         t.add_row(d["plane"], str(d["encoding"]), d["filter"], f"{d['compression']}:{d['level']}", f"{d['raw_bytes']:,}",
                   f"{d['stored_bytes']:,}", f"{d.get('near', ''):.6g}" if "near" in d else "", f"{d.get('far', ''):.6g}" if "far" in d else "")
-    Console().print(t)
+    Console(width=None if sys.stdout.isatty() else 132).print(t)
     return 0
 
 
