@@ -337,3 +337,11 @@ def test_depth_mapping_normals_on_a_ground_plane():
     assert err["float"] < 1e-3, err
     assert err["log"] < 0.05 and err["inverse"] < 0.05, err
     assert err["linear"] > 10 * err["log"] and err["half"] > 5 * err["log"], err
+
+
+def test_docstring_examples_run():
+    import doctest
+
+    from specwarp.wire import depth
+
+    assert doctest.testmod(depth).failed == 0

@@ -23,6 +23,13 @@ For a node seen at distance ~``z`` the relative error, not the absolute one, dec
 (neighbours are ``z/f`` apart): ``log`` has the same relative error everywhere (``ln(hi/lo)/131068``,
 4.4e-5 for ``hi/lo = 300``), ``linear`` is worst near ``lo``, ``inverse`` worst near ``hi``, and
 ``half`` has 4.9e-4 everywhere. The measured effect is in ``docs/wire.md``.
+>>> import numpy as np
+>>> z = np.array([[1.0, 10.0, np.inf]], np.float32)
+>>> code = encode(LOG, z, np.ones(z.shape, bool), 1.0, 10.0)
+>>> code.tolist()
+[[0, 65534, 65535]]
+>>> decode(LOG, code, 1.0, 10.0).tolist()
+[[1.0, 10.0, inf]]
 """
 from __future__ import annotations
 
