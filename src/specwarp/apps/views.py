@@ -1,0 +1,265 @@
+"""The applications of one ray tree (paper §1, Fig. 10): stereo, multi-view, depth of field, motion
+blur and their combinations, each as a function of a :class:`~specwarp.client.Warper`.
+
+Every output image is an exposure (see :mod:`specwarp.apps.rig`): the mean of S warps of the same
+ray tree to S pinhole sample cameras. The tree is decoded and uploaded once
+(``Warper.prepare``) and every sample warp reuses it; the running sum stays in Dr.Jit arrays and is
+read back to NumPy once per output image. A stereo pair with depth of field is 2·S warps of one
+prepared tree.
+
+>>> from specwarp.client import Warper                                  # doctest: +SKIP
+>>> w = Warper(tree.camera.width, tree.camera.height)                   # doctest: +SKIP
+>>> pair = stereo(w, tree, ipd=0.064, exposure=Exposure(samples=16, aperture=0.02, focus_distance=4.0))  # doctest: +SKIP
+>>> pair.left.image.shape                                               # doctest: +SKIP
+(720, 1280, 3)
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..camera import Camera
+from ..raytree import RayTree
+from .rig import (
+    AppError,
+    Exposure,
+    check_positive,
+    eye_offsets,
+    multiview_offsets,
+)
+
+METHODS = ("ours", "diffuse", "naive", "none")
+SOLVERS = ("gn", "gd")
+# guards against requests the warp cannot serve (a rig wider than the scene is deep)
+MAX_RIG_FRACTION = 0.5
+
+
+@dataclass
+class Exposed:
+    """One output image of an application.
+
+    Attributes:
+        image: (H, W, 3) float32 linear RGB, the mean of the sample warps (never NaN).
+        cameras: the S sample cameras averaged.
+        seconds: wall time of the S warps and the mean (synchronised).
+        warp_ms: per-sample wall milliseconds.
+        converged: {node path: mean fraction of converged specular pixels over the samples}.
+    """
+
+    image: np.ndarray
+    cameras: list[Camera]
+    seconds: float
+    warp_ms: list[float] = field(default_factory=list)
+    converged: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class StereoResult:
+    """Left and right eye exposures (and the rig that made them)."""
+
+    left: Exposed
+    right: Exposed
+    ipd: float
+    eye: str
+
+    @property
+    def seconds(self) -> float:
+        return self.left.seconds + self.right.seconds
+
+
+@dataclass
+class MultiviewResult:
+    """``views`` exposures on a line, view 0 leftmost."""
+
+    views: list[Exposed]
+    baseline: float
+
+    @property
+    def images(self) -> list[np.ndarray]:
+        return [v.image for v in self.views]
+
+    @property
+    def seconds(self) -> float:
+        return sum(v.seconds for v in self.views)
+
+
+# --------------------------------------------------------------------------- helpers
+def check_method(method: str, solver: str) -> None:
+    if method not in METHODS:
+        raise AppError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+    if solver not in SOLVERS:
+        raise AppError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
+
+
+def scene_depth(tree: RayTree) -> float:
+    """Median ray length of the tree's valid, finite root pixels (a typical subject distance)."""
+    d = tree.nodes["D"]
+    z = d.z[d.valid & np.isfinite(d.z)]
+    if z.size == 0:
+        raise AppError("tree: no valid finite root pixels (nothing to warp)")
+    return float(np.median(z))
+
+
+def check_rig_extent(name: str, value: float, tree: RayTree) -> float:
+    """``value`` (a rig size in world units) must not exceed half the median scene depth."""
+    limit = MAX_RIG_FRACTION * scene_depth(tree)
+    return check_positive(name, value, allow_zero=True, upper=limit)
+
+
+def _prepare(warper, tree) -> tuple[Any, Camera, RayTree | None]:
+    """(prepared, camera, tree or None) from a RayTree or an already prepared tree."""
+    if isinstance(tree, RayTree):
+        _check_size(warper, tree.camera)
+        return warper.prepare(tree), tree.camera, tree
+    cam = getattr(tree, "camera", None)
+    if cam is None and isinstance(getattr(tree, "tree", None), RayTree):
+        return tree, tree.tree.camera, tree.tree
+    if not isinstance(cam, Camera):
+        raise AppError(f"tree: expected a RayTree or the result of Warper.prepare, got {type(tree).__name__}")
+    return tree, cam, getattr(tree, "tree", None)
+
+
+def _check_size(warper, camera: Camera) -> None:
+    w, h = getattr(warper, "width", camera.width), getattr(warper, "height", camera.height)
+    if (w, h) != (camera.width, camera.height):
+        raise AppError(f"tree: expected the warper's size {w}x{h}, got {camera.width}x{camera.height}")
+
+
+def _to_numpy_hw3(x, h: int, w: int) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float32)
+    if a.shape == (h, w, 3):
+        return a
+    if a.shape == (3, h * w):
+        return np.ascontiguousarray(a.T.reshape(h, w, 3))
+    if a.size == h * w * 3:
+        return a.reshape(h, w, 3)
+    raise AppError(f"warp image: expected {h * w * 3} values, got shape {a.shape}")
+
+
+def _sync() -> None:
+    import drjit as dr
+
+    dr.sync_thread()
+
+
+def expose(warper, prepared, cameras: Sequence[Camera], *, method: str = "ours", solver: str = "gn",
+           height: int | None = None, width: int | None = None) -> Exposed:
+    """Mean of the warps of one prepared tree to ``cameras`` (the core of every application).
+
+    The sum is accumulated in Dr.Jit (``WarpResult.image_dr``) and read back once.
+
+    Args:
+        warper: the client (``Warper``).
+        prepared: ``Warper.prepare(tree)`` (decoded once, reused for every camera).
+        cameras: S >= 1 sample cameras of the tree's size.
+        method, solver: passed to ``Warper.warp``.
+    """
+    import drjit as dr
+
+    if not cameras:
+        raise AppError("samples: expected at least one sample camera")
+    h = height or cameras[0].height
+    w = width or cameras[0].width
+    t0 = time.perf_counter()
+    acc = None
+    acc_np = None
+    ms: list[float] = []
+    conv_sum: dict[str, float] = {}
+    for cam in cameras:
+        ts = time.perf_counter()
+        res = warper.warp(prepared, cam, method=method, solver=solver)
+        img_dr = getattr(res, "image_dr", None)
+        if img_dr is not None:
+            acc = img_dr if acc is None else acc + img_dr
+            dr.eval(acc)
+        else:  # a client without Dr.Jit output: fall back to the NumPy image
+            acc_np = res.image.astype(np.float32) if acc_np is None else acc_np + res.image
+        ms.append((time.perf_counter() - ts) * 1e3)
+        for k, v in (getattr(res, "converged", None) or {}).items():
+            conv_sum[k] = conv_sum.get(k, 0.0) + float(v)
+    s = len(cameras)
+    if acc is not None:
+        acc = acc * (1.0 / s)
+        image = _to_numpy_hw3(acc.numpy() if hasattr(acc, "numpy") else acc, h, w)
+    else:
+        image = acc_np / s
+    _sync()
+    image = np.nan_to_num(image, nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32, copy=False)
+    return Exposed(image, list(cameras), time.perf_counter() - t0, ms, {k: v / s for k, v in conv_sum.items()})
+
+
+def eye_exposures(warper, tree, offsets: Sequence[float], *, exposure: Exposure | None = None,
+                  convergence: float | None = None, method: str = "ours", solver: str = "gn") -> list[Exposed]:
+    """One exposure per eye of a rig on the camera's +X axis, all from one ``prepare``.
+
+    Args:
+        warper: the client.
+        tree: a RayTree (or a prepared tree carrying ``.camera``).
+        offsets: eye offsets along the tree camera's +X axis (world units).
+        exposure: lens and shutter integration (default: one pinhole sample per eye).
+        convergence: view depth of the zero-parallax plane (``None`` = parallel rig).
+    """
+    check_method(method, solver)
+    exposure = exposure or Exposure()
+    prepared, cam, raw = _prepare(warper, tree)
+    if raw is not None:
+        if exposure.has_lens:
+            check_rig_extent("aperture", exposure.aperture, raw)
+    return [
+        expose(warper, prepared, exposure.cameras(cam, eye_offset=o, convergence=convergence), method=method, solver=solver)
+        for o in offsets
+    ]
+
+
+# --------------------------------------------------------------------------- the applications
+def stereo(warper, tree, ipd: float = 0.064, *, eye: str = "cyclopean", convergence: float | None = None,
+           exposure: Exposure | None = None, method: str = "ours", solver: str = "gn") -> StereoResult:
+    """Both eyes of a stereo pair from one ray tree (paper Fig. 10, middle row).
+
+    ``eye="cyclopean"``: the tree's camera is the midpoint of the eyes; ``"left"``: it is the left
+    eye. With ``exposure`` each eye gets depth of field and/or motion blur (Fig. 10, bottom row).
+    ``ipd`` (world units) is at most half the median scene depth.
+    """
+    offs = eye_offsets(ipd, eye)
+    if isinstance(tree, RayTree):
+        check_rig_extent("ipd", ipd, tree)
+    left, right = eye_exposures(warper, tree, offs, exposure=exposure, convergence=convergence, method=method, solver=solver)
+    return StereoResult(left, right, float(ipd), eye)
+
+
+def multiview(warper, tree, views: int, baseline: float, *, convergence: float | None = None,
+              exposure: Exposure | None = None, method: str = "ours", solver: str = "gn") -> MultiviewResult:
+    """``views`` views evenly spaced over ``baseline`` on the camera's +X axis, centred on it."""
+    offs = multiview_offsets(views, baseline)
+    if isinstance(tree, RayTree):
+        check_rig_extent("baseline", baseline, tree)
+    return MultiviewResult(eye_exposures(warper, tree, offs, exposure=exposure, convergence=convergence, method=method, solver=solver), float(baseline))
+
+
+def depth_of_field(warper, tree, aperture: float, focus_distance: float, samples: int = 16, *,
+                   end_camera: Camera | None = None, shutter=(0.0, 1.0), method: str = "ours", solver: str = "gn") -> Exposed:
+    """A thin-lens image: the mean of ``samples`` warps to pinholes on the lens disk of radius
+    ``aperture``, each sheared to image the plane at view depth ``focus_distance`` like the lens
+    centre (Fig. 10, top/centre left). ``end_camera`` adds motion blur."""
+    aperture = check_positive("aperture", aperture)
+    ex = Exposure(samples=samples, aperture=aperture, focus_distance=focus_distance, end_camera=end_camera, shutter=shutter)
+    return eye_exposures(warper, tree, [0.0], exposure=ex, method=method, solver=solver)[0]
+
+
+def motion_blur(warper, tree, end_camera: Camera, samples: int = 16, *, shutter=(0.0, 1.0),
+                aperture: float = 0.0, focus_distance: float | None = None, method: str = "ours", solver: str = "gn") -> Exposed:
+    """The mean of ``samples`` warps along the camera path from the tree's camera to
+    ``end_camera`` over the shutter interval (eye linear, rotation slerp). ``aperture`` adds DoF."""
+    if end_camera is None:
+        raise AppError("end_camera: required for motion blur")
+    ex = Exposure(samples=samples, aperture=aperture, focus_distance=focus_distance, end_camera=end_camera, shutter=shutter)
+    return eye_exposures(warper, tree, [0.0], exposure=ex, method=method, solver=solver)[0]
+
+
+__all__ = [
+    "Exposed", "StereoResult", "MultiviewResult", "expose", "eye_exposures", "stereo", "multiview",
+    "depth_of_field", "motion_blur", "scene_depth", "METHODS", "SOLVERS",
+]
