@@ -146,7 +146,7 @@ def _sync() -> None:
 
 
 def expose(warper, prepared, cameras: Sequence[Camera], *, method: str = "ours", solver: str = "gn",
-           height: int | None = None, width: int | None = None) -> Exposed:
+           height: int | None = None, width: int | None = None, on_sample=None) -> Exposed:
     """Mean of the warps of one prepared tree to ``cameras`` (the core of every application).
 
     The sum is accumulated in Dr.Jit (``WarpResult.image_dr``) and read back once.
@@ -156,6 +156,7 @@ def expose(warper, prepared, cameras: Sequence[Camera], *, method: str = "ours",
         prepared: ``Warper.prepare(tree)`` (decoded once, reused for every camera).
         cameras: S >= 1 sample cameras of the tree's size.
         method, solver: passed to ``Warper.warp``.
+        on_sample: optional callable run after each sample warp (progress bars).
     """
     import drjit as dr
 
@@ -178,6 +179,8 @@ def expose(warper, prepared, cameras: Sequence[Camera], *, method: str = "ours",
         else:  # a client without Dr.Jit output: fall back to the NumPy image
             acc_np = res.image.astype(np.float32) if acc_np is None else acc_np + res.image
         ms.append((time.perf_counter() - ts) * 1e3)
+        if on_sample is not None:
+            on_sample()
         for k, v in (getattr(res, "converged", None) or {}).items():
             conv_sum[k] = conv_sum.get(k, 0.0) + float(v)
     s = len(cameras)
@@ -192,7 +195,8 @@ def expose(warper, prepared, cameras: Sequence[Camera], *, method: str = "ours",
 
 
 def eye_exposures(warper, tree, offsets: Sequence[float], *, exposure: Exposure | None = None,
-                  convergence: float | None = None, method: str = "ours", solver: str = "gn") -> list[Exposed]:
+                  convergence: float | None = None, method: str = "ours", solver: str = "gn",
+                  on_sample=None) -> list[Exposed]:
     """One exposure per eye of a rig on the camera's +X axis, all from one ``prepare``.
 
     Args:
@@ -201,6 +205,7 @@ def eye_exposures(warper, tree, offsets: Sequence[float], *, exposure: Exposure 
         offsets: eye offsets along the tree camera's +X axis (world units).
         exposure: lens and shutter integration (default: one pinhole sample per eye).
         convergence: view depth of the zero-parallax plane (``None`` = parallel rig).
+        on_sample: optional callable run after each sample warp.
     """
     check_method(method, solver)
     exposure = exposure or Exposure()
@@ -209,7 +214,8 @@ def eye_exposures(warper, tree, offsets: Sequence[float], *, exposure: Exposure 
         if exposure.has_lens:
             check_rig_extent("aperture", exposure.aperture, raw)
     return [
-        expose(warper, prepared, exposure.cameras(cam, eye_offset=o, convergence=convergence), method=method, solver=solver)
+        expose(warper, prepared, exposure.cameras(cam, eye_offset=o, convergence=convergence), method=method, solver=solver,
+               on_sample=on_sample)
         for o in offsets
     ]
 
