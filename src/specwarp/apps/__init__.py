@@ -23,12 +23,14 @@ from .rig import (
 from .views import (
     Exposed,
     MultiviewResult,
+    PreparedTree,
     StereoResult,
     depth_of_field,
     expose,
     eye_exposures,
     motion_blur,
     multiview,
+    prepare,
     stereo,
 )
 
@@ -36,5 +38,5 @@ __all__ = [
     "AppError", "Exposure", "eye_offsets", "fibonacci_disk", "interpolate_camera", "lens_cameras",
     "multiview_cameras", "path_cameras", "shifted_pinhole", "shutter_times", "stereo_cameras",
     "Exposed", "MultiviewResult", "StereoResult", "depth_of_field", "expose", "eye_exposures",
-    "motion_blur", "multiview", "stereo",
+    "motion_blur", "multiview", "stereo", "PreparedTree", "prepare",
 ]

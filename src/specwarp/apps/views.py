@@ -109,17 +109,27 @@ def check_rig_extent(name: str, value: float, tree: RayTree) -> float:
     return check_positive(name, value, allow_zero=True, upper=limit)
 
 
-def _prepare(warper, tree) -> tuple[Any, Camera, RayTree | None]:
-    """(prepared, camera, tree or None) from a RayTree or an already prepared tree."""
-    if isinstance(tree, RayTree):
-        _check_size(warper, tree.camera)
-        return warper.prepare(tree), tree.camera, tree
-    cam = getattr(tree, "camera", None)
-    if cam is None and isinstance(getattr(tree, "tree", None), RayTree):
-        return tree, tree.tree.camera, tree.tree
-    if not isinstance(cam, Camera):
-        raise AppError(f"tree: expected a RayTree or the result of Warper.prepare, got {type(tree).__name__}")
-    return tree, cam, getattr(tree, "tree", None)
+@dataclass
+class PreparedTree:
+    """A ray tree with its ``Warper.prepare`` result: pass it to every application to decode and
+    upload the tree once for all of them."""
+
+    tree: RayTree
+    prepared: Any
+
+    @property
+    def camera(self) -> Camera:
+        return self.tree.camera
+
+
+def prepare(warper, tree: RayTree) -> PreparedTree:
+    """Decode and upload ``tree`` once (``Warper.prepare``) for any number of applications."""
+    if isinstance(tree, PreparedTree):
+        return tree
+    if not isinstance(tree, RayTree):
+        raise AppError(f"tree: expected a RayTree or PreparedTree, got {type(tree).__name__}")
+    _check_size(warper, tree.camera)
+    return PreparedTree(tree, warper.prepare(tree))
 
 
 def _check_size(warper, camera: Camera) -> None:
@@ -201,7 +211,7 @@ def eye_exposures(warper, tree, offsets: Sequence[float], *, exposure: Exposure 
 
     Args:
         warper: the client.
-        tree: a RayTree (or a prepared tree carrying ``.camera``).
+        tree: a RayTree, or a :class:`PreparedTree` to share one ``prepare`` between calls.
         offsets: eye offsets along the tree camera's +X axis (world units).
         exposure: lens and shutter integration (default: one pinhole sample per eye).
         convergence: view depth of the zero-parallax plane (``None`` = parallel rig).
@@ -209,12 +219,11 @@ def eye_exposures(warper, tree, offsets: Sequence[float], *, exposure: Exposure 
     """
     check_method(method, solver)
     exposure = exposure or Exposure()
-    prepared, cam, raw = _prepare(warper, tree)
-    if raw is not None:
-        if exposure.has_lens:
-            check_rig_extent("aperture", exposure.aperture, raw)
+    pt = prepare(warper, tree)
+    if exposure.has_lens:
+        check_rig_extent("aperture", exposure.aperture, pt.tree)
     return [
-        expose(warper, prepared, exposure.cameras(cam, eye_offset=o, convergence=convergence), method=method, solver=solver,
+        expose(warper, pt.prepared, exposure.cameras(pt.camera, eye_offset=o, convergence=convergence), method=method, solver=solver,
                on_sample=on_sample)
         for o in offsets
     ]
@@ -230,8 +239,8 @@ def stereo(warper, tree, ipd: float = 0.064, *, eye: str = "cyclopean", converge
     ``ipd`` (world units) is at most half the median scene depth.
     """
     offs = eye_offsets(ipd, eye)
-    if isinstance(tree, RayTree):
-        check_rig_extent("ipd", ipd, tree)
+    tree = prepare(warper, tree)
+    check_rig_extent("ipd", ipd, tree.tree)
     left, right = eye_exposures(warper, tree, offs, exposure=exposure, convergence=convergence, method=method, solver=solver)
     return StereoResult(left, right, float(ipd), eye)
 
@@ -240,8 +249,8 @@ def multiview(warper, tree, views: int, baseline: float, *, convergence: float |
               exposure: Exposure | None = None, method: str = "ours", solver: str = "gn") -> MultiviewResult:
     """``views`` views evenly spaced over ``baseline`` on the camera's +X axis, centred on it."""
     offs = multiview_offsets(views, baseline)
-    if isinstance(tree, RayTree):
-        check_rig_extent("baseline", baseline, tree)
+    tree = prepare(warper, tree)
+    check_rig_extent("baseline", baseline, tree.tree)
     return MultiviewResult(eye_exposures(warper, tree, offs, exposure=exposure, convergence=convergence, method=method, solver=solver), float(baseline))
 
 
@@ -266,6 +275,6 @@ def motion_blur(warper, tree, end_camera: Camera, samples: int = 16, *, shutter=
 
 
 __all__ = [
-    "Exposed", "StereoResult", "MultiviewResult", "expose", "eye_exposures", "stereo", "multiview",
+    "PreparedTree", "prepare", "Exposed", "StereoResult", "MultiviewResult", "expose", "eye_exposures", "stereo", "multiview",
     "depth_of_field", "motion_blur", "scene_depth", "METHODS", "SOLVERS",
 ]

@@ -1,0 +1,81 @@
+"""Each application from one ray tree against the renderer's ground truth (the same sample cameras
+rendered and averaged) and against the same application done by ``naive`` warping.
+
+Scene ``showcase`` at 160x90 (planar and curved reflections, refraction), depth-1 tree, rig sizes
+of :mod:`specwarp.apps.compare` (fractions of the median depth d: ipd 0.03·d, lens radius 0.03·d
+focused at d, motion 3 % of d plus 2°), S = 6 samples per eye (small, for CI time; the table in
+docs/apps.md uses S = 16 at 320x180).
+
+Tolerances: ``ours`` within the whole-image PSNR floor below of the ground truth, and ``ours`` at
+least as good as ``naive`` over the specular pixels (the paper's claim); a margin of 0.0 dB, the
+claim itself, not a tuned number.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+SCENE = "showcase"
+W, H = 160, 90
+S = 6
+# whole-image PSNR floor (dB) of `ours` against ground truth, per case (measured values are in
+# docs/apps.md; the floor is several dB below them, so that the test catches a broken rig or
+# averaging — a wrong lens shear or eye side costs far more — without flaking on noise)
+PSNR_FLOOR = 24.0
+
+
+@pytest.fixture(scope="session")
+def apps_setup(backend_name):
+    from specwarp.apps.views import prepare
+    from specwarp.client import Warper
+    from specwarp.server import load_scene, render
+
+    scene = load_scene(SCENE)
+    tree = render(scene, scene.default_camera(W, H), depth=1).tree
+    warper = Warper(W, H)
+    return scene, tree, warper, prepare(warper, tree)
+
+
+@pytest.fixture(scope="session")
+def case_results(apps_setup):
+    from specwarp.apps.compare import run_case, standard_cases
+
+    scene, tree, warper, prep = apps_setup
+    out = {}
+    for case in standard_cases(tree, samples=S, names=("stereo", "dof", "motion-blur", "stereo+dof+motion", "multiview")):
+        out[case.name] = run_case(scene, tree, warper, case, prepared=prep)
+    return out
+
+
+@pytest.mark.parametrize("name", ["stereo", "multiview", "dof", "motion-blur", "stereo+dof+motion"])
+def test_application_matches_ground_truth_and_beats_naive(case_results, name):
+    r = case_results[name]
+    ours, naive = r.metrics["ours"], r.metrics["naive"]
+    assert r.specular.any(), "the scene must have specular pixels in every view"
+    for imgs in r.images.values():
+        for img in imgs:
+            assert img.shape == (H, W, 3) and np.isfinite(img).all()
+    assert ours["psnr"] >= PSNR_FLOOR, r.metrics
+    assert ours["psnr_specular"] >= naive["psnr_specular"], r.metrics
+    assert ours["psnr"] >= naive["psnr"] - 0.5, r.metrics
+
+
+def test_stereo_eyes_differ_and_sides_are_not_swapped(case_results):
+    """The left eye's warp must match the left ground truth better than the right one does."""
+    from specwarp.evaluation.metrics import psnr
+
+    r = case_results["stereo"]
+    (gl, gr), (left, right) = r.gt, r.images["ours"]
+    assert psnr(gl.image, left) > psnr(gr.image, left) + 1.0
+    assert psnr(gr.image, right) > psnr(gl.image, right) + 1.0
+
+
+def test_dof_blurs_off_focus_and_keeps_the_focus_plane(case_results, apps_setup):
+    """Depth of field must blur: the mean of the lens warps differs from the pinhole warp, and
+    matches the ground-truth lens average far better than the pinhole image does."""
+    from specwarp.evaluation.metrics import psnr
+
+    _, tree, warper, prep = apps_setup
+    r = case_results["dof"]
+    pinhole = warper.warp(prep.prepared, tree.camera, method="ours").image
+    assert psnr(r.reference, r.images["ours"][0]) > psnr(r.reference, pinhole) + 1.0
