@@ -18,7 +18,7 @@ import specwarp  # noqa: F401
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scene", nargs="+", default=["showcase"])
+    ap.add_argument("--scene", nargs="+", default=["pool", "chrome-sphere", "glass-sphere"])
     ap.add_argument("--width", type=int, default=320)
     ap.add_argument("--height", type=int, default=180)
     ap.add_argument("--samples", type=int, default=16)

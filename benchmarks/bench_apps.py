@@ -20,7 +20,7 @@ import specwarp  # noqa: F401  (libLLVM before drjit)
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scene", default="showcase")
+    ap.add_argument("--scene", default="pool")
     ap.add_argument("--tree", default=None, help="use this ray tree (.exr) instead of rendering --scene")
     ap.add_argument("--width", type=int, default=1280)
     ap.add_argument("--height", type=int, default=720)

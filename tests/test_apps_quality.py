@@ -1,7 +1,7 @@
 """Each application from one ray tree against the renderer's ground truth (the same sample cameras
 rendered and averaged) and against the same application done by ``naive`` warping.
 
-Scene ``showcase`` at 160x90 (planar and curved reflections, refraction), depth-1 tree, rig sizes
+Scene ``pool`` at 160x90 (water: planar reflection and refraction over tiles), depth-1 tree, rig sizes
 of :mod:`specwarp.apps.compare` (fractions of the median depth d: ipd 0.03·d, lens radius 0.03·d
 focused at d, motion 3 % of d plus 2°), S = 6 samples per eye (small, for CI time; the table in
 docs/apps.md uses S = 16 at 320x180).
@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-SCENE = "showcase"
+SCENE = "pool"
 W, H = 160, 90
 S = 6
 # whole-image PSNR floor (dB) of `ours` against ground truth, per case (measured values are in
