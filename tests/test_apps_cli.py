@@ -49,13 +49,23 @@ def plane_tree(tmp_path_factory):
         (["motion-blur", "{t}", "--to", "{d}/end.json", "--shutter", "0.5", "0.2", "-o", "{d}/o.png"], "shutter"),
     ],
 )
-def test_bad_input_is_a_clear_error(plane_tree, args, field):
+def test_bad_input_is_a_clear_error(plane_tree, args, field, capsys):
+    """In-process (``specwarp.cli.main``, what the console script calls) for speed; the
+    subprocess test below checks the same path end to end."""
+    from specwarp.cli import main
+
     d, t = plane_tree
-    r = run_cli(*[a.format(d=d, t=t) for a in args], "--backend", "llvm", timeout=120)
-    assert r.returncode == 2, r.stderr
-    assert field in r.stderr, r.stderr
-    assert "Traceback" not in r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    rc = main([*[a.format(d=d, t=t) for a in args], "--backend", "llvm"])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert field in err, err
+    assert len(err.strip().splitlines()) == 1, err
+
+
+def test_bad_input_subprocess(plane_tree):
+    d, t = plane_tree
+    r = run_cli("stereo", t, "--ipd", "-1", "-o", f"{d}/l.png", f"{d}/r.png", timeout=120)
+    assert r.returncode == 2 and "ipd" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
 def test_help_lists_every_application():
@@ -64,3 +74,52 @@ def test_help_lists_every_application():
         assert cmd in r.stdout
     r = run_cli("dof", "--help", timeout=60)
     assert r.returncode == 0 and "--focus-distance" in r.stdout and "--to" in r.stdout
+
+
+# --------------------------------------------------------------------------- smoke runs (real tree)
+@pytest.fixture(scope="module")
+def pool_tree(tmp_path_factory, backend_name):
+    from specwarp.evaluation.motions import make
+    from specwarp.server import load_scene, render
+
+    d = tmp_path_factory.mktemp("apps_cli_pool")
+    scene = load_scene("pool")
+    cam = scene.default_camera(64, 36)
+    render(scene, cam).tree.save(d / "tree.exr")
+    make("sideways-turn", cam, 0.03, scale=scene.scale)[-1].save(d / "end.json")
+    return d
+
+
+def _png(path):
+    import imageio.v3 as iio
+
+    return iio.imread(path)
+
+
+@pytest.mark.parametrize(
+    "args, outputs",
+    [
+        (["stereo", "{d}/tree.exr", "--ipd", "0.1", "-o", "{d}/l.png", "{d}/r.png", "--side-by-side", "{d}/sbs.png",
+          "--anaglyph", "{d}/a.png"], {"l.png": (36, 64), "r.png": (36, 64), "sbs.png": (36, 128), "a.png": (36, 64)}),
+        (["stereo", "{d}/tree.exr", "--ipd", "0.1", "--eye", "left", "--aperture", "0.1", "--focus-distance", "6",
+          "--to", "{d}/end.json", "--samples", "3", "-o", "{d}/cl.png", "{d}/cr.exr"], {"cl.png": (36, 64)}),
+        (["multiview", "{d}/tree.exr", "--views", "5", "--baseline", "0.3", "-o", "{d}/mv", "--quilt", "{d}/q.png"],
+         {"mv/view_000.png": (36, 64), "mv/view_004.png": (36, 64), "q.png": (72, 192)}),
+        (["dof", "{d}/tree.exr", "--aperture", "0.1", "--focus-at", "32", "20", "--samples", "4", "-o", "{d}/dof.png"],
+         {"dof.png": (36, 64)}),
+        (["motion-blur", "{d}/tree.exr", "--to", "{d}/end.json", "--samples", "4", "--method", "naive", "-o", "{d}/mb.png"],
+         {"mb.png": (36, 64)}),
+    ],
+)
+def test_cli_runs(pool_tree, args, outputs):
+    d = pool_tree
+    r = run_cli(*[a.format(d=d) for a in args], "--json", "--backend", "llvm", timeout=240)
+    assert r.returncode == 0, r.stderr
+    import json
+
+    info = json.loads(r.stdout)
+    assert info["warps"] == info["images"] * info["samples"]
+    for name, shape in outputs.items():
+        img = _png(d / name)
+        assert img.shape == (*shape, 3) and img.dtype == np.uint8
+        assert img.max() > 0  # not a black image
