@@ -31,6 +31,7 @@ from .kernels import (
     angle_deg,
     gaussian_kernel,
     pixel_grid,
+    total,
     reflect,
     refract,
 )
@@ -39,6 +40,8 @@ U64_MAX = 0xFFFF_FFFF_FFFF_FFFF
 #: relative depth spread beyond which four bilinear taps are treated as a discontinuity
 TAU_DIFFUSE = 0.10
 TAU_SPECULAR = 0.15
+#: specular fetches: require four continuous taps (True) or fall back to the nearest valid tap
+STRICT_FETCH = False
 
 
 @dataclass
@@ -373,7 +376,7 @@ def _direction_at(m, width, height, old: OldNode, w, p, active):
     q = taps.lerp(m.Array3f, old.P)
     is_inf = dr.isinf(dr.gather(m.Float, old.key, taps.idx[0], taps.ok[0]))
     d = dr.normalize(dr.select(is_inf, q, q - w))
-    ok = active & taps.cont & (dr.squared_norm(d) > 0.0)
+    ok = active & (taps.cont if STRICT_FETCH else taps.valid) & (dr.squared_norm(d) > 0.0)
     return d, ok
 
 
@@ -577,7 +580,7 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
         valid=put(m.Bool, conv), needed=needed, loc=put(m.Array2f, p), P=put(m.Array3f, P), inf=put(m.Bool, inf),
         dir_in=put(m.Array3f, omega), rgb=put(m.Array3f, dr.select(conv, rgb, 0.0)),
         delta=put(m.Float, dr.select(act, e, 1e9), 1e9),
-        iterations=float(dr.mean(m.Float(it))[0]) if count else 0.0, solved=count,
+        iterations=total(m, it) / count if count else 0.0, solved=count,
     )
     if old.material is not None:
         nn = taps.lerp(m.Array3f, old.normal)
