@@ -23,6 +23,8 @@ def main(argv=None) -> int:
     ap.add_argument("--height", type=int, default=180)
     ap.add_argument("--samples", type=int, default=16)
     ap.add_argument("--gt-samples", type=int, default=64)
+    ap.add_argument("--depth", type=int, default=1, help="ray-tree depth (1: D, R, T as the paper)")
+    ap.add_argument("--cases", nargs="+", default=None, help="subset of the cases (default all)")
     ap.add_argument("--solver", default="gn")
     ap.add_argument("--figures", default=None, help="folder for the figures (e.g. docs/images)")
     ap.add_argument("--json", default=None, help="write all numbers to this JSON file")
@@ -45,12 +47,12 @@ def main(argv=None) -> int:
     rows = []
     for name in args.scene:
         scene = load_scene(name)
-        tree = render(scene, scene.default_camera(args.width, args.height), depth=1).tree
+        tree = render(scene, scene.default_camera(args.width, args.height), depth=args.depth).tree
         warper = Warper(args.width, args.height)
         prep = prepare(warper, tree)
-        for case in standard_cases(tree, samples=args.samples):
+        for case in standard_cases(tree, samples=args.samples, names=args.cases):
             r = run_case(scene, tree, warper, case, ("ours", "naive"), solver=args.solver, prepared=prep)
-            row = {"scene": name, "app": case.name, "eyes": len(case.offsets), "samples": case.exposure.samples,
+            row = {"scene": name, "depth": args.depth, "app": case.name, "eyes": len(case.offsets), "samples": case.exposure.samples,
                    "warps": case.warps, **{f"{m}_{k}": v for m, d in r.metrics.items() for k, v in d.items()},
                    "warp_s": r.seconds, "specular_fraction": float(r.specular.mean())}
             if case.name == "dof":
@@ -73,10 +75,10 @@ def main(argv=None) -> int:
                 comparison_grid(os.path.join(args.figures, f"apps_{name}_{case.name.replace('+', '_')}.png"), ref, imgs,
                                 mask=spec, metrics=mets, title=title)
     print()
-    print(f"| scene | application | warps | PSNR ours | PSNR naive | specular PSNR ours | specular PSNR naive |")
-    print("|---|---|---|---|---|---|---|")
+    print(f"| scene | tree depth | application | warps | PSNR ours | PSNR naive | specular PSNR ours | specular PSNR naive |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['scene']} | {r['app']} | {r['warps']} | {r['ours_psnr']:.2f} | {r['naive_psnr']:.2f} | "
+        print(f"| {r['scene']} | {r['depth']} | {r['app']} | {r['warps']} | {r['ours_psnr']:.2f} | {r['naive_psnr']:.2f} | "
               f"{r['ours_psnr_specular']:.2f} | {r['naive_psnr_specular']:.2f} |")
     if args.json:
         with open(args.json, "w") as f:

@@ -98,7 +98,7 @@ def run_case(scene, tree: RayTree, warper, case: Case, methods=("ours", "naive")
     import time
 
     gt = [render_exposure(scene, case.exposure.cameras(tree.camera, eye_offset=o, convergence=case.convergence),
-                          on_sample=on_sample) for o in case.offsets]
+                          depth=tree.depth, on_sample=on_sample) for o in case.offsets]
     prep = prepared if prepared is not None else prepare(warper, tree)
     images, metrics, seconds = {}, {}, {}
     ref = np.concatenate([g.image for g in gt], axis=1)
