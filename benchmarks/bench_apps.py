@@ -4,7 +4,7 @@ prepared tree, the sum kept in Dr.Jit) against S independent ``Warper.warp(tree,
 
     PYTHONPATH=src /work/venv/bin/python benchmarks/bench_apps.py --scene showcase --width 1280 --height 720 --samples 16
 
-Warm (every kernel compiled by a first untimed round), synchronised (``dr.sync_thread()``),
+Warm (a first untimed round of both variants compiles every kernel), runs interleaved, synchronised (``dr.sync_thread()``),
 median of ``--repeat`` runs. Prints a table and, with ``--json``, a JSON object.
 """
 from __future__ import annotations
@@ -79,9 +79,11 @@ def main(argv=None) -> int:
 
     rows = []
     for name, cams in (("dof", dof_cams), ("stereo+dof", stereo_cams)):
-        batched(cams[:2]), single(cams[:2])  # warm-up: compile every kernel
-        b = [batched(cams) for _ in range(args.repeat)]
-        sg = [single(cams) for _ in range(args.repeat)]
+        batched(cams), single(cams)  # warm-up: compile (or load from the kernel cache) every kernel
+        b, sg = [], []
+        for _ in range(args.repeat):  # interleaved, so that load changes hit both alike
+            b.append(batched(cams))
+            sg.append(single(cams))
         bm = statistics.median(x[0] for x in b)
         pm = statistics.median(x[1] for x in b)
         sm = statistics.median(sg)

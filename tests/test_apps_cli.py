@@ -123,3 +123,13 @@ def test_cli_runs(pool_tree, args, outputs):
         img = _png(d / name)
         assert img.shape == (*shape, 3) and img.dtype == np.uint8
         assert img.max() > 0  # not a black image
+
+
+def test_focus_at_reads_the_view_depth_of_the_pixel(plane_tree):
+    """The plane z = 0 seen from (0, 0, 4) looking down −Z: view depth 4 at every pixel."""
+    from specwarp.apps.cli import _focus_from_pixel
+    from specwarp.raytree import RayTree
+
+    tree = RayTree.load(plane_tree[1])
+    for x, y in ((0, 0), (31.5, 17.2), (16, 9)):
+        assert abs(_focus_from_pixel(tree, x, y) - 4.0) < 1e-5
