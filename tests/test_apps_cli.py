@@ -133,3 +133,18 @@ def test_focus_at_reads_the_view_depth_of_the_pixel(plane_tree):
     tree = RayTree.load(plane_tree[1])
     for x, y in ((0, 0), (31.5, 17.2), (16, 9)):
         assert abs(_focus_from_pixel(tree, x, y) - 4.0) < 1e-5
+
+
+def test_docs_python_example_runs(pool_tree, monkeypatch):
+    """The Python API example of docs/apps.md runs as written (on a 64x36 pool tree)."""
+    import os
+    import re
+
+    doc = open(os.path.join(os.path.dirname(__file__), "..", "docs", "apps.md")).read()
+    code = re.search(r"```python\n(.*?)```", doc, re.S).group(1)
+    monkeypatch.chdir(pool_tree)
+    ns: dict = {}
+    exec(compile(code, "docs/apps.md", "exec"), ns)
+    assert ns["pair"].left.image.shape == (36, 64, 3)
+    assert len(ns["views"]) == 9 and ns["dof"].shape == ns["blur"].shape == (36, 64, 3)
+    assert len(ns["both"].left.cameras) == 16
