@@ -202,9 +202,14 @@ def _report(args, command: str, outputs: list[str], info: dict) -> None:
     Console().print(t)
 
 
-def _exposure_info(ex, n_images: int, seconds: float, method: str, solver: str, warp_ms: list[float]) -> dict:
+def _exposure_info(ex, n_images: int, seconds: float, method: str, solver: str, warp_ms: list[float],
+                   results=None) -> dict:
     import numpy as np
 
+    conv: dict[str, float] = {}
+    for r in results or []:
+        for k, v in r.converged.items():
+            conv[k] = conv.get(k, 0.0) + v / len(results)
     return {
         "method": method,
         "solver": solver,
@@ -217,6 +222,7 @@ def _exposure_info(ex, n_images: int, seconds: float, method: str, solver: str, 
         "warps": len(warp_ms),
         "seconds": seconds,
         "median_warp_ms": float(np.median(warp_ms)) if warp_ms else 0.0,
+        "converged": {k: round(v, 4) for k, v in conv.items()},
     }
 
 
@@ -269,7 +275,7 @@ def run_stereo(args) -> int:
         save_image(args.anaglyph, anaglyph(left.image, right.image))
         outputs.append(args.anaglyph)
     info = {"ipd": args.ipd, "eye": args.eye, "convergence": args.convergence,
-            **_exposure_info(ex, 2, seconds, args.method, args.solver, ms)}
+            **_exposure_info(ex, 2, seconds, args.method, args.solver, ms, [left, right])}
     _report(args, "stereo", outputs, info)
     return 0
 
@@ -304,7 +310,7 @@ def run_multiview(args) -> int:
         save_image(args.quilt, quilt([r.image for r in results], args.quilt_cols))
         outputs.append(args.quilt)
     info = {"views": args.views, "baseline": args.baseline, "convergence": args.convergence,
-            **_exposure_info(ex, len(results), seconds, args.method, args.solver, ms)}
+            **_exposure_info(ex, len(results), seconds, args.method, args.solver, ms, results)}
     _report(args, "multiview", outputs if len(outputs) <= 8 else outputs[:3] + ["..."] + outputs[-2:], info)
     return 0
 
@@ -320,7 +326,7 @@ def _run_single(args, command: str) -> int:
         check_rig_extent("aperture", ex.aperture, tree)
     ex_, (res,), seconds, ms = _run_rig(args, tree, [0.0], None, command)
     save_image(args.output, res.image)
-    _report(args, command, [args.output], _exposure_info(ex_, 1, seconds, args.method, args.solver, ms))
+    _report(args, command, [args.output], _exposure_info(ex_, 1, seconds, args.method, args.solver, ms, [res]))
     return 0
 
 
