@@ -93,3 +93,25 @@ def test_batched_exposure_equals_the_mean_of_single_warps(apps_setup):
     batched = expose(warper, prep.prepared, cams).image
     single = np.mean([warper.warp(tree, c).image for c in cams], axis=0)
     np.testing.assert_allclose(batched, single, atol=1e-5)
+
+
+def test_new_sample_cameras_compile_no_new_kernels(apps_setup):
+    """Sample cameras, S and the lens are data (STYLE 9): after one exposure, another with other
+    cameras, another S and another aperture/focus compiles no kernel (``dr.kernel_history``)."""
+    import drjit as dr
+
+    from specwarp.apps.rig import Exposure
+    from specwarp.apps.views import expose, scene_depth
+
+    _, tree, warper, prep = apps_setup
+    d = scene_depth(tree)
+    expose(warper, prep.prepared, Exposure(samples=2, aperture=0.03 * d, focus_distance=d).cameras(tree.camera))
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()  # clear
+        expose(warper, prep.prepared, Exposure(samples=3, aperture=0.05 * d, focus_distance=0.8 * d).cameras(tree.camera))
+        jit = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert jit, "expected the warps to launch kernels"
+    assert not [k for k in jit if not k["cache_hit"]], "a new sample camera compiled a kernel"

@@ -21,6 +21,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ..backend import dr_module
 from ..camera import Camera
 from ..raytree import RayTree
 from .rig import (
@@ -176,29 +177,22 @@ def expose(warper, prepared, cameras: Sequence[Camera], *, method: str = "ours",
     w = width or cameras[0].width
     t0 = time.perf_counter()
     acc = None
-    acc_np = None
     ms: list[float] = []
     conv_sum: dict[str, float] = {}
     for cam in cameras:
         ts = time.perf_counter()
         res = warper.warp(prepared, cam, method=method, solver=solver)
-        img_dr = getattr(res, "image_dr", None)
-        if img_dr is not None:
-            acc = img_dr if acc is None else acc + img_dr
-            dr.eval(acc)
-        else:  # a client without Dr.Jit output: fall back to the NumPy image
-            acc_np = res.image.astype(np.float32) if acc_np is None else acc_np + res.image
+        acc = res.image_dr if acc is None else acc + res.image_dr  # Array3f, N = H·W
+        dr.eval(acc)
         ms.append((time.perf_counter() - ts) * 1e3)
         if on_sample is not None:
             on_sample()
-        for k, v in (getattr(res, "converged", None) or {}).items():
+        for k, v in (res.converged or {}).items():
             conv_sum[k] = conv_sum.get(k, 0.0) + float(v)
     s = len(cameras)
-    if acc is not None:
-        acc = acc * (1.0 / s)
-        image = _to_numpy_hw3(acc.numpy() if hasattr(acc, "numpy") else acc, h, w)
-    else:
-        image = acc_np / s
+    m = getattr(warper, "m", None) or dr_module()
+    acc = acc * dr.opaque(m.Float, 1.0 / s)  # S as data: one kernel for every S
+    image = _to_numpy_hw3(acc.numpy(), h, w)
     _sync()
     image = np.nan_to_num(image, nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32, copy=False)
     return Exposed(image, list(cameras), time.perf_counter() - t0, ms, {k: v / s for k, v in conv_sum.items()})
