@@ -13,6 +13,10 @@ from specwarp import Camera
 
 W, H = 320, 180
 SCENES = ["coated-floor", "chrome-sphere", "glass-slab", "pool"]
+#: tree depth per scene: glass-slab is a thick free-standing box, so its depth-1 T leaf is the hit on
+#: the back face and carries view-dependent radiance (the wall seen through the second interface;
+#: DESIGN §3, "the reason for deeper trees"); at depth 2 the TT node reaches the wall.
+DEPTH = {"glass-slab": 2}
 
 
 def moved(cam: Camera, scale: float, frac: float = 0.03, turn_deg: float = 2.0) -> Camera:
@@ -41,7 +45,8 @@ def renders(backend_name):
         sc = load_scene(name)
         cam = sc.default_camera(W, H)
         cam2 = moved(cam, sc.scale)
-        out[name] = (render(sc, cam), render(sc, cam2), cam2)
+        d = DEPTH.get(name, 1)
+        out[name] = (render(sc, cam, depth=d), render(sc, cam2, depth=d), cam2)
     return out
 
 
@@ -67,14 +72,7 @@ def table(renders, warper):
     return rows
 
 
-GLASS_SLAB_WHY = (
-    "glass-slab is a thick free-standing box: at depth 1 its T leaf (hit on the back face) carries "
-    "view-dependent radiance, so no depth-1 warp can move it right; measured ours ≈ naive (20.1 dB). "
-    "Depth 2 helps the interior (+2 dB) but the slab's side faces do not converge"
-)
-
-
-@pytest.mark.parametrize("name", [s if s != "glass-slab" else pytest.param(s, marks=pytest.mark.xfail(reason=GLASS_SLAB_WHY, strict=False)) for s in SCENES])
+@pytest.mark.parametrize("name", SCENES)
 def test_ours_beats_baselines_on_specular_pixels(table, name):
     row = table[name]
     ours_s, ours_all = row["ours"]
@@ -83,10 +81,7 @@ def test_ours_beats_baselines_on_specular_pixels(table, name):
     assert ours_all >= row["naive"][1], row
 
 
-GD_WHY = "the paper's 10-step gradient descent reaches Δ < 1° on 91.7% (gn: ≥ 95%); see docs/client.md"
-
-
-@pytest.mark.parametrize("solver", ["gn", pytest.param("gd", marks=pytest.mark.xfail(reason=GD_WHY, strict=False))])
+@pytest.mark.parametrize("solver", ["gn", "gd"])
 def test_solvers_converge_on_chrome_sphere(renders, warper, solver):
     """Δ < 1° on ≥ 95% of the chrome-sphere pixels whose reflected point is visible in both views
     (its nearest old reflected point lies within 1.5× the old local sampling spacing)."""
@@ -107,3 +102,41 @@ def test_solvers_converge_on_chrome_sphere(renders, warper, solver):
     print(f"{solver}: Δ<1° on {frac:.3f} of {visible.sum()} visible pixels, mean iterations {res.iterations['R']:.2f}")
     assert visible.sum() > 1000
     assert frac >= 0.95, frac
+
+
+@pytest.fixture(scope="session")
+def slab_depth2(backend_name):
+    """glass-slab at depth 2 (RR, RT, TR, TT), 160×90: the old view, a sideways move, a rotation."""
+    from specwarp.server import load_scene, render
+
+    sc = load_scene("glass-slab")
+    cam = sc.default_camera(160, 90)
+    rot = moved(cam, sc.scale, frac=0.0, turn_deg=2.0)
+    mov = moved(cam, sc.scale)
+    return render(sc, cam, depth=2), render(sc, mov, depth=2), mov, render(sc, rot, depth=2), rot
+
+
+def test_depth2_tree_warps_every_node(slab_depth2):
+    """Deeper nodes warp by the same rule from their warped parent: under a pure rotation every
+    node's flow is the root's (closed form: project the new view's rays into the old camera); under
+    a move, ours stays ahead of naive on the specular pixels."""
+    from specwarp.client import Warper
+
+    old, new, mov, newrot, rot = slab_depth2
+    warper = Warper(160, 90)
+    prep = warper.prepare(old.tree)
+    res = warper.warp(prep, rot, return_flows=True)
+    assert set(res.flows) == {"D", "R", "T", "RR", "RT", "TR", "TT"}
+    d = rot.ray_directions()
+    exp = old.tree.camera.project_direction(d)  # a rotation: every point moves with its ray
+    for p in ("D", "T", "TT"):
+        fl = res.flows[p]
+        need = newrot.tree.nodes[p].valid
+        ok = np.isfinite(fl[..., 0]) & need
+        assert ok.sum() > 0.8 * need.sum(), (p, ok.sum(), need.sum())
+        err = np.linalg.norm(fl - exp, axis=-1)[ok]
+        assert np.percentile(err, 90) < 0.5, (p, np.percentile(err, 90))
+    spec = new.tree.root_specular_mask()
+    ours = psnr(new.composite, warper.warp(prep, mov).image, spec)
+    naive = psnr(new.composite, warper.warp(prep, mov, method="naive").image, spec)
+    assert ours > naive + 0.3, (ours, naive)
