@@ -1,6 +1,7 @@
 """Benchmark: S sample warps of one ray tree, batched (``Warper.prepare`` once, then S warps of the
 prepared tree, the sum kept in Dr.Jit) against S independent ``Warper.warp(tree, camera)`` calls
-(each decoding and uploading the tree again), for depth of field and a stereo pair.
+(each decoding and uploading the tree again), for depth of field and a stereo pair; the batched path
+also with ``Warper(frozen=True)`` (the client's ``dr.freeze`` replay, no per-warp tracing).
 
     PYTHONPATH=src /work/venv/bin/python benchmarks/bench_apps.py --scene showcase --width 1280 --height 720 --samples 16
 
@@ -56,9 +57,10 @@ def main(argv=None) -> int:
     ipd = 0.03 * depth
     stereo_cams = [c for o in eye_offsets(ipd) for c in Exposure(samples=s // 2, aperture=0.02 * depth, focus_distance=depth).cameras(cam, eye_offset=o)]
     w = Warper(cam.width, cam.height)
+    wf = Warper(cam.width, cam.height, frozen=True)  # dr.freeze replay: no per-warp tracing
     kw = dict(method=args.method, solver=args.solver)
 
-    def batched(cams):
+    def batched(cams, w=w):
         dr.sync_thread()
         t0 = time.perf_counter()
         prep = w.prepare(tree)
@@ -79,17 +81,21 @@ def main(argv=None) -> int:
 
     rows = []
     for name, cams in (("dof", dof_cams), ("stereo+dof", stereo_cams)):
-        batched(cams), single(cams)  # warm-up: compile (or load from the kernel cache) every kernel
-        b, sg = [], []
-        for _ in range(args.repeat):  # interleaved, so that load changes hit both alike
+        batched(cams), batched(cams, wf), single(cams)  # warm-up: compile / record every kernel
+        b, bf, sg = [], [], []
+        for _ in range(args.repeat):  # interleaved, so that load changes hit all alike
             b.append(batched(cams))
+            bf.append(batched(cams, wf))
             sg.append(single(cams))
         bm = statistics.median(x[0] for x in b)
         pm = statistics.median(x[1] for x in b)
+        fm = statistics.median(x[0] for x in bf)
+        fpm = statistics.median(x[1] for x in bf)
         sm = statistics.median(sg)
         rows.append({"app": name, "samples": len(cams), "batched_ms": bm, "prepare_ms": pm,
-                     "batched_per_warp_ms": (bm - pm) / len(cams), "single_ms": sm,
-                     "single_per_warp_ms": sm / len(cams), "speedup": sm / bm})
+                     "batched_per_warp_ms": (bm - pm) / len(cams), "frozen_ms": fm,
+                     "frozen_per_warp_ms": (fm - fpm) / len(cams), "single_ms": sm,
+                     "single_per_warp_ms": sm / len(cams), "speedup": sm / bm, "speedup_frozen": sm / fm})
     info = {"backend": be, "device": backend.describe() if hasattr(backend, "describe") else be,
             "size": f"{cam.width}x{cam.height}", "scene": args.tree or args.scene, "method": args.method,
             "solver": args.solver, "repeat": args.repeat, "rows": rows}
@@ -100,11 +106,13 @@ def main(argv=None) -> int:
     from rich.table import Table
 
     t = Table(title=f"S={s} sample warps at {cam.width}x{cam.height}, {args.method}/{args.solver}, {be} (median of {args.repeat})")
-    for c in ("app", "warps", "batched ms", "prepare ms", "per warp ms", "S single calls ms", "per call ms", "speed-up"):
+    for c in ("app", "warps", "batched ms", "prepare ms", "per warp ms", "batched frozen ms", "per warp ms",
+              "S single calls ms", "per call ms", "speed-up", "speed-up frozen"):
         t.add_column(c)
     for r in rows:
         t.add_row(r["app"], str(r["samples"]), f"{r['batched_ms']:.0f}", f"{r['prepare_ms']:.0f}", f"{r['batched_per_warp_ms']:.1f}",
-                  f"{r['single_ms']:.0f}", f"{r['single_per_warp_ms']:.1f}", f"{r['speedup']:.2f}x")
+                  f"{r['frozen_ms']:.0f}", f"{r['frozen_per_warp_ms']:.1f}",
+                  f"{r['single_ms']:.0f}", f"{r['single_per_warp_ms']:.1f}", f"{r['speedup']:.2f}x", f"{r['speedup_frozen']:.2f}x")
     Console().print(t)
     return 0
 

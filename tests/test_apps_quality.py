@@ -115,3 +115,18 @@ def test_new_sample_cameras_compile_no_new_kernels(apps_setup):
         dr.set_flag(dr.JitFlag.KernelHistory, False)
     assert jit, "expected the warps to launch kernels"
     assert not [k for k in jit if not k["cache_hit"]], "a new sample camera compiled a kernel"
+
+
+def test_frozen_warper_gives_the_same_exposure(apps_setup):
+    """The CLI uses ``Warper(frozen=True)`` (dr.freeze replay) for multi-sample exposures: same
+    image as the instrumented warper (tolerance 1e-5)."""
+    from specwarp.apps.rig import Exposure
+    from specwarp.apps.views import expose, prepare, scene_depth
+    from specwarp.client import Warper
+
+    _, tree, warper, prep = apps_setup
+    d = scene_depth(tree)
+    cams = Exposure(samples=3, aperture=0.03 * d, focus_distance=d).cameras(tree.camera)
+    wf = Warper(W, H, frozen=True)
+    frozen = expose(wf, prepare(wf, tree).prepared, cams).image
+    np.testing.assert_allclose(frozen, expose(warper, prep.prepared, cams).image, atol=1e-5)

@@ -143,10 +143,12 @@ def _load(args):
     return RayTree.load(args.tree)
 
 
-def _warper(tree):
+def _warper(tree, warps: int = 1):
+    """The client for the tree's size; with several warps the ``dr.freeze`` replay
+    (``Warper(frozen=True)``: recorded on the first warp, no tracing on the others)."""
     from ..client import Warper
 
-    return Warper(tree.camera.width, tree.camera.height)
+    return Warper(tree.camera.width, tree.camera.height, frozen=warps > 1)
 
 
 class _Progress:
@@ -232,7 +234,7 @@ def _run_rig(args, tree, offsets, convergence, label: str):
 
     check_method(args.method, args.solver)
     ex = _exposure(args, tree)
-    warper = _warper(tree)
+    warper = _warper(tree, len(offsets) * ex.samples)
     t0 = time.perf_counter()
     with _Progress(len(offsets) * ex.samples, label, args.json) as bar:
         results = eye_exposures(warper, tree, offsets, exposure=ex, convergence=convergence, method=args.method,
