@@ -251,6 +251,8 @@ def sweep_plot(path: str | os.PathLike, sweep: dict[str, list[tuple[float, dict]
             ax.plot(xs, ys, "o-", label=method, ms=3)
         ax.set_xlabel(xlabel)
         ax.set_ylabel(lab)
+        if all(p[0] > 0 for pts in sweep.values() for p in pts):
+            ax.set_xscale("log")  # the magnitudes are a geometric series
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
     if title:
