@@ -140,7 +140,8 @@ ray tree has a reflection or refraction. Pose 0 is the tree's own view (a warp t
 
 Size {s['width']}×{s['height']}, ray tree rendered in {doc['tree_render_s']:.2f} s; whole demo
 {doc['seconds_total']:.1f} s on {m.get('cpu', '?')} ({m.get('cpu_count')} cores), backend {m.get('backend')}.
-Warp times are the client's per-stage times summed (the first pose includes no compilation: it is warped twice).
+Warp times are the client's synchronised per-stage times summed; pose 0 is warped twice so that kernel
+compilation is not in its time.
 
 Next: `specwarp eval` (all scenes, motions and methods, with figures) and `specwarp bench` (timings).
 """
