@@ -236,9 +236,11 @@ def table_markdown(doc: dict) -> str:
     ]
     for name, ms, key in refs:
         lines.append(f"| {name} | {f(ms)} | {f(r['ours-gd'][key])}× | {f(r['ours-gn'][key])}× |")
+    mach = doc["machine"]
+    load = f", load average {mach['load_average_1m']:.1f} at the start" if "load_average_1m" in mach else ""
     head = (f"{s['width']}×{s['height']}, depth {s['depth']} ({', '.join(s['nodes'])}), scene {s['scene']}, "
             f"motion {s['motion']}; median of {s['runs']} runs after {s['warmup']} warm-up; "
-            f"backend {doc['machine'].get('backend')}, {doc['machine'].get('cpu', '?')} ({doc['machine'].get('cpu_count')} cores)\n\n")
+            f"backend {mach.get('backend')}, {mach.get('cpu', '?')} ({mach.get('cpu_count')} cores){load}\n\n")
     return head + "\n".join(lines) + "\n"
 
 

@@ -75,7 +75,13 @@ def machine() -> dict:
     from .. import backend
 
     info = dict(backend.describe())
-    info["cpu_count"] = __import__("os").cpu_count()
+    import os
+
+    info["cpu_count"] = os.cpu_count()
+    try:
+        info["load_average_1m"] = round(os.getloadavg()[0], 2)  # a shared machine: how busy it was
+    except OSError:  # pragma: no cover
+        pass
     info["platform"] = platform.platform()
     try:
         with open("/proc/cpuinfo") as f:
