@@ -372,8 +372,12 @@ def _direction_at(m, width, height, old: OldNode, w, p, active):
     """``normalize(Ws(p) − w)`` (or the stored direction where ``Z_s = +inf``) at old-image
     location ``p``; ``ok`` only where the four taps are valid and continuous."""
     taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, active)
+    return _direction_from_taps(m, taps, old, w, active)
+
+
+def _direction_from_taps(m, taps: Taps, old: OldNode, w, active):
     q = taps.lerp(m.Array3f, old.P)
-    is_inf = dr.isinf(dr.gather(m.Float, old.key, taps.idx[0], taps.ok[0]))
+    is_inf = dr.isinf(taps.nearest(m.Float, old.key))
     d = dr.normalize(dr.select(is_inf, q, q - w))
     ok = active & (taps.cont if STRICT_FETCH else taps.valid) & (dr.squared_norm(d) > 0.0)
     return d, ok
@@ -403,7 +407,7 @@ def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str
     s_ok = has_z & dr.select(zs_inf, front_d, front)
     p_s = dr.select(s_ok, p_s, p_d)
 
-    d_d, ok_d = _direction_at(m, width, height, old, w, p_d, active)
+    d_d, ok_d = _direction_from_taps(m, taps, old, w, active)  # the same taps as Z_s
     d_s, ok_s = _direction_at(m, width, height, old, w, p_s, active & s_ok)
     big = 180.0
     e_d = dr.select(ok_d, angle_deg(d_d, omega), big)
@@ -601,32 +605,40 @@ def push_pull(m, width: int, height: int, rgb, valid):
     of the valid pixels, weights clamped to 1; push: each level's holes take the bilinear upsampling
     of the coarser level, ``c = w·c_fine + (1 − w)·c_coarse``. Valid pixels are kept as they are;
     an image without valid pixels comes back black. Returns Array3f (N)."""
-    levels = [(width, height, m.Array3f(rgb) * 1.0, dr.select(valid, 1.0, 0.0))]
-    levels[0] = (width, height, dr.select(valid, levels[0][2], 0.0), levels[0][3])
+    return push_pull_many(m, width, height, [(rgb, valid)])[0]
+
+
+def push_pull_many(m, width: int, height: int, items):
+    """:func:`push_pull` of several images ``[(rgb, valid), …]`` in lockstep: one kernel per
+    pyramid level for all of them (shared index arithmetic, half the launches for R and T)."""
+    cur = [(dr.select(v, c, 0.0), dr.select(v, 1.0, 0.0)) for c, v in items]
+    levels = [(width, height, cur)]
     while levels[-1][0] > 1 or levels[-1][1] > 1:
-        w0, h0, c0, a0 = levels[-1]
+        w0, h0, prev = levels[-1]
         w1, h1 = (w0 + 1) // 2, (h0 + 1) // 2
         i = dr.arange(m.UInt32, w1 * h1)
         y = i // w1
         x = i - y * w1
-        cs = dr.zeros(m.Array3f, w1 * h1)
-        ws = dr.zeros(m.Float, w1 * h1)
+        nxt = []
+        js = []
         for dy in (0, 1):
             for dx in (0, 1):
                 xx, yy = 2 * x + dx, 2 * y + dy
-                inb = (xx < w0) & (yy < h0)
-                j = yy * w0 + xx
+                js.append((yy * w0 + xx, (xx < w0) & (yy < h0)))
+        for c0, a0 in prev:
+            cs = dr.zeros(m.Array3f, w1 * h1)
+            ws = dr.zeros(m.Float, w1 * h1)
+            for j, inb in js:
                 a = dr.gather(m.Float, a0, j, inb)
                 cs += a * dr.gather(m.Array3f, c0, j, inb & (a > 0.0))
                 ws += a
-        c1 = dr.select(ws > 0.0, cs / dr.maximum(ws, 1e-20), 0.0)
-        a1 = dr.minimum(ws, 1.0)
-        dr.eval(c1, a1)
-        levels.append((w1, h1, c1, a1))
+            nxt.append((dr.select(ws > 0.0, cs / dr.maximum(ws, 1e-20), 0.0), dr.minimum(ws, 1.0)))
+        dr.eval(nxt)
+        levels.append((w1, h1, nxt))
     # push
-    _, _, c_up, _ = levels[-1]
+    ups = [c for c, _ in levels[-1][2]]
     for lv in range(len(levels) - 2, -1, -1):
-        w0, h0, c0, a0 = levels[lv]
+        w0, h0, cur = levels[lv]
         w1, h1 = levels[lv + 1][0], levels[lv + 1][1]
         i = dr.arange(m.UInt32, w0 * h0)
         y = i // w0
@@ -638,14 +650,17 @@ def push_pull(m, width: int, height: int, rgb, valid):
         fx, fy = cx - m.Float(x0), cy - m.Float(y0)
         x1 = dr.minimum(x0 + 1, w1 - 1)
         y1 = dr.minimum(y0 + 1, h1 - 1)
-        need = a0 < 1.0  # only pixels that are not fully valid read the coarser level
-        up = ((1 - fx) * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x0, need) \
-            + (fx * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x1, need) \
-            + ((1 - fx) * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x0, need) \
-            + (fx * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x1, need)
-        c_up = a0 * c0 + (1.0 - a0) * up
-        dr.eval(c_up)
-    return dr.select(valid, rgb, c_up)
+        new_ups = []
+        for (c0, a0), c_up in zip(cur, ups):
+            need = a0 < 1.0  # only pixels that are not fully valid read the coarser level
+            up = ((1 - fx) * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x0, need) \
+                + (fx * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x1, need) \
+                + ((1 - fx) * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x0, need) \
+                + (fx * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x1, need)
+            new_ups.append(a0 * c0 + (1.0 - a0) * up)
+        dr.eval(new_ups)
+        ups = new_ups
+    return [dr.select(v, c, u) for (c, v), u in zip(items, ups)]
 
 
 # =================================================================================== 7. composite
@@ -674,3 +689,47 @@ def node_radiance(m, mats: MaterialArrays, paths: list[str], nodes: dict, filled
     (A module-level recursion, not a recursive closure: a closure that refers to itself is a
     reference cycle that would keep every array of the frame alive until the next GC pass.)"""
     return _radiance(m, mats, "D", nodes, filled)
+
+
+def local_radiance(m, mats: MaterialArrays, p: str, nodes: dict, filled_children: dict):
+    """``I(p) = rgb(p) + Σ_c w_c·F(c)`` at one node, from its children's *hole-filled subtree
+    radiance* ``F(c)`` (``filled_children``). Used bottom-up by :func:`fill_and_composite`."""
+    from ..raytree import child_path
+
+    node = nodes[p]
+    c = node.rgb
+    kids = [(e, child_path(p, e)) for e in "RT" if child_path(p, e) in filled_children]
+    if not kids or node.material is None:
+        return c
+    cos_i = dr.abs(dr.dot(node.dir_in, node.normal))
+    cos_i = dr.select(node.inside, -cos_i, cos_i)
+    w_r, w_t = mats.weights(node.material, cos_i, node.valid)
+    for e, cp in kids:
+        wgt = w_r if e == "R" else w_t
+        c = c + dr.select(nodes[cp].needed, wgt * filled_children[cp], 0.0)
+    return c
+
+
+def fill_and_composite(m, width: int, height: int, mats: MaterialArrays, paths: list[str], nodes: dict, mark=None):
+    """Stages 6 + 7 bottom-up: for the deepest level first, every node's subtree radiance
+    ``I(p) = rgb(p) + Σ_c w_c·F(c)`` is formed where the node was found, then hole-filled by
+    push–pull over the node's valid pixels, ``F(p)`` (all nodes of a level in one lockstep pyramid).
+    Filling the subtree radiance, not just the node's own colour, keeps the contribution of an
+    internal node's children where the node itself did not converge (a glass face whose own colour
+    is 0). Returns ``(composite at valid root pixels, {path: F(path)})``; the root's holes are left
+    to the caller."""
+    from ..raytree import node_depth
+
+    filled: dict = {}
+    depth = max((node_depth(p) for p in paths), default=0)
+    for lv in range(depth, 0, -1):
+        level = [p for p in paths if node_depth(p) == lv]
+        rad = [local_radiance(m, mats, p, nodes, filled) for p in level]
+        outs = push_pull_many(m, width, height, [(r, nodes[p].valid) for r, p in zip(rad, level)])
+        filled.update(zip(level, outs))
+        if mark is not None:
+            mark("hole_fill." + "+".join(level), *outs)
+    img = local_radiance(m, mats, "D", nodes, filled)
+    if mark is not None:
+        mark("composite", img)
+    return img, filled

@@ -18,7 +18,7 @@ import numpy as np
 from .. import backend as _backend
 from ..camera import Camera
 from ..errors import WarpError
-from ..raytree import RayTree, child_path, parent_of, preorder
+from ..raytree import RayTree, parent_of, preorder
 from . import stages as S
 from .kernels import CamParams, MaterialArrays, Taps, sum1
 
@@ -415,12 +415,9 @@ class Warper:
                 stats += [sum1(m, 1.0, nw.needed), sum1(m, 1.0, nw.valid & nw.needed)]
                 if method == "ours":
                     stats += [sum1(m, nw.extra["it"], nw.needed), sum1(m, 1.0, nw.needed)]
+            img, fl = S.fill_and_composite(m, W, H, mats, paths, nodes_new, mark)
+            filled.update(fl)
             filled["D"] = rootw.rgb
-            for p in paths[1:]:
-                filled[p] = S.push_pull(m, W, H, nodes_new[p].rgb, nodes_new[p].valid)
-                mark(f"hole_fill.{p}", filled[p])
-            img = S.node_radiance(m, mats, paths, nodes_new, filled)
-            mark("composite", img)
             img = S.push_pull(m, W, H, img, rootw.valid)
             mark("hole_fill.D", img)
         img = m.Array3f(*(dr.select(dr.isfinite(img[c]), img[c], 0.0) for c in range(3)))

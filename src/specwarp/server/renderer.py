@@ -30,7 +30,6 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
@@ -58,7 +57,7 @@ class RenderResult:
         cos_theta: {path: (H, W) float32} signed cosine between the direction towards the viewer and
             the surface's *outward* normal at each internal node's hit (negative: the ray hit the
             surface from the interior side), as used for its children's weights.
-        seconds: wall-clock render time (synchronised).
+        seconds: wall-clock time of the whole call (kernels, transfers to NumPy, tree validation).
         spp, gi: shading settings used.
     """
 
@@ -161,8 +160,6 @@ def fresnel_dielectric_dr(cos_theta_i, eta):
 # ---------------------------------------------------------------------------------- the integrator
 class _Integrator:
     def __init__(self, scene, spp: int, gi: bool, max_bounces: int, prune: float, seed: int, gi_depth: int) -> None:
-        import mitsuba as mi
-
         self.scene = scene
         self.ms = scene.mi_scene
         self.tab = _tables(scene)
@@ -179,8 +176,11 @@ class _Integrator:
     def _sampler(self, n: int):
         import mitsuba as mi
 
+        import drjit as dr
+
         s = mi.load_dict({"type": "independent"})
-        s.seed(self.seed * 7919 + self._calls, n)
+        # the seed is data (opaque), not a literal: a new seed or call must not recompile kernels
+        s.seed(dr.opaque(mi.UInt32, (self.seed * 7919 + self._calls) & 0xFFFFFFFF), n)
         self._calls += 1
         return s
 
@@ -493,7 +493,11 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
 
     paths = all_paths(depth)
     # per node state: ray, active, parent point, path filter, accumulated weight
-    pending: dict[str, tuple] = {"D": (ray0, dr.full(mi.Bool, True, n_px), None, mi.Color3f(1.0), mi.Color3f(1.0), mi.Color3f(1.0))}
+    # per node: ray, active lanes, parent hit point, path filter, own weight, pruning weight,
+    # product of the weights from the root (for the composite)
+    one = mi.Color3f(1.0)
+    pending: dict[str, tuple] = {"D": (ray0, dr.full(mi.Bool, True, n_px), None, one, one, one, one)}
+    comp = dr.zeros(mi.Color3f, n_px)
     nodes: dict[str, Node] = {}
     material: dict[str, np.ndarray] = {}
     normals: dict[str, np.ndarray] = {}
@@ -503,7 +507,7 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
     for i, p in enumerate(paths):
         if p not in pending:
             continue
-        ray, active, parent_p, filt, w_node, thr = pending.pop(p)
+        ray, active, parent_p, filt, w_node, thr, wprod = pending.pop(p)
         si, hit, mat, kind = ig.intersect(ray, active)
         if parent_p is None:
             z = dr.select(hit, si.t, dr.inf)
@@ -521,7 +525,8 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
                 act, cdir, w, cf = ch[ev]
                 act = act & active
                 cray = spawn_along(si, cdir)
-                pending[child_path(p, ev)] = (cray, act, si.p, filt * cf, dr.select(act, w, 0.0), thr * w * cf)
+                w_c = dr.select(act, w, 0.0)
+                pending[child_path(p, ev)] = (cray, act, si.p, filt * cf, w_c, thr * w * cf, wprod * w_c)
             cos_out[p] = _to_np(dr.select(hit, cos_i, 0.0), H, W)
             material[p] = _to_np(mat, H, W).astype(np.int32)
         else:
@@ -529,6 +534,7 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
             if p == "D":  # depth 0: a plain RGBZ image, still with its material index
                 material[p] = _to_np(mat, H, W).astype(np.int32)
         rgb = dr.select(active, rgb, 0.0)
+        comp += wprod * rgb  # the composite I = D + w_R·R + w_T·T, recursively
         dr.eval(rgb, z, nrm)
         valid = _to_np(active, H, W).astype(bool)
         nodes[p] = Node(_to_np(rgb, H, W, 3), _to_np(z, H, W).astype(np.float32), valid)
@@ -538,8 +544,7 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
             weights[p] = _to_np(w_node, H, W, 3)
         if progress is not None:
             progress(i + 1, len(paths))
-    dr.sync_thread()
-    seconds = time.perf_counter() - t0
+    composite = _to_np(comp, H, W, 3)
     meta = {
         "scene": scene.name,
         "renderer": "specwarp.server",
@@ -547,11 +552,11 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
         "spp": int(spp),
         "gi": bool(gi),
         "max_bounces": int(max_bounces),
-        "render_seconds": round(seconds, 4),
     }
     tree = RayTree(camera=camera, nodes=nodes, material=material, materials=scene.materials, meta=meta)
-    comp = composite_from_nodes(tree, weights)
-    return RenderResult(tree=tree, composite=comp, normals=normals, weights=weights, positions=positions,
+    seconds = time.perf_counter() - t0
+    tree.meta["render_seconds"] = round(seconds, 4)
+    return RenderResult(tree=tree, composite=composite, normals=normals, weights=weights, positions=positions,
                         cos_theta=cos_out, seconds=seconds, spp=int(spp), gi=bool(gi))
 
 
