@@ -37,7 +37,7 @@ def register(sub) -> None:
             "head speed), and synthesise every pose from that one tree with the naive depth warp and with our "
             "reflective/refractive warp; the server's render of each pose is the ground truth. Writes a results "
             "folder (report.md, side_by_side.gif, comparison.png, metrics table, frames) and prints the table. "
-            "About a minute on a 2-core CPU at the default size."
+            "Well under 2 minutes on a 2-core CPU at the default size (about 35 s measured)."
         ),
     )
     p.add_argument("--out", default="results/demo", help="results folder (default: results/demo)")
