@@ -55,6 +55,7 @@ def time_warp(warper, prepared, camera, label: str, runs: int, warmup: int) -> d
     for _ in range(warmup):
         np.asarray(do_warp(warper, prepared, camera, label).image)
     stages: dict[str, list[float]] = {}
+    cpu: dict[str, list[float]] = {}
     walls = []
     for _ in range(runs):
         _sync()
@@ -69,11 +70,16 @@ def time_warp(warper, prepared, camera, label: str, runs: int, warmup: int) -> d
         walls.append((time.perf_counter() - t0) * 1e3)
         for k, v in (getattr(res, "timings", None) or {}).items():
             stages.setdefault(str(k), []).append(float(v))
+        for k, v in (getattr(res, "cpu_timings", None) or {}).items():
+            cpu.setdefault(str(k), []).append(float(v))
     st = {k: _median(v) for k, v in stages.items()}
+    cst = {k: _median(v) for k, v in cpu.items()}
     total = st.get("total")
     if total is None:
         total = sum(v for v in st.values() if v is not None)
-    return {"stages_ms": st, "total_ms": total, "wall_ms": _median(walls), "wall_runs_ms": walls}
+    cpu_total = cst.get("total", sum(v for v in cst.values() if v is not None) if cst else None)
+    return {"stages_ms": st, "total_ms": total, "wall_ms": _median(walls), "wall_runs_ms": walls,
+            "cpu_stages_ms": cst, "cpu_total_ms": cpu_total}
 
 
 def time_render(scene, camera, depth: int, runs: int, warmup: int) -> dict:
@@ -220,6 +226,8 @@ def table_markdown(doc: dict) -> str:
         lines.append(f"| warp: {k} | {f(gd.get(k))} | {f(gn.get(k))} |")
     lines.append(f"| warp total (once per displayed frame) | {f(w['ours-gd']['total_ms'])} | {f(w['ours-gn']['total_ms'])} |")
     lines.append(f"| wall time of `warp()` | {f(w['ours-gd']['wall_ms'])} | {f(w['ours-gn']['wall_ms'])} |")
+    if w["ours-gn"].get("cpu_total_ms"):
+        lines.append(f"| process CPU time of the warp (all threads) | {f(w['ours-gd']['cpu_total_ms'])} | {f(w['ours-gn']['cpu_total_ms'])} |")
     full = doc.get("full_ms") or {}
     lines.append(f"| **total: decode + warp (the paper's Total)** | **{f(full.get('ours-gd'))}** | **{f(full.get('ours-gn'))}** |")
     if "ours-gn (frozen)" in w:
