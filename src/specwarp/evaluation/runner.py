@@ -178,10 +178,10 @@ def warp_and_score(warper, prepared, camera: Camera, label: str, ref: np.ndarray
     extra = warp_kwargs(warper, return_flows=True, return_nodes=True) if want_flows else {}
     res = None
     wall = 0.0
-    for i in range(max(1, repeats)):
+    n = max(1, int(repeats))
+    for i in range(n):
         t0 = time.perf_counter()
-        res = do_warp(warper, prepared, camera, label, **(extra if i == repeats - 1 else {}))
-        img = np.asarray(res.image)
+        res = do_warp(warper, prepared, camera, label, **(extra if i == n - 1 else {}))
         wall = (time.perf_counter() - t0) * 1e3
     img = np.asarray(res.image, dtype=np.float32)
     if not np.all(np.isfinite(img)):
