@@ -61,16 +61,12 @@ def node_depth(path: str) -> int:
 def all_paths(depth: int) -> list[str]:
     """Every node path of a full tree of ``depth`` in pre-order: depth 1 -> D, R, T."""
     out = ["D"]
-
-    def rec(p: str, d: int) -> None:
-        if d >= depth:
-            return
-        for e in "RT":
-            c = child_path(p, e)
-            out.append(c)
-            rec(c, d + 1)
-
-    rec("D", 0)
+    stack = [c for c in ("T", "R")] if depth >= 1 else []
+    while stack:  # iterative pre-order (R before T); no recursive closure, so no reference cycle
+        p = stack.pop()
+        out.append(p)
+        if len(p) < depth:
+            stack.extend((p + "T", p + "R"))
     return out
 
 
