@@ -11,7 +11,9 @@ Nodes are named by their path of events from the root: ``D`` (root: the first su
 
 Every internal (non-leaf) node has a per-pixel material index ``material[path]`` (H, W) int32 into
 the :class:`~specwarp.materials.MaterialTable`: the material of the surface that node's ray hit, which
-decides its children and their Fresnel weights. Invalid pixels hold zeros after validation.
+decides its children and their Fresnel weights. A leaf may have one too (the server writes it): it
+tells the client where the leaf's hit is itself specular (its radiance is view-dependent); trees
+without leaf materials stay valid. Invalid pixels hold zeros after validation.
 
 File layout (one single-part OpenEXR, float32 channels): ``<node>.R``, ``<node>.G``, ``<node>.B``,
 ``<node>.Z``, ``<node>.valid`` for every node; ``material`` for the root's material index and
@@ -101,7 +103,8 @@ class RayTree:
     Args:
         camera: the camera of the frame (its size is the size of every image).
         nodes: {path: Node}, at least ``D``; every node's parent present.
-        material: {path: (H, W) int32} material index per internal node (``D`` required).
+        material: {path: (H, W) int32} material index per internal node (``D`` required), and
+            optionally per leaf (the material its ray hit).
         materials: the material table.
         meta: free-form JSON-serialisable metadata (scene, spp, render time, ...).
     """

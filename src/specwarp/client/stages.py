@@ -446,7 +446,7 @@ def solve_gd(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
     s = m.Float(1.0)
     hh = m.Float(h)
     it = m.UInt32(0)
-    act = m.Bool(active) & (e0 > tol_deg) & (e0 < 1e8)
+    act = m.Bool(active) & (e0 > tol_deg) & (e0 < 1e8) & (max_iter > 0)  # k = 0: Δ at the start
 
     def cond(p, e, s, hh, it, act):
         return act
@@ -496,7 +496,7 @@ def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
         r0, ok0 = resid(p0, active)
     else:  # the initial guess already fetched the direction at p0
         r0, ok0 = d0 - omega, active & ok0
-    act = m.Bool(active) & ok0 & (e0 > tol_deg)
+    act = m.Bool(active) & ok0 & (e0 > tol_deg) & (max_iter > 0)  # k = 0: Δ at the start
     err = dr.select(ok0, dr.squared_norm(r0), 1e9)
     mu = m.Float(1e-3)
     hh = m.Float(h)

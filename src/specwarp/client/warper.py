@@ -11,7 +11,7 @@ per-size state; :class:`Prepared` is a decoded ray tree (reusable for many targe
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -20,10 +20,13 @@ from ..camera import Camera
 from ..errors import WarpError
 from ..raytree import RayTree, parent_of, preorder
 from . import stages as S
-from .kernels import CamParams, MaterialArrays, Taps, sum1
+from .kernels import KIND_DIELECTRIC, KIND_THIN, CamParams, MaterialArrays, Taps, sum1
 
 METHODS = ("ours", "diffuse", "naive", "none")
 SOLVERS = ("gn", "gd")
+#: how ``ours`` warps a leaf pixel whose hit surface is itself specular (its subtree collapsed into
+#: the leaf: view-dependent radiance whose Z is not the depth of what it shows), see ``Warper``
+LEAF_FLOWS = ("parent", "fallback", "specular")
 
 
 def _dr():
@@ -41,6 +44,9 @@ class Prepared:
         nodes: {path: :class:`~specwarp.client.stages.OldNode`}. timings: {stage: ms} of the decode.
         old_composite: Array3f, the composite at the old view from the reconstructed normals
             (the input of the ``none`` and ``naive`` methods).
+        leaf_specular: {leaf path: Bool (N)}: valid old pixels of a depth-1 leaf (a child of the
+            root) whose ray hit a refractive surface (dielectric or thin dielectric); only for
+            leaves that came with a material index (see ``Warper``'s ``leaf_flow``).
     """
 
     camera: Camera
@@ -54,6 +60,7 @@ class Prepared:
     width: int
     height: int
     owner: int
+    leaf_specular: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -142,15 +149,28 @@ class Warper:
         frozen: record each (method, solver) once with ``dr.freeze`` and replay it (no per-frame
             Python tracing; only total timings). Warps with ``return_nodes``/``return_flows`` run
             the instrumented path.
+        leaf_flow: what ``ours`` does at a new pixel where a child of the root is a leaf whose ray,
+            read through the root's diffuse flow, hit a refractive surface (dielectric or thin
+            dielectric: the back face of a glass ball; its collapsed subtree is a lens whose image
+            lies near the entry surface, and its radiance is view-dependent, so its own Z does not
+            reproject it). Needs leaf materials in the tree; every other leaf pixel (diffuse, mirror
+            or coat hits, deeper leaves, trees without leaf materials) keeps the specular flow.
+            ``parent`` (default): read the leaf through the root's diffuse flow (as ``diffuse``
+            does); the specular solve skips those lanes. ``fallback``: the specular flow where it
+            converges, the diffuse flow elsewhere. ``specular``: the specular flow (the behaviour
+            before leaf materials). Measured in docs/client.md ("Leaves whose hit is specular").
     """
 
     def __init__(self, width: int, height: int, backend: str | None = None, *, eps_deg: float = 1.0,
-                 max_iter: int = 10, fpi_iterations: int = 4, frozen: bool = False):
+                 max_iter: int = 10, fpi_iterations: int = 4, frozen: bool = False, leaf_flow: str = "parent"):
         for name, v in (("width", width), ("height", height)):
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= int(v) <= 16384:
                 raise WarpError(f"{name}: expected an integer in [1, 16384], got {v!r}")
         if not (np.isfinite(eps_deg) and 0 < eps_deg < 90):
             raise WarpError(f"eps_deg: expected a value in (0, 90), got {eps_deg!r}")
+        if leaf_flow not in LEAF_FLOWS:
+            raise WarpError(f"leaf_flow: expected one of {', '.join(LEAF_FLOWS)}, got {leaf_flow!r}")
+        self.leaf_flow = leaf_flow
         self.width, self.height = int(width), int(height)
         self.backend = _backend.init(backend) if backend is not None else _backend.current()
         self.m = _backend.dr_module(self.backend)
@@ -199,6 +219,7 @@ class Warper:
                                rgb=dr.select(valid, rgb, 0.0), material=mat, inside=dr.zeros(m.Bool, W * H))
         clock.mark("decode_positions", P, inf, nodes["D"].key)
         internal = [p for p in paths if tree.children(p) and p in tree.material]
+        leaf_spec = {}
         for p in paths:
             if p != "D":
                 par = nodes[parent_of(p)]
@@ -214,12 +235,19 @@ class Warper:
                 nd.normal = S.reconstruct_normals(m, W, H, nd)
                 clock.mark("normals", nd.normal)
             elif nodes[p].material is not None:
-                nodes[p].material = None  # a leaf: its material spawns nothing in this tree
+                # a leaf: its material spawns nothing in this tree, but says where its hit is specular
+                nd = nodes[p]
+                if p in ("R", "T"):  # a child of the root (see Warper's leaf_flow)
+                    kind = mats.kind_of(nd.material, nd.valid)
+                    leaf_spec[p] = nd.valid & ~nd.inf & ((kind == KIND_DIELECTRIC) | (kind == KIND_THIN))
+                    clock.mark("leaf_specular", leaf_spec[p])
+                nd.material = None
         old = {p: self._as_view(nodes[p], mats, nodes, p) for p in paths}
         comp = S.node_radiance(m, mats, paths, old, {p: nodes[p].rgb for p in paths})
         clock.mark("old_composite", comp)
         return Prepared(camera=tree.camera, paths=paths, nodes=nodes, materials=tree.materials, mats=mats, cam=cam,
-                        old_composite=comp, timings=clock.ms, width=W, height=H, owner=id(self))
+                        old_composite=comp, timings=clock.ms, width=W, height=H, owner=id(self),
+                        leaf_specular=leaf_spec)
 
     def _as_view(self, nd: S.OldNode, mats, nodes, p) -> S.NewNode:
         """An old node seen from its own (old) view, for the old-view composite."""
@@ -271,7 +299,7 @@ class Warper:
         clock = _Clock(dr)
         cam_new = CamParams.upload(m, camera)
         inputs = {"cam_new": cam_new, "cam_old": prep.cam, "nodes": prep.nodes, "mats": prep.mats.as_dict(),
-                  "old_composite": prep.old_composite}
+                  "old_composite": prep.old_composite, "leaf_specular": prep.leaf_specular}
         frozen = self.frozen and not (return_nodes or return_flows)
         out, nodes_new, filled = self._core(inputs, method, solver, clock, frozen)
         img = out["image"]
@@ -341,7 +369,8 @@ class Warper:
         m = self.m
         mark = clock.mark if (clock is not None and not frozen) else (lambda name, *a: None)
         paths = preorder(inp["nodes"])
-        shape = tuple(paths) + tuple(p for p in paths if inp["nodes"][p].material is not None)
+        shape = tuple(paths) + tuple(p for p in paths if inp["nodes"][p].material is not None) \
+            + tuple("leaf:" + p for p in inp.get("leaf_specular", {})) + (self.leaf_flow,)
 
         def call(name, fn, *args):
             if frozen:
@@ -381,7 +410,10 @@ class Warper:
         m, W, H = self.m, self.width, self.height
         mats = MaterialArrays(m, arrays=inp["mats"])
         old = inp["nodes"][p]
-        if method == "ours":
+        spec_leaf = inp.get("leaf_specular", {}).get(p)
+        if method == "ours" and spec_leaf is not None and self.leaf_flow != "specular":
+            nw = self._leaf_child(inp, p, par, mats, old, spec_leaf, solver, mark)
+        elif method == "ours":
             nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter)
             mark(f"specular_flow.{p}", nw.rgb, nw.valid, nw.loc, nw.delta,
              *[a for a in (nw.P, nw.normal, nw.material, nw.inside) if a is not None])
@@ -389,6 +421,34 @@ class Warper:
             nw = S.warp_diffuse_child(m, W, H, mats, p[-1], par, old, rootw.loc)
             mark(f"warp_nodes.{p}", nw.rgb, nw.valid, nw.P)
         return nw
+
+    def _leaf_child(self, inp, p, par, mats, old, spec_leaf, solver, mark) -> S.NewNode:
+        """A child of the root that is a leaf with leaf materials (``ours``): at the new pixels where
+        the leaf, read through the parent's (the root's diffuse) flow, hit a refractive surface
+        (``spec_leaf`` at the nearest tap), its radiance is view-dependent and its Z is not the depth
+        of what it shows, so its own specular flow would move it wrongly; there it is read through
+        the parent's flow (``leaf_flow = "parent"``; those lanes are masked out of the specular
+        solve) or through the specular flow only where that converged (``"fallback"``). Every other
+        pixel: the specular flow, unchanged."""
+        dr, m, W, H = _dr(), self.m, self.width, self.height
+        nd = S.warp_diffuse_child(m, W, H, mats, p[-1], par, old, par.loc)
+        taps = Taps(m, W, H, old.key, par.loc.x, par.loc.y, S.TAU_DIFFUSE, nd.valid)
+        use_par = nd.valid & taps.valid & taps.nearest(m.Bool, spec_leaf)
+        mark(f"warp_nodes.{p}", nd.rgb, nd.valid, use_par)
+        if self.leaf_flow == "parent":
+            nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], replace(par, valid=par.valid & ~use_par), old,
+                                 solver, self.eps_deg, self.max_iter)
+        else:  # "fallback": solve everywhere, keep the specular result where it converged
+            nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter)
+            use_par &= ~nw.valid
+        res = S.NewNode(
+            valid=dr.select(use_par, nd.valid, nw.valid), needed=nw.needed | use_par,
+            loc=dr.select(use_par, nd.loc, nw.loc), P=None, inf=None, dir_in=None,
+            rgb=dr.select(use_par, nd.rgb, nw.rgb), delta=dr.select(use_par, 1e9, nw.delta),
+        )
+        res.extra = {"it": dr.select(use_par, 0.0, nw.extra["it"])}
+        mark(f"specular_flow.{p}", res.rgb, res.valid, res.loc, res.delta, res.extra["it"])
+        return res
 
     def _stage_finish(self, inp, nodes_new, filled, method, paths, mark) -> dict:
         """Hole filling (push–pull) per node, the Fresnel composite, the statistics."""

@@ -20,7 +20,9 @@ node; a Python loop over tree nodes only):
   (``specular_reflectance`` / ``specular_transmittance``) along its path, never the Fresnel weight.
 * a **leaf** node carries the full radiance of its subtree: specular paths are followed recursively
   (up to ``max_bounces``, branches whose weight falls below ``prune`` are dropped) with
-  ``L = local + Σ w_c · L_c``, compacting the active lanes per branch with ``dr.compress``.
+  ``L = local + Σ w_c · L_c``, compacting the active lanes per branch with ``dr.compress``. Its
+  ``material`` index (of the surface its ray hit) is written too, like an internal node's: a leaf
+  whose hit is specular carries view-dependent radiance that its Z cannot reproject.
 
 The composite ``I = D + w_R·R + w_T·T`` (recursively) with the exact normals is the ground truth of
 the view.
@@ -531,8 +533,10 @@ def render(scene, camera: Camera, depth: int = 1, spp: int = 1, gi: bool = False
             material[p] = _to_np(mat, H, W).astype(np.int32)
         else:
             rgb = filt * ig.radiance_si(si, ray.d, hit, mat, kind, max_bounces, thr)
-            if p == "D":  # depth 0: a plain RGBZ image, still with its material index
-                material[p] = _to_np(mat, H, W).astype(np.int32)
+            # a leaf also carries the material of the surface its ray hit (depth 0: the root's):
+            # the client needs to know when a leaf's radiance is itself view-dependent (its
+            # collapsed subtree is specular), since such a leaf cannot be reprojected from its Z
+            material[p] = _to_np(mat, H, W).astype(np.int32)
         rgb = dr.select(active, rgb, 0.0)
         comp += wprod * rgb  # the composite I = D + w_R·R + w_T·T, recursively
         dr.eval(rgb, z, nrm)
