@@ -1,8 +1,11 @@
-"""PSNR of the client against ground truth (issue 3 "Must show"): the four test scenes at 320×180,
-a sideways move of 3% of ``Scene.scale`` plus a 2° turn; ours/naive/diffuse/none, over the
-specular pixels (ground-truth root has R or T) and the whole image.
+"""PSNR of the client against ground truth (issue 3 "Must show"): the four test scenes plus
+glass-sphere and showcase at 320×180, a sideways move of 3% of ``Scene.scale`` plus a 2° turn;
+ours/naive/diffuse/none, over the specular pixels (ground-truth root has R or T) and the whole image.
+``--leaf-flows`` adds one ``ours`` column pair per ``Warper(leaf_flow=...)`` variant (how a depth-1
+leaf whose hit is refractive is warped).
 
     PYTHONPATH=src python benchmarks/psnr_table.py [--size 320x180] [--depth 1] [--solver gn] [--json out.json]
+        [--leaf-flows parent,fallback,specular] [--srgb]
 """
 from __future__ import annotations
 
@@ -23,7 +26,9 @@ def main() -> int:
     ap.add_argument("--size", default="320x180")
     ap.add_argument("--depth", type=int, default=None, help="tree depth (default: the tests' choice, 2 for glass-slab, else 1)")
     ap.add_argument("--solver", default="gn")
-    ap.add_argument("--scenes", default=",".join(SCENES))
+    ap.add_argument("--scenes", default=",".join(SCENES + ["glass-sphere", "showcase"]))
+    ap.add_argument("--leaf-flows", default="", help="extra ours variants, e.g. parent,fallback,specular")
+    ap.add_argument("--srgb", action="store_true", help="PSNR on display images (specwarp.evaluation.metrics) instead of linear")
     ap.add_argument("--json")
     a = ap.parse_args()
     w, h = map(int, a.size.split("x"))
@@ -31,10 +36,16 @@ def main() -> int:
     from specwarp.client import Warper
     from specwarp.server import load_scene, render
 
+    from specwarp.evaluation import metrics
+
+    score = metrics.psnr if a.srgb else psnr
     warper = Warper(w, h)
+    variants = [v for v in a.leaf_flows.split(",") if v]
+    extra = {v: Warper(w, h, leaf_flow=v) for v in variants}
+    cols = ["ours", "naive", "diffuse", "none"] + [f"ours:{v}" for v in variants]
     rows = {}
-    print(f"| scene ({a.solver}) | depth | ours spec | naive spec | diffuse spec | none spec | ours all | naive all | diffuse all | none all |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print(f"| scene ({a.solver}) | depth | " + " | ".join(f"{c} spec" for c in cols) + " | " + " | ".join(f"{c} all" for c in cols) + " |")
+    print("|---|---:|" + "---:|" * (2 * len(cols)))
     for name in a.scenes.split(","):
         sc = load_scene(name)
         cam = sc.default_camera(w, h)
@@ -46,10 +57,13 @@ def main() -> int:
         row = {}
         for m in ("ours", "naive", "diffuse", "none"):
             img = warper.warp(prep, cam2, method=m, solver=a.solver).image
-            row[m] = (psnr(new.composite, img, spec), psnr(new.composite, img))
+            row[m] = (score(new.composite, img, spec), score(new.composite, img))
+        for v, wv in extra.items():
+            img = wv.warp(old.tree, cam2, method="ours", solver=a.solver).image
+            row[f"ours:{v}"] = (score(new.composite, img, spec), score(new.composite, img))
         rows[name] = row
-        print(f"| {name} | {depth} | " + " | ".join(f"{row[m][0]:.2f}" for m in ("ours", "naive", "diffuse", "none")) + " | "
-              + " | ".join(f"{row[m][1]:.2f}" for m in ("ours", "naive", "diffuse", "none")) + " |")
+        print(f"| {name} | {depth} | " + " | ".join(f"{row[m][0]:.2f}" for m in cols) + " | "
+              + " | ".join(f"{row[m][1]:.2f}" for m in cols) + " |", flush=True)
     if a.json:
         with open(a.json, "w") as f:
             json.dump(rows, f, indent=1)

@@ -130,8 +130,9 @@ def test_bench_json_fields(tmp_path):
         assert w["total_ms"] > 0 and w["wall_ms"] > 0 and len(w["wall_runs_ms"]) == 2 and w["stages_ms"]
     assert doc["rerender_ms"] > 0
     bw = doc["bandwidth_floor"]
-    # D, R, T: rgb + z + valid (5 floats) each, plus the root material index: 16 float32 per pixel
-    assert bw["bytes"] == 160 * 90 * 16 * 4 and bw["ms"] > 0 and bw["check_sum_rel_err"] < 1e-4
+    # D, R, T: rgb + z + valid (5 floats) each, plus the material index of every node (the server
+    # writes leaf materials too): 18 float32 per pixel
+    assert bw["bytes"] == 160 * 90 * 18 * 4 and bw["ms"] > 0 and bw["check_sum_rel_err"] < 1e-4
     assert doc["paper_total_ms"] == 18.37
     for s in ("ours-gd", "ours-gn"):
         assert set(doc["ratios"][s]) == {"vs_naive", "vs_rerender", "vs_bandwidth_floor", "vs_paper"}

@@ -27,10 +27,13 @@ from wire_trees import MATERIALS, check_roundtrip, random_tree
     z_max=st.sampled_from([1e-3, 10.0, 3e4]),
     inf_frac=st.sampled_from([0.0, 0.1, 1.0]),
     cam_bits=st.sampled_from([64, 32]),
+    leaf_mat=st.booleans(),
 )
-def test_property_roundtrip(h, w, depth, drop, seed, n_mat, depth_map, compress, rgb_max, z_max, inf_frac, cam_bits):
+def test_property_roundtrip(h, w, depth, drop, seed, n_mat, depth_map, compress, rgb_max, z_max, inf_frac, cam_bits, leaf_mat):
     mats = MaterialTable(MATERIALS.materials[:n_mat])
-    t = random_tree(h=h, w=w, depth=depth, seed=seed, materials=mats, drop=drop, rgb_max=rgb_max, z_max=z_max, inf_frac=inf_frac)
+    t = random_tree(h=h, w=w, depth=depth, seed=seed, materials=mats, drop=drop, rgb_max=rgb_max, z_max=z_max, inf_frac=inf_frac,
+                    leaf_materials=leaf_mat)
+    assert not leaf_mat or all(p in t.material for p in t.paths)
     check_roundtrip(t, wire.encode(t, depth_map=depth_map, compress=compress, camera_precision=cam_bits),
                     cam_rtol=0.0 if cam_bits == 64 else 2e-7)
 
@@ -42,6 +45,7 @@ def fuzz_frames():
         wire.encode(random_tree(h=9, w=13, depth=2, seed=2), depth_map="half", compress=None),
         wire.encode(random_tree(h=7, w=11, depth=1, seed=3), depth_map="linear", compress="zlib"),
         wire.encode(random_tree(h=8, w=8, depth=3, seed=4, drop=0.3), depth_map="inverse", compress="lzma", camera_precision=16),
+        wire.encode(random_tree(h=9, w=10, depth=2, seed=5, leaf_materials=True), compress="zstd"),  # leaf materials
     ]
 
 

@@ -19,9 +19,11 @@ MATERIALS = MaterialTable(
 )
 
 
-def random_tree(h=9, w=16, depth=1, seed=0, materials=MATERIALS, drop=0.0, rgb_max=1.0, z_max=10.0, inf_frac=0.1):
+def random_tree(h=9, w=16, depth=1, seed=0, materials=MATERIALS, drop=0.0, rgb_max=1.0, z_max=10.0, inf_frac=0.1,
+                leaf_materials=False):
     """A random but valid tree: every node of a full tree of ``depth`` (each non-root node dropped
-    with probability ``drop``), random masks consistent with the materials, values in range."""
+    with probability ``drop``), random masks consistent with the materials, values in range;
+    ``leaf_materials``: leaves carry a material index too (the material their ray hit)."""
     rng = np.random.default_rng(seed)
     cam = Camera.look_at(rng.normal(size=3) * 3 + [0, 1, 5], [0, 0, 0], width=w, height=h, fov_y_deg=float(rng.uniform(20, 90)))
     kinds = [m.kind for m in materials]
@@ -41,7 +43,7 @@ def random_tree(h=9, w=16, depth=1, seed=0, materials=MATERIALS, drop=0.0, rgb_m
         rgb = (rng.random((h, w, 3)) * rgb_max).astype(np.float32)
         nodes[p] = Node(rgb, z, v)
         has_children = any(c in paths for c in ((p if p != "D" else "") + e for e in "RT"))
-        if has_children or p == "D":
+        if has_children or p == "D" or leaf_materials:
             choices = spec if (has_children and spec) else list(range(len(materials)))
             material[p] = rng.choice(choices, (h, w)).astype(np.int32)
     # children only where the parent's material has them (re-applied after materials are chosen)

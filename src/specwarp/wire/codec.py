@@ -2,7 +2,7 @@
 
 One frame carries one RGBZ ray tree (paper §3.2 "Transmitted data", DESIGN §6): per node 8-bit RGB
 after one linear tone-map scale shared by all nodes, 16-bit depth (:mod:`specwarp.wire.depth`) and a
-validity bit; the material index of every internal node at ``MaterialTable.bits`` bits per pixel; the
+validity bit; the material index of every internal node (and of every leaf that has one) at ``MaterialTable.bits`` bits per pixel; the
 material table; the camera. All integers little-endian. Byte layout (``docs/wire.md`` has the table):
 
 * preamble, 16 bytes: ``magic "SWRT" | version u16 = 1 | flags u16 = 0 | header_len u32 | header_crc u32``
