@@ -10,6 +10,7 @@ per-size state; :class:`Prepared` is a decoded ray tree (reusable for many targe
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field, replace
 
@@ -27,6 +28,9 @@ SOLVERS = ("gn", "gd")
 #: how ``ours`` warps a leaf pixel whose hit surface is itself specular (its subtree collapsed into
 #: the leaf: view-dependent radiance whose Z is not the depth of what it shows), see ``Warper``
 LEAF_FLOWS = ("parent", "fallback", "specular")
+#: a refractive-hit T leaf whose exit ray is within this angle of the primary ray looks through a
+#: window (parallel faces) and keeps its specular flow (measured: 2–5° alike, 10° worse)
+WINDOW_DEG = 5.0
 
 
 def _dr():
@@ -46,7 +50,8 @@ class Prepared:
             (the input of the ``none`` and ``naive`` methods).
         leaf_specular: {leaf path: Bool (N)}: valid old pixels of a depth-1 leaf (a child of the
             root) whose ray hit a refractive surface (dielectric or thin dielectric); only for
-            leaves that came with a material index (see ``Warper``'s ``leaf_flow``).
+            leaves that came with a material index, and not where a T leaf looks through a window
+            (see ``Warper``'s ``leaf_flow`` and ``WINDOW_DEG``).
     """
 
     camera: Camera
@@ -154,7 +159,8 @@ class Warper:
             dielectric: the back face of a glass ball; its collapsed subtree is a lens whose image
             lies near the entry surface, and its radiance is view-dependent, so its own Z does not
             reproject it). Needs leaf materials in the tree; every other leaf pixel (diffuse, mirror
-            or coat hits, deeper leaves, trees without leaf materials) keeps the specular flow.
+            or coat hits, deeper leaves, a T leaf whose exit ray is parallel to the primary ray
+            within ``WINDOW_DEG``: a slab, trees without leaf materials) keeps the specular flow.
             ``parent`` (default): read the leaf through the root's diffuse flow (as ``diffuse``
             does); the specular solve skips those lanes. ``fallback``: the specular flow where it
             converges, the diffuse flow elsewhere. ``specular``: the specular flow (the behaviour
@@ -239,7 +245,18 @@ class Warper:
                 nd = nodes[p]
                 if p in ("R", "T"):  # a child of the root (see Warper's leaf_flow)
                     kind = mats.kind_of(nd.material, nd.valid)
-                    leaf_spec[p] = nd.valid & ~nd.inf & ((kind == KIND_DIELECTRIC) | (kind == KIND_THIN))
+                    refr = nd.valid & ~nd.inf & ((kind == KIND_DIELECTRIC) | (kind == KIND_THIN))
+                    if p == "T":  # a ray inside a medium hitting its far side: a window, or a lens?
+                        # the exit ray (refracted at the far side, normals reconstructed from the
+                        # leaf's positions) within WINDOW_DEG of the primary ray: parallel faces (a
+                        # slab), which do not focus; its image lies beyond, so the leaf keeps its
+                        # specular flow. Otherwise (a ball: a lens imaging the room near its front,
+                        # or total internal reflection) the root's diffuse flow.
+                        nrm = S.reconstruct_normals(m, W, H, replace(nd, valid=refr))
+                        e, ok, _ = S.specular_direction(m, mats, "T", nd.dir_in, nrm, nd.material, nd.inside, refr)
+                        window = ok & nd.inside & (dr.dot(e, nodes["D"].dir_in) > math.cos(math.radians(WINDOW_DEG)))
+                        refr = refr & ~window
+                    leaf_spec[p] = refr
                     clock.mark("leaf_specular", leaf_spec[p])
                 nd.material = None
         old = {p: self._as_view(nodes[p], mats, nodes, p) for p in paths}
