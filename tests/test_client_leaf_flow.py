@@ -18,7 +18,7 @@ from specwarp.errors import WarpError
 from test_client_scenes import moved, psnr
 
 #: the tolerance of "ours >= naive" on glass-sphere and showcase (depth 1): measured margins are
-#: +0.05 dB (glass-sphere, specular pixels) and +0.12 dB (showcase), see docs/client.md
+#: +0.04 dB (glass-sphere, specular pixels) and +0.12 dB (showcase), see docs/client.md
 TOL_DB = 0.1
 
 
@@ -27,7 +27,7 @@ def glass_scenes(backend_name):
     from specwarp.server import load_scene, render
 
     out = {}
-    for name in ("glass-sphere", "showcase"):
+    for name in ("glass-sphere", "showcase", "glass-slab"):  # all at depth 1
         sc = load_scene(name)
         cam = sc.default_camera(320, 180)
         cam2 = moved(cam, sc.scale)
@@ -81,10 +81,11 @@ def test_leaf_materials_round_trip_exr_and_wire(glass_scenes, tmp_path):
     assert set(wire.decode(wire.encode(old)).material) == {"D"}
 
 
-@pytest.mark.parametrize("name", ["glass-sphere", "showcase"])
+@pytest.mark.parametrize("name", ["glass-sphere", "showcase", "glass-slab"])
 def test_ours_not_below_naive_with_leaf_materials(glass_scenes, name):
     """Depth 1: ours >= naive (within TOL_DB) over the specular pixels and the whole image, and the
-    refractive-hit T leaf read through the diffuse flow gains over its specular flow."""
+    refractive-hit T leaf read through the diffuse flow gains over its specular flow (glass-slab:
+    the T leaf looks through a window, parallel faces, and mostly keeps its specular flow)."""
     from specwarp.client import Warper
 
     _, old, new, cam2 = glass_scenes[name]
@@ -98,7 +99,7 @@ def test_ours_not_below_naive_with_leaf_materials(glass_scenes, name):
     print(name, row)
     assert row["ours"][0] >= row["naive"][0] - TOL_DB, row
     assert row["ours"][1] >= row["naive"][1] - TOL_DB, row
-    gain = {"glass-sphere": 2.0, "showcase": 0.4}[name]  # measured +2.8 / +0.7 dB
+    gain = {"glass-sphere": 2.0, "showcase": 0.4, "glass-slab": 0.0}[name]  # measured +2.8 / +0.7 / +0.13 dB
     assert row["ours"][0] >= row["specular"][0] + gain, row
 
 
@@ -142,9 +143,10 @@ def test_leaf_flow_variants_and_bad_value(glass_scenes):
     assert np.isfinite(res.image).all() and 0.9 < res.converged["T"] <= 1.0
     # "parent": the T lanes read through the diffuse flow are not solved (Δ undefined there)
     res = Warper(320, 180).warp(old.tree, cam2, return_flows=True)
-    t_need = np.isfinite(res.flows["T"][..., 0])
-    assert np.isnan(res.delta["T"][t_need]).mean() > 0.9
-    assert np.allclose(res.flows["T"][t_need], res.flows["D"][t_need], atol=1e-6)
+    t_got = np.isfinite(res.flows["T"][..., 0])
+    unsolved = t_got & np.isnan(res.delta["T"])
+    assert unsolved.sum() > 0.9 * t_got.sum()  # a ball: nearly no "window" pixels keep the solve
+    assert np.array_equal(res.flows["T"][unsolved], res.flows["D"][unsolved])
 
 
 @pytest.mark.parametrize("solver", ["gn", "gd"])
