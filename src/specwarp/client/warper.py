@@ -243,7 +243,7 @@ class Warper:
             elif nodes[p].material is not None:
                 # a leaf: its material spawns nothing in this tree, but says where its hit is specular
                 nd = nodes[p]
-                if p in ("R", "T"):  # a child of the root (see Warper's leaf_flow)
+                if p in ("R", "T") and self.leaf_flow != "specular":  # a child of the root (see leaf_flow)
                     kind = mats.kind_of(nd.material, nd.valid)
                     refr = nd.valid & ~nd.inf & ((kind == KIND_DIELECTRIC) | (kind == KIND_THIN))
                     if p == "T":  # a ray inside a medium hitting its far side: a window, or a lens?
