@@ -610,9 +610,13 @@ def push_pull(m, width: int, height: int, rgb, valid):
 
 def push_pull_many(m, width: int, height: int, items):
     """:func:`push_pull` of several images ``[(rgb, valid), …]`` in lockstep: one kernel per
-    pyramid level for all of them (shared index arithmetic, half the launches for R and T)."""
-    cur = [(dr.select(v, c, 0.0), dr.select(v, 1.0, 0.0)) for c, v in items]
-    levels = [(width, height, cur)]
+    pyramid level for all of them (shared index arithmetic, half the launches for R and T).
+
+    The finest level is read straight from the inputs (a masked gather of ``rgb`` where ``valid``),
+    so the masked colour and the 0/1 weight of the full-size level are never written to memory;
+    only the coarser levels are."""
+    lv0 = [(c, v) for c, v in items]
+    levels = [(width, height, None)]
     while levels[-1][0] > 1 or levels[-1][1] > 1:
         w0, h0, prev = levels[-1]
         w1, h1 = (w0 + 1) // 2, (h0 + 1) // 2
@@ -625,20 +629,28 @@ def push_pull_many(m, width: int, height: int, items):
             for dx in (0, 1):
                 xx, yy = 2 * x + dx, 2 * y + dy
                 js.append((yy * w0 + xx, (xx < w0) & (yy < h0)))
-        for c0, a0 in prev:
+        for k in range(len(items)):
             cs = dr.zeros(m.Array3f, w1 * h1)
             ws = dr.zeros(m.Float, w1 * h1)
             for j, inb in js:
-                a = dr.gather(m.Float, a0, j, inb)
-                cs += a * dr.gather(m.Array3f, c0, j, inb & (a > 0.0))
+                if prev is None:  # the inputs: weight 1 where valid, 0 elsewhere
+                    ok = dr.gather(m.Bool, lv0[k][1], j, inb)
+                    a = dr.select(ok, 1.0, 0.0)
+                    cs += dr.gather(m.Array3f, lv0[k][0], j, ok)
+                else:
+                    c0, a0 = prev[k]
+                    a = dr.gather(m.Float, a0, j, inb)
+                    cs += a * dr.gather(m.Array3f, c0, j, inb & (a > 0.0))
                 ws += a
             nxt.append((dr.select(ws > 0.0, cs / dr.maximum(ws, 1e-20), 0.0), dr.minimum(ws, 1.0)))
         dr.eval(nxt)
         levels.append((w1, h1, nxt))
     # push
-    ups = [c for c, _ in levels[-1][2]]
+    ups = [c for c, _ in levels[-1][2]] if levels[-1][2] is not None else [dr.select(v, c, 0.0) for c, v in lv0]
     for lv in range(len(levels) - 2, -1, -1):
         w0, h0, cur = levels[lv]
+        if cur is None:
+            cur = [(dr.select(v, c, 0.0), dr.select(v, 1.0, 0.0)) for c, v in lv0]
         w1, h1 = levels[lv + 1][0], levels[lv + 1][1]
         i = dr.arange(m.UInt32, w0 * h0)
         y = i // w0
@@ -658,7 +670,8 @@ def push_pull_many(m, width: int, height: int, items):
                 + ((1 - fx) * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x0, need) \
                 + (fx * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x1, need)
             new_ups.append(a0 * c0 + (1.0 - a0) * up)
-        dr.eval(new_ups)
+        if lv > 0:
+            dr.eval(new_ups)
         ups = new_ups
     return [dr.select(v, c, u) for (c, v), u in zip(items, ups)]
 
