@@ -549,6 +549,7 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     ``dr.compress`` and gathered); ``Δ(p*) > eps_deg`` marks the pixel undefined."""
     N = width * height
     needed = parent.valid & ~parent.inf & mats.has_child(parent.material, event, parent.valid)
+    dr.eval(needed)  # once: the compaction below and the outputs read it
     # compact the lanes to solve; the last pixel always joins (masked off unless needed), so the
     # lane count is never 0 and no Python branch depends on data (the warp can be frozen)
     idx = dr.compress(needed | (dr.arange(m.UInt32, N) == N - 1))

@@ -373,7 +373,7 @@ class Warper:
             return S.NewNode(valid=valid, needed=m.Bool(valid) | True, loc=loc, P=None, inf=None, dir_in=None, rgb=None)
         rootw = S.warp_root(m, W, H, inp["cam_new"], root_old, loc, valid)
         mark("warp_nodes.D", rootw.rgb, rootw.P, rootw.dir_in, rootw.valid,
-             *[a for a in (rootw.normal, rootw.material, rootw.inside) if a is not None])
+             *[a for a in (rootw.inf, rootw.normal, rootw.material, rootw.inside) if a is not None])
         return rootw
 
     def _stage_child(self, inp, p, par, rootw, method, solver, mark) -> S.NewNode:
