@@ -617,6 +617,9 @@ def push_pull_many(m, width: int, height: int, items):
     so the masked colour and the 0/1 weight of the full-size level are never written to memory;
     only the coarser levels are."""
     lv0 = [(c, v) for c, v in items]
+    # evaluate the inputs together first: the gathers below would otherwise evaluate a lazy input
+    # one channel at a time (the whole composite three times over inside a frozen recording)
+    dr.eval(lv0)
     levels = [(width, height, None)]
     while levels[-1][0] > 1 or levels[-1][1] > 1:
         w0, h0, prev = levels[-1]
