@@ -81,6 +81,9 @@ class NewNode:
         delta: Float, final angular error Δ in degrees (specular nodes; 0 for D).
         iterations: mean solver iterations over the solved lanes (specular nodes).
         solved: number of solved (compacted) lanes.
+
+    For a specular child, the fields other than the masks (``valid``, ``needed``, ``inf``,
+    ``inside``) are defined only where ``needed`` (uninitialised elsewhere): read them masked.
     """
 
     valid: object
@@ -576,17 +579,25 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, conv)
     conv &= taps.valid
 
-    def put(tp, val, default=0):
-        out = dr.full(tp, default, N) if default != 0 else dr.zeros(tp, N)
-        dr.scatter(out, val, idx, act)
+    def put(tp, val):
+        # Masks (Bool) start from zeros and get the solved lanes. Every other field is written on
+        # *all* compacted lanes, so it is defined wherever the node is needed; elsewhere it is left
+        # uninitialised (``dr.empty``: no memset of a full-size buffer per field and frame), and
+        # every reader masks it by ``valid``/``needed``.
+        if tp is m.Bool:
+            out = dr.zeros(tp, N)
+            dr.scatter(out, val, idx, act)
+        else:
+            out = dr.empty(tp, N)
+            dr.scatter(out, val, idx)
         return out
 
     rgb = taps.lerp(m.Array3f, old.rgb)
     res = NewNode(
         valid=put(m.Bool, conv), needed=needed, loc=put(m.Array2f, p), P=None, inf=None, dir_in=None,
-        rgb=put(m.Array3f, dr.select(conv, rgb, 0.0)), delta=put(m.Float, dr.select(act, e, 1e9), 1e9),
+        rgb=put(m.Array3f, dr.select(conv, rgb, 0.0)), delta=put(m.Float, dr.select(act, e, 1e9)),
     )
-    res.extra = {"it": put(m.Float, m.Float(it))}
+    res.extra = {"it": put(m.Float, m.Float(dr.select(act, it, 0)))}
     if old.material is not None:  # an internal node: its children need its warped geometry
         res.P = put(m.Array3f, taps.lerp(m.Array3f, old.P))
         res.inf = put(m.Bool, taps.nearest(m.Bool, old.inf) & conv)

@@ -303,7 +303,7 @@ class Warper:
                 flows[p] = fl
                 if p != "D" and nw.delta is not None:
                     dl = self._host1(nw.delta).astype(np.float32)
-                    dl[dl >= 1e8] = np.nan
+                    dl[(dl >= 1e8) | ~self._host1(nw.needed).astype(bool)] = np.nan  # undefined where not needed
                     delta[p] = dl
         timings.update(clock.ms)
         timings["total"] = sum(clock.ms.values())
