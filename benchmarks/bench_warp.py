@@ -2,7 +2,12 @@
 median of N runs) for the gd and gn solvers, per stage (the paper's Table 1 layout), the first
 call's compile time and peak memory above the loaded tree.
 
-    PYTHONPATH=src python benchmarks/bench_warp.py [--scene pool] [--size 1280x720] [--runs 10] [--json out.json]
+    PYTHONPATH=src python benchmarks/bench_warp.py [--scene pool] [--size 1280x720] [--runs 10] [--threads N] [--json out.json]
+
+Reports wall time AND process CPU time per warp (all threads): the machine is shared, so the CPU
+time is the steadier number. ``--threads N`` calls ``dr.set_thread_count(N)`` first (Dr.Jit's
+default on this machine: 2 worker threads + the main thread). Steady-state page faults per warp
+are reported too (0 means every buffer comes from Dr.Jit's allocation cache).
 """
 from __future__ import annotations
 
@@ -37,7 +42,10 @@ def print_table(out) -> None:
     print(f"| Total (decode + warp, instrumented) | | {tot['gn']:.1f} | {tot['gd']:.1f} |")
     print(f"| Warp, instrumented (median / min) | | {out['gn']['median_ms']:.1f} / {out['gn']['min_ms']:.1f} | {out['gd']['median_ms']:.1f} / {out['gd']['min_ms']:.1f} |")
     print(f"| Warp, frozen (median / min) | | {out['gn']['frozen_median_ms']:.1f} / {out['gn']['frozen_min_ms']:.1f} | {out['gd']['frozen_median_ms']:.1f} / {out['gd']['frozen_min_ms']:.1f} |")
+    print(f"| Process CPU per warp (all threads), instrumented / frozen | | {out['gn']['cpu_ms_median']:.0f} / {out['gn']['frozen_cpu_ms_median']:.0f} | {out['gd']['cpu_ms_median']:.0f} / {out['gd']['frozen_cpu_ms_median']:.0f} |")
+    print(f"| Minor page faults per warp (steady state), instrumented / frozen | | {out['gn']['minflt_per_warp']:.0f} / {out['gn']['frozen_minflt_per_warp']:.0f} | {out['gd']['minflt_per_warp']:.0f} / {out['gd']['frozen_minflt_per_warp']:.0f} |")
     print(f"| First call (compile), instrumented | | {out['gn']['first_call_ms']:.0f} | {out['gd']['first_call_ms']:.0f} |")
+    print(f"| Load average (1 min) before / after | | {out['load'][0]:.1f} / {out['gn']['load_after'][0]:.1f} | {out['gn']['load_after'][0]:.1f} / {out['gd']['load_after'][0]:.1f} |")
 
 
 def main() -> int:
@@ -49,12 +57,16 @@ def main() -> int:
     ap.add_argument("--scene", default="pool")
     ap.add_argument("--size", default="1280x720")
     ap.add_argument("--runs", type=int, default=10)
+    ap.add_argument("--threads", type=int, help="dr.set_thread_count(N) before warping (default: Dr.Jit's)")
     ap.add_argument("--json")
     a = ap.parse_args()
     w, h = map(int, a.size.split("x"))
     backend.init()
     import drjit as dr
     from specwarp.client import Warper
+
+    if a.threads is not None:
+        dr.set_thread_count(a.threads)
     from specwarp.server import load_scene, render
 
     sc = load_scene(a.scene)
@@ -66,6 +78,8 @@ def main() -> int:
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     out = {"scene": a.scene, "size": [w, h], "runs": a.runs, "backend": backend.describe(),
            "load": os.getloadavg(), "cpus": len(os.sched_getaffinity(0))}
+    import drjit as dr
+    out["drjit_threads"] = dr.thread_count()
     warper = Warper(w, h)
     t = time.perf_counter()
     prep = warper.prepare(tree)
@@ -75,6 +89,7 @@ def main() -> int:
         warper.warp(prep, cam2, solver=solver)
         first = (time.perf_counter() - t) * 1e3
         runs, cpu, stages = [], [], {}
+        flt0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
         for i in range(a.runs):
             c = cam2.with_pose(cam2.world_to_cam)  # same pose, new camera object (new opaque values)
             t, tc = time.perf_counter(), time.process_time()
@@ -83,6 +98,7 @@ def main() -> int:
             cpu.append((time.process_time() - tc) * 1e3)
             for k, v in r.timings.items():
                 stages.setdefault(k, []).append(v)
+        minflt = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - flt0) / a.runs
         # frozen replay (dr.freeze): the display-rate path, total time only
         fw = Warper(w, h, frozen=True)
         fprep = fw.prepare(tree)
@@ -91,11 +107,14 @@ def main() -> int:
         ffirst = (time.perf_counter() - t) * 1e3
         fr, fc = [], []
         for i in range(a.runs + 2):
+            if i == 2:
+                fflt0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
             c = cam2.with_pose(cam2.world_to_cam)
             t, tc = time.perf_counter(), time.process_time()
             fres = fw.warp(fprep, c, solver=solver)
             fr.append((time.perf_counter() - t) * 1e3)
             fc.append((time.process_time() - tc) * 1e3)
+        fminflt = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - fflt0) / a.runs
         fr, fc = fr[2:], fc[2:]  # the second call re-records once (auto-opaque detection)
         assert np.abs(fres.image - r.image).max() < 1e-4
         dec = []
@@ -109,6 +128,8 @@ def main() -> int:
             "frozen_min_ms": min(fr),
             "frozen_cpu_ms_median": statistics.median(fc),
             "frozen_first_call_ms": ffirst,
+            "minflt_per_warp": minflt,
+            "frozen_minflt_per_warp": fminflt,
             "median_ms": statistics.median(runs),
             "min_ms": min(runs),
             "cpu_ms_median": statistics.median(cpu),
