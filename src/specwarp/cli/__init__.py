@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import importlib.util
 import sys
 
 from ..errors import SpecwarpError
@@ -62,11 +61,6 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"specwarp {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for mod in COMMAND_MODULES:
-        try:
-            if importlib.util.find_spec(mod) is None:  # command module not built yet
-                continue
-        except ModuleNotFoundError:
-            continue
         importlib.import_module(mod).register(sub)
     return parser
 
