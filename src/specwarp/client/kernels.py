@@ -182,6 +182,9 @@ class Taps:
         # across an edge: interpolate only among the taps on the nearest tap's surface
         # (renormalised), so that each surface extends continuously up to its rim
         z_best = dr.select(best == 0, zs[0], dr.select(best == 1, zs[1], dr.select(best == 2, zs[2], zs[3])))
+        #: the key at the nearest valid tap (0 where no tap is valid): ``nearest(Float, key)``
+        #: without a second gather
+        self.z_best = z_best
         ws = []
         for k in range(4):
             same = self.ok[k] & ((dr.abs(zs[k] - z_best) <= tau * z_best) | (dr.isinf(zs[k]) & dr.isinf(z_best)))
@@ -198,6 +201,11 @@ class Taps:
         for k in range(4):
             out += self.w[k] * dr.gather(tp, source, self.idx[k], self.ok[k] & (self.w[k] > 0.0))
         return out
+
+    def nearest_inf(self):
+        """``nearest(Bool, inf)`` of a node whose ``inf`` is ``valid & isinf(z)`` and whose key is
+        ``z`` where valid: read from the key already fetched (no gather)."""
+        return self.valid & dr.isinf(self.z_best)
 
     def nearest(self, tp, source):
         """The value of ``source`` at the nearest valid tap (for integer attributes)."""

@@ -329,7 +329,7 @@ def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float
         "ok": ok,
         "rgb": taps.lerp(m.Array3f, old.rgb),
         "P": taps.lerp(m.Array3f, old.P),
-        "inf": dr.select(ok, taps.nearest(m.Bool, old.inf), False),
+        "inf": taps.nearest_inf(),  # = select(ok, nearest(inf), False): ok = taps.valid
     }
     if with_dir:
         out["dir_in"] = dr.normalize(taps.lerp(m.Array3f, old.dir_in))
@@ -380,7 +380,7 @@ def _direction_at(m, width, height, old: OldNode, w, p, active):
 
 def _direction_from_taps(m, taps: Taps, old: OldNode, w, active):
     q = taps.lerp(m.Array3f, old.P)
-    is_inf = dr.isinf(taps.nearest(m.Float, old.key))
+    is_inf = dr.isinf(taps.z_best)  # = the key at the nearest valid tap
     d = dr.normalize(dr.select(is_inf, q, q - w))
     ok = active & (taps.cont if STRICT_FETCH else taps.valid) & (dr.squared_norm(d) > 0.0)
     return d, ok
@@ -393,7 +393,7 @@ def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str
     ``λ = 1 − Δd/(Δd + Δs)``. Returns the best of {blend, p_d, p_s}: ``(p0, Δ0, d0, ok0)`` with the
     direction ``d0`` found there."""
     taps = Taps(m, width, height, old.key, p_d.x, p_d.y, TAU_SPECULAR, active)
-    zs = taps.nearest(m.Float, old.key)
+    zs = taps.z_best  # = nearest(Float, key), already fetched
     has_z = active & taps.valid
     zs_inf = has_z & dr.isinf(zs)
     zs = dr.select(has_z & ~zs_inf, zs, 0.0)
@@ -600,7 +600,7 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     res.extra = {"it": put(m.Float, m.Float(dr.select(act, it, 0)))}
     if old.material is not None:  # an internal node: its children need its warped geometry
         res.P = put(m.Array3f, taps.lerp(m.Array3f, old.P))
-        res.inf = put(m.Bool, taps.nearest(m.Bool, old.inf) & conv)
+        res.inf = put(m.Bool, taps.nearest_inf() & conv)
         res.dir_in = put(m.Array3f, omega)
         nn = taps.lerp(m.Array3f, old.normal)
         nn = dr.select(dr.squared_norm(nn) > 1e-12, dr.normalize(nn), -omega)
