@@ -322,11 +322,13 @@ def diffuse_flow(m, width: int, height: int, cam_new: CamParams, root: OldNode, 
 
 def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float = TAU_DIFFUSE, with_dir: bool = True) -> dict:
     """Read every attribute of an old node at old-image locations ``loc`` (bilinear within a
-    surface, nearest across edges). Returns a dict of the :class:`NewNode` fields plus ``ok``."""
+    surface, nearest across edges). Returns a dict of the :class:`NewNode` fields plus ``ok`` and
+    ``taps`` (the :class:`Taps` read, for further fetches at the same locations)."""
     taps = Taps(m, width, height, old.key, loc.x, loc.y, tau, active)
     ok = active & taps.valid
     out = {
         "ok": ok,
+        "taps": taps,
         "rgb": taps.lerp(m.Array3f, old.rgb),
         "P": taps.lerp(m.Array3f, old.P),
         "inf": taps.nearest_inf(),  # = select(ok, nearest(inf), False): ok = taps.valid
@@ -359,15 +361,18 @@ def warp_root(m, width: int, height: int, cam_new: CamParams, root: OldNode, loc
     )
 
 
-def warp_diffuse_child(m, width: int, height: int, mats: MaterialArrays, event: str, parent: NewNode, old: OldNode, loc) -> NewNode:
-    """Baseline ``diffuse``: a child node read through the *diffuse* flow of the root."""
+def warp_diffuse_child(m, width: int, height: int, mats: MaterialArrays, event: str, parent: NewNode, old: OldNode, loc,
+                       return_taps: bool = False):
+    """Baseline ``diffuse``: a child node read through the *diffuse* flow of the root (and, with
+    ``return_taps``, the :class:`Taps` of ``old`` at ``loc`` it read through)."""
     needed = parent.valid & mats.has_child(parent.material, event, parent.valid)
     f = fetch_node(m, width, height, old, loc, needed)
     ok = f["ok"]
-    return NewNode(
+    nd = NewNode(
         valid=ok, needed=needed, loc=loc, P=f["P"], inf=f["inf"], dir_in=f["dir_in"],
         rgb=dr.select(ok, f["rgb"], 0.0), material=f.get("material"), normal=f.get("normal"), inside=f.get("inside"),
     )
+    return (nd, f["taps"]) if return_taps else nd
 
 
 # =================================================================================== 5. specular flow

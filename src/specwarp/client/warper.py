@@ -448,9 +448,10 @@ class Warper:
         solve) or through the specular flow only where that converged (``"fallback"``). Every other
         pixel: the specular flow, unchanged."""
         dr, m, W, H = _dr(), self.m, self.width, self.height
-        nd = S.warp_diffuse_child(m, W, H, mats, p[-1], par, old, par.loc)
-        taps = Taps(m, W, H, old.key, par.loc.x, par.loc.y, S.TAU_DIFFUSE, nd.valid)
-        use_par = nd.valid & taps.valid & taps.nearest(m.Bool, spec_leaf)
+        # the taps of that read (active where needed) equal a read masked by ``nd.valid`` on every
+        # lane where ``nd.valid``, so they also give the nearest tap's ``spec_leaf``
+        nd, taps = S.warp_diffuse_child(m, W, H, mats, p[-1], par, old, par.loc, return_taps=True)
+        use_par = nd.valid & taps.nearest(m.Bool, spec_leaf)
         mark(f"warp_nodes.{p}", nd.rgb, nd.valid, use_par)
         if self.leaf_flow == "parent":
             nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], replace(par, valid=par.valid & ~use_par), old,
