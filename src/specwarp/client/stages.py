@@ -448,7 +448,12 @@ def solve_gd(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
 
     def fd(p, e, off, hh, act):
         ef, okf = delta(p + off, act)
-        eb, okb = delta(p - off, act & ~okf)
+        back = act & ~okf  # rarely needed: skipped by packets with no such lane (as in solve_gn)
+        eb, okb = dr.if_stmt(
+            args=(p - off, back), cond=back,
+            true_fn=lambda q, a: delta(q, a),
+            false_fn=lambda q, a: (dr.zeros(m.Float, dr.width(q)), dr.zeros(m.Bool, dr.width(q))),
+            label="GD backward difference")
         return dr.select(okf, (ef - e) / hh, (e - eb) / hh), act & (okf | okb)
 
     s = m.Float(1.0)
@@ -497,7 +502,14 @@ def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
 
     def jac(p, r, off, hh, act):
         rf, okf = resid(p + off, act)
-        rb, okb = resid(p - off, act & ~okf)
+        # the backward difference is rarely needed: a symbolic ``if`` lets a SIMD packet in which
+        # no lane needs it skip the fetch (its value is read only where ``okf`` is False)
+        back = act & ~okf
+        rb, okb = dr.if_stmt(
+            args=(p - off, back), cond=back,
+            true_fn=lambda q, a: resid(q, a),
+            false_fn=lambda q, a: (dr.zeros(m.Array3f, dr.width(q)), dr.zeros(m.Bool, dr.width(q))),
+            label="GN backward difference")
         return dr.select(okf, (rf - r) / hh, (r - rb) / hh), act & (okf | okb)
 
     if d0 is None:
