@@ -450,8 +450,21 @@ class Warper:
         dr, m, W, H = _dr(), self.m, self.width, self.height
         # the taps of that read (active where needed) equal a read masked by ``nd.valid`` on every
         # lane where ``nd.valid``, so they also give the nearest tap's ``spec_leaf``
-        nd, taps = S.warp_diffuse_child(m, W, H, mats, p[-1], par, old, par.loc, return_taps=True)
-        use_par = nd.valid & taps.nearest(m.Bool, spec_leaf)
+        # lanes where the child is not needed read nothing (valid False, rgb 0): a symbolic ``if``
+        # lets the SIMD packets with no such lane skip the whole fetch
+        needed = par.valid & mats.has_child(par.material, p[-1], par.valid)
+
+        def read(loc):
+            nd, taps = S.warp_diffuse_child(m, W, H, mats, p[-1], par, old, loc, return_taps=True)
+            return nd.valid, nd.rgb, nd.valid & taps.nearest(m.Bool, spec_leaf)
+
+        def skip(loc):
+            n = dr.width(loc)
+            return dr.zeros(m.Bool, n), dr.zeros(m.Array3f, n), dr.zeros(m.Bool, n)
+
+        nd_valid, nd_rgb, use_par = dr.if_stmt(args=(par.loc,), cond=needed, true_fn=read, false_fn=skip,
+                                               label="leaf child read")
+        nd = S.NewNode(valid=nd_valid, needed=needed, loc=par.loc, P=None, inf=None, dir_in=None, rgb=nd_rgb)
         mark(f"warp_nodes.{p}", nd.rgb, nd.valid, use_par)
         if self.leaf_flow == "parent":
             nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], replace(par, valid=par.valid & ~use_par), old,
