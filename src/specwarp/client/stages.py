@@ -322,14 +322,16 @@ def diffuse_flow(m, width: int, height: int, cam_new: CamParams, root: OldNode, 
 
 def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float = TAU_DIFFUSE, with_dir: bool = True) -> dict:
     """Read every attribute of an old node at old-image locations ``loc`` (bilinear within a
-    surface, nearest across edges). Returns a dict of the :class:`NewNode` fields plus ``ok``."""
+    surface, nearest across edges). Returns a dict of the :class:`NewNode` fields plus ``ok`` and
+    ``taps`` (the :class:`Taps` read, for further fetches at the same locations)."""
     taps = Taps(m, width, height, old.key, loc.x, loc.y, tau, active)
     ok = active & taps.valid
     out = {
         "ok": ok,
+        "taps": taps,
         "rgb": taps.lerp(m.Array3f, old.rgb),
         "P": taps.lerp(m.Array3f, old.P),
-        "inf": dr.select(ok, taps.nearest(m.Bool, old.inf), False),
+        "inf": taps.nearest_inf(),  # = select(ok, nearest(inf), False): ok = taps.valid
     }
     if with_dir:
         out["dir_in"] = dr.normalize(taps.lerp(m.Array3f, old.dir_in))
@@ -359,15 +361,18 @@ def warp_root(m, width: int, height: int, cam_new: CamParams, root: OldNode, loc
     )
 
 
-def warp_diffuse_child(m, width: int, height: int, mats: MaterialArrays, event: str, parent: NewNode, old: OldNode, loc) -> NewNode:
-    """Baseline ``diffuse``: a child node read through the *diffuse* flow of the root."""
+def warp_diffuse_child(m, width: int, height: int, mats: MaterialArrays, event: str, parent: NewNode, old: OldNode, loc,
+                       return_taps: bool = False):
+    """Baseline ``diffuse``: a child node read through the *diffuse* flow of the root (and, with
+    ``return_taps``, the :class:`Taps` of ``old`` at ``loc`` it read through)."""
     needed = parent.valid & mats.has_child(parent.material, event, parent.valid)
     f = fetch_node(m, width, height, old, loc, needed)
     ok = f["ok"]
-    return NewNode(
+    nd = NewNode(
         valid=ok, needed=needed, loc=loc, P=f["P"], inf=f["inf"], dir_in=f["dir_in"],
         rgb=dr.select(ok, f["rgb"], 0.0), material=f.get("material"), normal=f.get("normal"), inside=f.get("inside"),
     )
+    return (nd, f["taps"]) if return_taps else nd
 
 
 # =================================================================================== 5. specular flow
@@ -380,7 +385,7 @@ def _direction_at(m, width, height, old: OldNode, w, p, active):
 
 def _direction_from_taps(m, taps: Taps, old: OldNode, w, active):
     q = taps.lerp(m.Array3f, old.P)
-    is_inf = dr.isinf(taps.nearest(m.Float, old.key))
+    is_inf = dr.isinf(taps.z_best)  # = the key at the nearest valid tap
     d = dr.normalize(dr.select(is_inf, q, q - w))
     ok = active & (taps.cont if STRICT_FETCH else taps.valid) & (dr.squared_norm(d) > 0.0)
     return d, ok
@@ -393,7 +398,7 @@ def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str
     ``λ = 1 − Δd/(Δd + Δs)``. Returns the best of {blend, p_d, p_s}: ``(p0, Δ0, d0, ok0)`` with the
     direction ``d0`` found there."""
     taps = Taps(m, width, height, old.key, p_d.x, p_d.y, TAU_SPECULAR, active)
-    zs = taps.nearest(m.Float, old.key)
+    zs = taps.z_best  # = nearest(Float, key), already fetched
     has_z = active & taps.valid
     zs_inf = has_z & dr.isinf(zs)
     zs = dr.select(has_z & ~zs_inf, zs, 0.0)
@@ -443,7 +448,12 @@ def solve_gd(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
 
     def fd(p, e, off, hh, act):
         ef, okf = delta(p + off, act)
-        eb, okb = delta(p - off, act & ~okf)
+        back = act & ~okf  # rarely needed: skipped by packets with no such lane (as in solve_gn)
+        eb, okb = dr.if_stmt(
+            args=(p - off, back), cond=back,
+            true_fn=lambda q, a: delta(q, a),
+            false_fn=lambda q, a: (dr.zeros(m.Float, dr.width(q)), dr.zeros(m.Bool, dr.width(q))),
+            label="GD backward difference")
         return dr.select(okf, (ef - e) / hh, (e - eb) / hh), act & (okf | okb)
 
     s = m.Float(1.0)
@@ -492,7 +502,14 @@ def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
 
     def jac(p, r, off, hh, act):
         rf, okf = resid(p + off, act)
-        rb, okb = resid(p - off, act & ~okf)
+        # the backward difference is rarely needed: a symbolic ``if`` lets a SIMD packet in which
+        # no lane needs it skip the fetch (its value is read only where ``okf`` is False)
+        back = act & ~okf
+        rb, okb = dr.if_stmt(
+            args=(p - off, back), cond=back,
+            true_fn=lambda q, a: resid(q, a),
+            false_fn=lambda q, a: (dr.zeros(m.Array3f, dr.width(q)), dr.zeros(m.Bool, dr.width(q))),
+            label="GN backward difference")
         return dr.select(okf, (rf - r) / hh, (r - rb) / hh), act & (okf | okb)
 
     if d0 is None:
@@ -600,7 +617,7 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     res.extra = {"it": put(m.Float, m.Float(dr.select(act, it, 0)))}
     if old.material is not None:  # an internal node: its children need its warped geometry
         res.P = put(m.Array3f, taps.lerp(m.Array3f, old.P))
-        res.inf = put(m.Bool, taps.nearest(m.Bool, old.inf) & conv)
+        res.inf = put(m.Bool, taps.nearest_inf() & conv)
         res.dir_in = put(m.Array3f, omega)
         nn = taps.lerp(m.Array3f, old.normal)
         nn = dr.select(dr.squared_norm(nn) > 1e-12, dr.normalize(nn), -omega)
