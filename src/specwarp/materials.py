@@ -235,6 +235,28 @@ def fresnel_conductor(cos_theta_i, eta, k):
     return 0.5 * (rp + rs)
 
 
+def fresnel_conductor_dr(cos_theta_i, eta, k):
+    """:func:`fresnel_conductor` on Dr.Jit arrays (any backend; ``eta``/``k`` may be per-channel
+    arrays such as ``Color3f`` or one channel's ``Float``). Used by the server's and the client's
+    kernels, so both composite with the same formula."""
+    import drjit as dr
+
+    c = dr.clip(dr.abs(cos_theta_i), 0.0, 1.0)
+    c2 = c * c
+    s2 = 1.0 - c2
+    n2, k2 = eta * eta, k * k
+    t0 = n2 - k2 - s2
+    a2b2 = dr.safe_sqrt(t0 * t0 + 4.0 * n2 * k2)
+    t1 = a2b2 + c2
+    a = dr.safe_sqrt(0.5 * (a2b2 + t0))
+    t2 = 2.0 * c * a
+    rs = (t1 - t2) / dr.maximum(t1 + t2, 1e-12)
+    t3 = c2 * a2b2 + s2 * s2
+    t4 = t2 * s2
+    rp = rs * (t3 - t4) / dr.maximum(t3 + t4, 1e-12)
+    return 0.5 * (rp + rs)
+
+
 def child_weights(m: Material, cos_theta_i) -> dict[str, np.ndarray]:
     """The composite weights of ``m``'s children at ``cos_theta_i`` (see module doc): {child: (..., 3)}."""
     c = np.asarray(cos_theta_i, dtype=np.float64)

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import drjit as dr
 import numpy as np
 
+from ..materials import fresnel_conductor_dr
+
 from ..camera import Camera
 from ..materials import KINDS
 
@@ -227,25 +229,6 @@ def fresnel_dielectric(m, cos_i, eta):
     return dr.select(tir, 1.0, 0.5 * (rs * rs + rp * rp))
 
 
-def fresnel_conductor(m, cos_i, n, k):
-    """Conductor Fresnel for complex IOR ``n + i k`` (one channel; as
-    :func:`specwarp.materials.fresnel_conductor`)."""
-    c = dr.clip(dr.abs(cos_i), 0.0, 1.0)
-    c2 = c * c
-    s2 = 1.0 - c2
-    n2, k2 = n * n, k * k
-    t0 = n2 - k2 - s2
-    a2b2 = dr.safe_sqrt(t0 * t0 + 4.0 * n2 * k2)
-    t1 = a2b2 + c2
-    a = dr.safe_sqrt(0.5 * (a2b2 + t0))
-    t2 = 2.0 * c * a
-    rs = (t1 - t2) / dr.maximum(t1 + t2, 1e-12)
-    t3 = c2 * a2b2 + s2 * s2
-    t4 = t2 * s2
-    rp = rs * (t3 - t4) / dr.maximum(t3 + t4, 1e-12)
-    return 0.5 * (rp + rs)
-
-
 class MaterialArrays:
     """The material table as small Dr.Jit arrays (``MaterialTable.arrays()``), gathered per pixel."""
 
@@ -292,7 +275,7 @@ class MaterialArrays:
         ce = dr.gather(m.Array3f, self.cond_eta, mat, active)
         ck = dr.gather(m.Array3f, self.cond_k, mat, active)
         perfect = dr.gather(m.Bool, self.perfect, mat, active)
-        fc = m.Array3f(*(fresnel_conductor(m, cos_i, ce[c], ck[c]) for c in range(3)))
+        fc = m.Array3f(*(fresnel_conductor_dr(cos_i, ce[c], ck[c]) for c in range(3)))
         fc = dr.select(perfect, 1.0, fc)
         w_r = dr.select(k == KIND_CONDUCTOR, fc, m.Array3f(dr.select(k == KIND_THIN, r_thin, f)))
         w_r = dr.select(active & (k != KIND_DIFFUSE), w_r, 0.0)

@@ -712,18 +712,8 @@ def push_pull_many(m, width: int, height: int, items):
 def _radiance(m, mats: MaterialArrays, p: str, nodes: dict, filled: dict):
     from ..raytree import child_path
 
-    node = nodes[p]
-    c = filled[p]
-    kids = [(e, child_path(p, e)) for e in "RT" if child_path(p, e) in nodes]
-    if not kids or node.material is None:
-        return c
-    cos_i = dr.abs(dr.dot(node.dir_in, node.normal))
-    cos_i = dr.select(node.inside, -cos_i, cos_i)
-    w_r, w_t = mats.weights(node.material, cos_i, node.valid)
-    for e, cp in kids:
-        wgt = w_r if e == "R" else w_t
-        c = c + dr.select(nodes[cp].needed, wgt * _radiance(m, mats, cp, nodes, filled), 0.0)
-    return c
+    kids = {cp: _radiance(m, mats, cp, nodes, filled) for cp in (child_path(p, e) for e in "RT") if cp in nodes}
+    return local_radiance(m, mats, p, nodes, kids, base=filled[p])
 
 
 def node_radiance(m, mats: MaterialArrays, paths: list[str], nodes: dict, filled: dict):
@@ -736,13 +726,14 @@ def node_radiance(m, mats: MaterialArrays, paths: list[str], nodes: dict, filled
     return _radiance(m, mats, "D", nodes, filled)
 
 
-def local_radiance(m, mats: MaterialArrays, p: str, nodes: dict, filled_children: dict):
-    """``I(p) = rgb(p) + Σ_c w_c·F(c)`` at one node, from its children's *hole-filled subtree
-    radiance* ``F(c)`` (``filled_children``). Used bottom-up by :func:`fill_and_composite`."""
+def local_radiance(m, mats: MaterialArrays, p: str, nodes: dict, filled_children: dict, base=None):
+    """``I(p) = base + Σ_c w_c·F(c)`` at one node, from its children's *hole-filled subtree
+    radiance* ``F(c)`` (``filled_children``); ``base`` defaults to the node's own ``rgb``. Used
+    bottom-up by :func:`fill_and_composite` and recursively by :func:`node_radiance`."""
     from ..raytree import child_path
 
     node = nodes[p]
-    c = node.rgb
+    c = node.rgb if base is None else base
     kids = [(e, child_path(p, e)) for e in "RT" if child_path(p, e) in filled_children]
     if not kids or node.material is None:
         return c

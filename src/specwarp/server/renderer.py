@@ -37,7 +37,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import CameraError, SceneError
-from ..materials import KINDS
+from ..materials import KINDS, fresnel_conductor_dr  # noqa: F401  (re-exported for tests)
 from ..raytree import Node, RayTree, all_paths, child_path, parent_of
 
 K_DIFFUSE, K_CONDUCTOR, K_DIELECTRIC, K_THIN, K_PLASTIC = (KINDS.index(k) for k in ("diffuse", "conductor", "dielectric", "thindielectric", "plastic"))
@@ -129,27 +129,6 @@ def _tables(scene):
 
 
 # ---------------------------------------------------------------------------------- Fresnel in Dr.Jit
-def fresnel_conductor_dr(cos_theta_i, eta, k):
-    """Conductor Fresnel reflectance (same formula as :func:`specwarp.materials.fresnel_conductor`),
-    ``cos_theta_i``: Float, ``eta``/``k``: Color3f -> Color3f."""
-    import drjit as dr
-
-    c = dr.clip(dr.abs(cos_theta_i), 0.0, 1.0)
-    c2 = c * c
-    s2 = 1.0 - c2
-    n2, k2 = eta * eta, k * k
-    t0 = n2 - k2 - s2
-    a2b2 = dr.sqrt(dr.maximum(t0 * t0 + 4.0 * n2 * k2, 0.0))
-    t1 = a2b2 + c2
-    a = dr.sqrt(dr.maximum(0.5 * (a2b2 + t0), 0.0))
-    t2 = 2.0 * c * a
-    rs = (t1 - t2) / (t1 + t2)
-    t3 = c2 * a2b2 + s2 * s2
-    t4 = t2 * s2
-    rp = rs * (t3 - t4) / (t3 + t4)
-    return 0.5 * (rp + rs)
-
-
 def fresnel_dielectric_dr(cos_theta_i, eta):
     """Dielectric Fresnel ``(F, cos_theta_t, eta_ti)`` via ``mi.fresnel`` (signed cosine convention
     of :func:`specwarp.materials.fresnel_dielectric`)."""
