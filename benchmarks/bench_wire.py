@@ -22,7 +22,6 @@ import numpy as np
 
 import specwarp
 from specwarp import backend, wire
-from specwarp.wire import depth as dm
 from specwarp.wire import study
 
 
@@ -147,18 +146,6 @@ def client_normals(warper, tree) -> np.ndarray:
     return np.stack([np.asarray(c, np.float64) for c in (n.x, n.y, n.z)], -1).reshape(tree.shape + (3,))
 
 
-def _target_camera(cam, scale):
-    """A small head motion: 3% of the scene scale sideways and up, and a 1.5° yaw."""
-    c2w = cam.cam_to_world.copy()
-    c2w[:3, 3] += 0.03 * scale * c2w[:3, 0] + 0.015 * scale * c2w[:3, 1]
-    a = np.radians(1.5)
-    rot = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
-    c2w[:3, :3] = c2w[:3, :3] @ rot
-    from specwarp import Camera
-
-    return Camera.from_cam_to_world(c2w, width=cam.width, height=cam.height, fov_y_deg=cam.fov_y_deg, near=cam.near, far=cam.far)
-
-
 def sec_depth(a, res):
     from specwarp import server
 
@@ -182,7 +169,7 @@ def sec_depth(a, res):
         base = {"scene": name, "mapping": "float32", "normal err °": ang(nf, nx),
                 "raw normal err °": ang(study.raw_normals(cam, D.z, D.valid), nx)}
         if warper is not None:
-            tc = _target_camera(cam, it["scale"])
+            tc = study.study_motion(cam, it["scale"])
             gres = server.render(server.load_scene(name), tc, depth=1)
             gt, spec = gres.composite, gres.tree.root_specular_mask()
             img = warper.warp(t, tc).image
@@ -241,7 +228,7 @@ def sec_camera(a, res):
         t = it["tree"]
         D = t.nodes["D"]
         fin = D.valid & np.isfinite(D.z)
-        tc = _target_camera(t.camera, it["scale"])
+        tc = study.study_motion(t.camera, it["scale"])
         ref = tc.project(study.positions(t.camera, D.z)[fin])[:, :2]
         for bits in (64, 32, 16):
             u = wire.decode(wire.encode(t, camera_precision=bits))

@@ -12,19 +12,10 @@ import numpy as np
 import pytest
 
 import specwarp  # noqa: F401
-from specwarp import Camera, wire
+from specwarp import wire
 from specwarp.wire import study
 
 W, H = 320, 180
-
-
-def moved(cam: Camera, scale: float) -> Camera:
-    c2w = cam.cam_to_world.copy()
-    c2w[:3, 3] += 0.03 * scale * c2w[:3, 0] + 0.015 * scale * c2w[:3, 1]
-    a = np.radians(1.5)
-    rot = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
-    c2w[:3, :3] = c2w[:3, :3] @ rot
-    return Camera.from_cam_to_world(c2w, width=cam.width, height=cam.height, fov_y_deg=cam.fov_y_deg, near=cam.near, far=cam.far)
 
 
 def _scenes():
@@ -48,7 +39,7 @@ def psnrs(backend_name):
         sc = load_scene(name)
         cam = sc.default_camera(W, H)
         tree = render(sc, cam, depth=1).tree
-        cam2 = moved(cam, sc.scale)
+        cam2 = study.study_motion(cam, sc.scale)
         gt = render_composite(sc, cam2, depth=1)
         dec = wire.decode(wire.encode(tree))
         out[name] = (study.psnr(gt, warper.warp(tree, cam2).image), study.psnr(gt, warper.warp(dec, cam2).image))

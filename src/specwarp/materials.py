@@ -22,9 +22,8 @@ interior side (the ray leaves the medium), in which case the relative IOR is 1/Î
 """
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass, field
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 

@@ -12,7 +12,6 @@ import os
 import sys
 import time
 
-from ..errors import SpecwarpError
 
 QUILT_MAX_SIDE = 16384
 

@@ -383,7 +383,6 @@ class Warper:
         Each can be recorded by ``dr.freeze`` (``frozen``; split so that no ``dr.compress`` shares a
         recording with a ``scatter_reduce``). ``clock`` times each stage when not frozen.
         Returns ``({"image", "stats"}, nodes_new, filled)``."""
-        m = self.m
         mark = clock.mark if (clock is not None and not frozen) else (lambda name, *a: None)
         paths = preorder(inp["nodes"])
         shape = tuple(paths) + tuple(p for p in paths if inp["nodes"][p].material is not None) \

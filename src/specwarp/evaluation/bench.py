@@ -21,8 +21,6 @@ divide our warp time by each reference; the paper's Table 1 (GeForce GTX 765M, 2
 from __future__ import annotations
 
 import datetime as _dt
-import json
-import os
 import statistics
 import time
 

@@ -42,7 +42,6 @@ import os
 import sys
 from typing import Any
 
-import numpy as np
 
 from . import figures as F
 from . import motions as MO

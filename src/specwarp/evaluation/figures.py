@@ -130,6 +130,7 @@ def convergence_plot(path: str | os.PathLike, curves: dict[str, np.ndarray], pix
     ax.set_title("Δ at the marked pixels (solid gd, dashed gn)", fontsize=9)
     ax.legend(fontsize=6, ncol=2)
     ax = axes[k0 + 1]
+    ax2 = ax.twinx()
     for j, (solver, c) in enumerate(curves.items()):
         c = np.asarray(c, dtype=np.float64)
         it = np.arange(c.shape[0])
@@ -140,7 +141,6 @@ def convergence_plot(path: str | os.PathLike, curves: dict[str, np.ndarray], pix
         ax.plot(it, np.maximum(q[:, 1], 1e-4), styles.get(solver, "-"), color=col, label=f"{solver} median")
         ax.fill_between(it, np.maximum(q[:, 0], 1e-4), np.maximum(q[:, 2], 1e-4), color=col, alpha=0.2,
                         label=f"{solver} 25–90 %")
-        ax2 = ax.twinx() if j == 0 else ax2
         ax2.plot(it, 100 * conv, styles.get(solver, "-"), color="k", lw=0.9, alpha=0.6, label=f"{solver} % < ε")
     ax.axhline(eps_deg, color="k", lw=0.8, ls=":")
     ax.set_yscale("log")

@@ -392,8 +392,6 @@ def spawn_along(si, d):
 
 
 def _to_np(x, h: int, w: int, c: int | None = None) -> np.ndarray:
-    import drjit as dr
-
     a = np.asarray(x.numpy() if hasattr(x, "numpy") else x)
     if c is None:
         return a.reshape(h, w).copy()

@@ -1,7 +1,6 @@
 """Commands of the streaming area: ``serve``, ``client``, ``netem-proxy``, ``simulate``."""
 from __future__ import annotations
 
-import argparse
 import asyncio
 import json
 import logging
@@ -168,7 +167,7 @@ def run_client_cmd(args) -> int:
 
 
 def run_proxy(args) -> int:
-    from .netsim import NetworkConditions, parse_duration
+    from .netsim import NetworkConditions
     from .proxy import Relay
 
     host, _, port = args.listen.rpartition(":")
@@ -203,7 +202,7 @@ def run_simulate(args) -> int:
     from rich.console import Console
     from rich.progress import Progress
 
-    from .netsim import NetworkConditions, parse_duration
+    from .netsim import NetworkConditions
     from .simulate import SimConfig, markdown_table, run_simulation
 
     cond = NetworkConditions.parse(f"latency={args.latency},jitter={args.jitter},drop={args.drop},seed={args.seed}")

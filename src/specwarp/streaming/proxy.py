@@ -10,10 +10,8 @@ from __future__ import annotations
 
 import asyncio
 import itertools
-import json
 import logging
 
-from . import protocol as P
 from .netsim import DelayLine, NetworkConditions
 from .server import ServerConfigError, is_loopback
 

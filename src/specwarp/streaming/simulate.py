@@ -20,7 +20,7 @@ import gc
 import json
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -110,7 +110,6 @@ def run_simulation(cfg: SimConfig, progress=None) -> dict:
     base = renderer.info.camera
     source = pose_source(cfg.trajectory, base, renderer.info.scale, cfg.magnitude, cfg.period)
     sch = schedule(cfg)
-    warmup_ticks = None
     # pose of a (possibly pre-window) tick index relative to the window
     dt = 1.0 / cfg.display_fps
 
@@ -120,7 +119,6 @@ def run_simulation(cfg: SimConfig, progress=None) -> dict:
 
     warper = Warper(cfg.width, cfg.height)
     needed = sorted({u for u in sch.used if u is not None})
-    trees: dict[int, object] = {}
     rows = []
     frames_out = []
     wire_bytes = []

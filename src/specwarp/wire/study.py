@@ -106,3 +106,14 @@ def psnr(ref: np.ndarray, img: np.ndarray, mask: np.ndarray | None = None) -> fl
         d = d[mask]
     mse = float(np.mean(d)) if d.size else 0.0
     return float("inf") if mse == 0 else 10 * np.log10(1.0 / mse)
+
+
+def study_motion(cam: Camera, scale: float) -> Camera:
+    """The small head motion of the wire measurements (bench_wire, tests/test_wire_warp): 3 % of the
+    scene scale right, 1.5 % up, and a 1.5° yaw about the camera's up axis."""
+    c2w = cam.cam_to_world.copy()
+    c2w[:3, 3] += 0.03 * scale * c2w[:3, 0] + 0.015 * scale * c2w[:3, 1]
+    a = np.radians(1.5)
+    rot = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    c2w[:3, :3] = c2w[:3, :3] @ rot
+    return Camera.from_cam_to_world(c2w, width=cam.width, height=cam.height, fov_y_deg=cam.fov_y_deg, near=cam.near, far=cam.far)
