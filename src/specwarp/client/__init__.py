@@ -8,6 +8,7 @@ Public API: :class:`Warper` (one per image size and backend), :meth:`Warper.prep
 from __future__ import annotations
 
 from ..errors import WarpError
+from .batch import BatchResult
 from .warper import METHODS, SOLVERS, Prepared, Warper, WarpResult, warp
 
-__all__ = ["Warper", "Prepared", "WarpResult", "warp", "WarpError", "METHODS", "SOLVERS"]
+__all__ = ["Warper", "Prepared", "WarpResult", "BatchResult", "warp", "WarpError", "METHODS", "SOLVERS"]

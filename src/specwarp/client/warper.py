@@ -362,6 +362,20 @@ class Warper:
                           iterations=iterations, nodes=out_nodes, flows=flows, delta=delta, method=method,
                           solver=solver, first_call=first)
 
+    def warp_many(self, prepared: Prepared, cameras, method: str = "ours", solver: str = "gn", mean: bool = True,
+                  **kw):
+        """Warp one prepared tree to S cameras as one batch: the mean image (``mean=True``) or the
+        S images, with per-sample statistics; hole filling once per exposure and the samples seeded
+        from a reference sample (see :mod:`specwarp.client.batch`; options ``seed``, ``fill``,
+        ``seed_deg``). Returns a :class:`~specwarp.client.batch.BatchResult`.
+
+        Raises:
+            WarpError: an empty camera list, a camera of another size, a tree not prepared here.
+        """
+        from .batch import warp_many
+
+        return warp_many(self, prepared, cameras, method=method, solver=solver, mean=mean, **kw)
+
     def _stat_names(self, method: str, prep: Prepared) -> list[str]:
         names = [] if method == "none" else ["D.valid"]
         if method in ("ours", "diffuse"):
@@ -421,16 +435,18 @@ class Warper:
              *[a for a in (rootw.inf, rootw.normal, rootw.material, rootw.inside) if a is not None])
         return rootw
 
-    def _stage_child(self, inp, p, par, rootw, method, solver, mark) -> S.NewNode:
-        """One child node: the specular flow (``ours``) or the root's diffuse flow (``diffuse``)."""
+    def _stage_child(self, inp, p, par, rootw, method, solver, mark, seed=None) -> S.NewNode:
+        """One child node: the specular flow (``ours``) or the root's diffuse flow (``diffuse``).
+        ``seed``: ``specular_flow``'s ``p_init`` (batched warps, :mod:`specwarp.client.batch`)."""
         m, W, H = self.m, self.width, self.height
         mats = MaterialArrays(m, arrays=inp["mats"])
         old = inp["nodes"][p]
         spec_leaf = inp.get("leaf_specular", {}).get(p)
         if method == "ours" and spec_leaf is not None and self.leaf_flow != "specular":
-            nw = self._leaf_child(inp, p, par, mats, old, spec_leaf, solver, mark)
+            nw = self._leaf_child(inp, p, par, mats, old, spec_leaf, solver, mark, seed)
         elif method == "ours":
-            nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter)
+            nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter,
+                                 **({"p_init": seed} if seed is not None else {}))
             mark(f"specular_flow.{p}", nw.rgb, nw.valid, nw.loc, nw.delta,
              *[a for a in (nw.P, nw.normal, nw.material, nw.inside) if a is not None])
         else:
@@ -438,7 +454,7 @@ class Warper:
             mark(f"warp_nodes.{p}", nw.rgb, nw.valid, nw.P)
         return nw
 
-    def _leaf_child(self, inp, p, par, mats, old, spec_leaf, solver, mark) -> S.NewNode:
+    def _leaf_child(self, inp, p, par, mats, old, spec_leaf, solver, mark, seed=None) -> S.NewNode:
         """A child of the root that is a leaf with leaf materials (``ours``): at the new pixels where
         the leaf, read through the parent's (the root's diffuse) flow, hit a refractive surface
         (``spec_leaf`` at the nearest tap), its radiance is view-dependent and its Z is not the depth
@@ -467,9 +483,10 @@ class Warper:
         mark(f"warp_nodes.{p}", nd.rgb, nd.valid, use_par)
         if self.leaf_flow == "parent":
             nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], replace(par, valid=par.valid & ~use_par), old,
-                                 solver, self.eps_deg, self.max_iter)
+                                 solver, self.eps_deg, self.max_iter, **({"p_init": seed} if seed is not None else {}))
         else:  # "fallback": solve everywhere, keep the specular result where it converged
-            nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter)
+            nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter,
+                                 **({"p_init": seed} if seed is not None else {}))
             use_par &= ~nw.valid
         res = S.NewNode(
             valid=dr.select(use_par, nd.valid, nw.valid), needed=nw.needed | use_par,
