@@ -92,13 +92,17 @@ def standard_cases(tree: RayTree, samples: int = 16, names=None) -> list[Case]:
 
 
 def run_case(scene, tree: RayTree, warper, case: Case, methods=("ours", "naive"), *, solver: str = "gn",
-             prepared: PreparedTree | None = None, on_sample=None) -> CaseResult:
+             prepared: PreparedTree | None = None, on_sample=None, batch: bool = True, batch_options: dict | None = None,
+             gt: list[GroundTruth] | None = None) -> CaseResult:
     """Warp ``case`` with every method (one ``prepare`` for all; pass ``prepared`` to share it
-    between cases) and compare with ground truth."""
+    between cases) and compare with ground truth (``gt``: that of an earlier ``CaseResult`` of the
+    same case, not rendered again). ``batch``, ``batch_options``: as
+    :func:`~specwarp.apps.views.eye_exposures`."""
     import time
 
-    gt = [render_exposure(scene, case.exposure.cameras(tree.camera, eye_offset=o, convergence=case.convergence),
-                          depth=tree.depth, on_sample=on_sample) for o in case.offsets]
+    if gt is None:
+        gt = [render_exposure(scene, case.exposure.cameras(tree.camera, eye_offset=o, convergence=case.convergence),
+                              depth=tree.depth, on_sample=on_sample) for o in case.offsets]
     prep = prepared if prepared is not None else prepare(warper, tree)
     images, metrics, seconds = {}, {}, {}
     ref = np.concatenate([g.image for g in gt], axis=1)
@@ -106,7 +110,8 @@ def run_case(scene, tree: RayTree, warper, case: Case, methods=("ours", "naive")
     for m in methods:
         t0 = time.perf_counter()
         ex: list[Exposed] = eye_exposures(warper, prep, case.offsets, exposure=case.exposure, convergence=case.convergence,
-                                          method=m, solver=solver, on_sample=on_sample)
+                                          method=m, solver=solver, on_sample=on_sample, batch=batch,
+                                          batch_options=batch_options)
         seconds[m] = time.perf_counter() - t0
         images[m] = [e.image for e in ex]
         metrics[m] = compare(ref, np.concatenate(images[m], axis=1), spec)

@@ -157,17 +157,22 @@ def _sync() -> None:
 
 
 def expose(warper, prepared, cameras: Sequence[Camera], *, method: str = "ours", solver: str = "gn",
-           height: int | None = None, width: int | None = None, on_sample=None) -> Exposed:
+           height: int | None = None, width: int | None = None, on_sample=None, batch: bool = True,
+           **batch_options) -> Exposed:
     """Mean of the warps of one prepared tree to ``cameras`` (the core of every application).
-
-    The sum is accumulated in Dr.Jit (``WarpResult.image_dr``) and read back once.
 
     Args:
         warper: the client (``Warper``).
         prepared: ``Warper.prepare(tree)`` (decoded once, reused for every camera).
         cameras: S >= 1 sample cameras of the tree's size.
-        method, solver: passed to ``Warper.warp``.
+        method, solver: passed to the warper.
         on_sample: optional callable run after each sample warp (progress bars).
+        batch: ``True`` (default): one ``Warper.warp_many`` (hole filling once per exposure, the
+            samples seeded from a reference sample: :mod:`specwarp.client.batch`; ``batch_options``
+            are its ``seed``, ``fill``, ``seed_deg``). ``False``: S ``Warper.warp`` calls, the sum
+            kept in Dr.Jit (``WarpResult.image_dr``), read back once.
+    Raises:
+        AppError: no cameras; WarpError: a camera of another size (from the warper).
     """
     import drjit as dr
 
@@ -176,6 +181,11 @@ def expose(warper, prepared, cameras: Sequence[Camera], *, method: str = "ours",
     h = height or cameras[0].height
     w = width or cameras[0].width
     t0 = time.perf_counter()
+    if batch and hasattr(warper, "warp_many"):
+        r = warper.warp_many(prepared, list(cameras), method=method, solver=solver, mean=True, on_sample=on_sample,
+                             **batch_options)
+        image = np.nan_to_num(r.image, nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32, copy=False)
+        return Exposed(image, list(cameras), time.perf_counter() - t0, list(r.sample_ms), r.mean_converged())
     acc = None
     ms: list[float] = []
     conv_sum: dict[str, float] = {}
@@ -200,7 +210,7 @@ def expose(warper, prepared, cameras: Sequence[Camera], *, method: str = "ours",
 
 def eye_exposures(warper, tree, offsets: Sequence[float], *, exposure: Exposure | None = None,
                   convergence: float | None = None, method: str = "ours", solver: str = "gn",
-                  on_sample=None) -> list[Exposed]:
+                  on_sample=None, batch: bool = True, batch_options: dict | None = None) -> list[Exposed]:
     """One exposure per eye of a rig on the camera's +X axis, all from one ``prepare``.
 
     Args:
@@ -210,6 +220,7 @@ def eye_exposures(warper, tree, offsets: Sequence[float], *, exposure: Exposure 
         exposure: lens and shutter integration (default: one pinhole sample per eye).
         convergence: view depth of the zero-parallax plane (``None`` = parallel rig).
         on_sample: optional callable run after each sample warp.
+        batch, batch_options: :func:`expose`'s ``batch`` and its ``Warper.warp_many`` options.
     """
     check_method(method, solver)
     exposure = exposure or Exposure()
@@ -218,7 +229,7 @@ def eye_exposures(warper, tree, offsets: Sequence[float], *, exposure: Exposure 
         check_rig_extent("aperture", exposure.aperture, pt.tree)
     return [
         expose(warper, pt.prepared, exposure.cameras(pt.camera, eye_offset=o, convergence=convergence), method=method, solver=solver,
-               on_sample=on_sample)
+               on_sample=on_sample, batch=batch, **(batch_options or {}))
         for o in offsets
     ]
 

@@ -36,11 +36,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..camera import Camera
 from ..errors import WarpError
 from ..raytree import child_path, node_depth, parent_of, preorder
 from . import stages as S
-from .kernels import CamParams, MaterialArrays, Taps, pixel_grid, sum1
+from .kernels import CamParams, MaterialArrays, Taps, sum1
 
 SEEDS = ("none", "specular", "all")
 FILLS = ("once", "each")
@@ -126,7 +125,7 @@ def check_args(warper, prepared, cameras, method: str, solver: str, seed: str, f
 
 
 def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn", mean: bool = True, *,
-              seed: str = "specular", fill: str = "once", seed_deg: float = SEED_DEG) -> BatchResult:
+              seed: str = "specular", fill: str = "once", seed_deg: float = SEED_DEG, on_sample=None) -> BatchResult:
     """Warp ``prepared`` to every camera of ``cameras`` (see the module doc).
 
     Args:
@@ -139,6 +138,7 @@ def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn
         fill: ``"once"`` (default; ``mean=True`` only) or ``"each"`` (every sample hole-filled and
             composited as ``Warper.warp``, then averaged).
         seed_deg: the largest angular error (degrees) at which a reference ``p*`` seeds a solve.
+        on_sample: optional callable run after each sample (progress bars).
     Raises:
         WarpError: an empty camera list, a camera of another size or not rigid, a bad option.
     """
@@ -175,6 +175,8 @@ def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn
             images_dr[i] = m.Array3f(prepared.old_composite)
             stats[i] = dr.zeros(m.Float, 1)
             sample_ms[i] = (time.perf_counter() - ts) * 1e3
+            if on_sample is not None:
+                on_sample()
             continue
         seeded = k > 0 and seed != "none"
         if seeded and seed == "all":
@@ -208,6 +210,8 @@ def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn
             dr.eval(acc, stats[i])
         dr.sync_thread()
         sample_ms[i] = (time.perf_counter() - ts) * 1e3
+        if on_sample is not None:
+            on_sample()
     timings["samples"] = sum(sample_ms)
     t = time.perf_counter()
     coverage = 1.0
@@ -220,7 +224,7 @@ def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn
         elif per_fill:
             image_dr = acc * inv
         else:
-            image_dr, cov = _finish_mean(warper, method, acc)
+            image_dr, cov = _finish_mean(warper, method, acc, inv)
             coverage = cov
         image_dr = m.Array3f(*(dr.select(dr.isfinite(image_dr[c]), image_dr[c], 0.0) for c in range(3)))
         dr.eval(image_dr)
@@ -369,27 +373,86 @@ def _accumulate(warper, mats, inp, method, paths, nodes_new, acc):
     return {k: tuple(a + b for a, b in zip(acc[k], add[k])) for k in add}
 
 
-def _finish_mean(warper, method, acc):
-    """The mean image from the running sums: children's mean radiance push–pulled over their
-    complete pixels, scaled by their mean weight, plus the mean root colour; then one push–pull of
-    the root. Returns ``(Array3f, number of pixels some sample found (Float, 1 entry))``."""
+def push_pull_weighted(m, width: int, height: int, items):
+    """Push–pull (Gortler et al. 1996, as :func:`~specwarp.client.stages.push_pull_many`) of images
+    ``[(rgb, weight), …]`` with a fractional weight in [0, 1] at the finest level: a pixel keeps
+    ``a·rgb + (1 − a)·(the coarser levels' estimate)``, so a pixel that some of the S samples found
+    (``a`` = their share) takes the rest from its neighbourhood, as a single warp fills the samples
+    that missed it. ``a = 1``: kept as it is; ``a = 0``: a hole. Returns [Array3f (N)]."""
+    dr = _dr()
+    lv0 = [(c, dr.clip(a, 0.0, 1.0)) for c, a in items]
+    dr.eval(lv0)
+    levels = [(width, height, lv0)]
+    while levels[-1][0] > 1 or levels[-1][1] > 1:
+        w0, h0, prev = levels[-1]
+        w1, h1 = (w0 + 1) // 2, (h0 + 1) // 2
+        i = dr.arange(m.UInt32, w1 * h1)
+        y = i // w1
+        x = i - y * w1
+        js = []
+        for dy in (0, 1):
+            for dx in (0, 1):
+                xx, yy = 2 * x + dx, 2 * y + dy
+                js.append((yy * w0 + xx, (xx < w0) & (yy < h0)))
+        nxt = []
+        for c0, a0 in prev:
+            cs = dr.zeros(m.Array3f, w1 * h1)
+            ws = dr.zeros(m.Float, w1 * h1)
+            for j, inb in js:
+                a = dr.gather(m.Float, a0, j, inb)
+                cs += a * dr.gather(m.Array3f, c0, j, inb & (a > 0.0))
+                ws += a
+            nxt.append((dr.select(ws > 0.0, cs / dr.maximum(ws, 1e-20), 0.0), dr.minimum(ws, 1.0)))
+        dr.eval(nxt)
+        levels.append((w1, h1, nxt))
+    ups = [c for c, _ in levels[-1][2]]
+    for lv in range(len(levels) - 2, -1, -1):
+        w0, h0, cur = levels[lv]
+        w1, h1 = levels[lv + 1][0], levels[lv + 1][1]
+        i = dr.arange(m.UInt32, w0 * h0)
+        y = i // w0
+        x = i - y * w0
+        cx = dr.clip((m.Float(x) + 0.5) * 0.5 - 0.5, 0.0, w1 - 1.0)
+        cy = dr.clip((m.Float(y) + 0.5) * 0.5 - 0.5, 0.0, h1 - 1.0)
+        x0, y0 = m.UInt32(dr.floor(cx)), m.UInt32(dr.floor(cy))
+        fx, fy = cx - m.Float(x0), cy - m.Float(y0)
+        x1 = dr.minimum(x0 + 1, w1 - 1)
+        y1 = dr.minimum(y0 + 1, h1 - 1)
+        new_ups = []
+        for (c0, a0), c_up in zip(cur, ups):
+            need = a0 < 1.0
+            up = ((1 - fx) * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x0, need) \
+                + (fx * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x1, need) \
+                + ((1 - fx) * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x0, need) \
+                + (fx * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x1, need)
+            new_ups.append(dr.select(need, a0 * c0 + (1.0 - a0) * up, c0))
+        dr.eval(new_ups)
+        ups = new_ups
+    return ups
+
+
+def _finish_mean(warper, method, acc, inv):
+    """The mean image from the running sums: each child's mean radiance over its complete samples,
+    push–pulled with their share of the samples that need it as weight, times the children's
+    summed weights, plus the root's colours, over the samples that found the root; then one
+    weighted push–pull of that (weight: the share of the S samples that found the root). Returns
+    ``(Array3f, number of pixels some sample found (Float, 1 entry))``."""
     dr, m, W, H = _dr(), warper.m, warper.width, warper.height
     s_d, n_d = acc["D"]
     found = n_d > 0.0
     rn = dr.rcp(dr.maximum(n_d, 1e-20))
-    img = s_d * rn
+    img = s_d
     kids = [p for p in acc if p != "D"]
     if kids:
         items = []
         for p in kids:
-            s_c, w_ok, _ = acc[p]
-            items.append((s_c * dr.rcp(dr.maximum(w_ok, 1e-20)), w_ok > 0.0))
-        filled = S.push_pull_many(m, W, H, items)
+            s_c, w_ok, w_all = acc[p]
+            items.append((s_c * dr.rcp(dr.maximum(w_ok, 1e-20)), dr.select(w_all > 0.0, w_ok / dr.maximum(w_all, 1e-20), 0.0)))
+        filled = push_pull_weighted(m, W, H, items)
         for p, f in zip(kids, filled):
-            w_all = acc[p][2]
-            img = img + dr.select(w_all > 0.0, (w_all * rn) * f, 0.0)
-    img = dr.select(found, img, 0.0)
-    img = S.push_pull(m, W, H, img, found)
+            img = img + acc[p][2] * f
+    img = dr.select(found, img * rn, 0.0)
+    img = push_pull_weighted(m, W, H, [(img, n_d * inv)])[0]
     return img, sum1(m, 1.0, found)
 
 

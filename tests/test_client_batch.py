@@ -1,0 +1,151 @@
+"""``Warper.warp_many`` (specwarp.client.batch): the batched exposure of S sample cameras.
+
+Scene ``pool`` at 160x90 (planar reflection + refraction), a depth-1 tree, S = 4 thin-lens samples
+(lens radius 0.03·d focused at the median depth d, as docs/apps.md).
+
+* ``seed="none", fill="each"`` is the unbatched computation: equal to the mean of S ``Warper.warp``
+  calls to 1e-5 (float32 summation order); ``mean=False`` gives each of them.
+* ``fill="once"`` (hole filling once per exposure): equal to that mean to 1e-4 on every pixel where
+  no sample needs hole filling (root found, every needed child converged; "needed" taken from the
+  renderer's own tree of the sample camera, so the check does not use the code under test), and
+  within 0.2 dB of its PSNR against the renderer's ground truth (the mean of the S renders).
+* The seeded default (``seed="specular"``): within 0.2 dB of it against ground truth, and within
+  0.02 (mean absolute, linear RGB) of the unseeded mean on those pixels.
+* Bad input is a ``WarpError`` (``AppError`` through the applications) naming the field; never NaN.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+W, H, S = 160, 90, 4
+
+
+@pytest.fixture(scope="session")
+def batch_setup(backend_name):
+    from specwarp.apps.rig import Exposure
+    from specwarp.apps.views import scene_depth
+    from specwarp.client import Warper
+    from specwarp.server import load_scene, render
+
+    scene = load_scene("pool")
+    tree = render(scene, scene.default_camera(W, H), depth=1).tree
+    d = scene_depth(tree)
+    cams = Exposure(samples=S, aperture=0.03 * d, focus_distance=d).cameras(tree.camera)
+    gts = [render(scene, c, depth=1) for c in cams]
+    warper = Warper(W, H)
+    prep = warper.prepare(tree)
+    singles = [warper.warp(prep, c, return_nodes=True) for c in cams]
+    # pixels where no sample needs hole filling: the root found, and each child the renderer's tree
+    # has there (a root hit with that child) converged
+    # (not within a pixel of where the renderer's child masks change: there the warp's own root
+    # material, read through its flow, may differ from the renderer's)
+    complete = np.ones((H, W), bool)
+    for r, g in zip(singles, gts):
+        ok = r.nodes["D"][1].copy()
+        for p in ("R", "T"):
+            need = g.tree.nodes[p].valid
+            ok &= (r.nodes[p][1] | ~need) & ~_near_change(need)
+        complete &= ok
+    return warper, prep, cams, gts, singles, complete
+
+
+def _near_change(mask):
+    """Pixels whose 3x3 neighbourhood (edge-clamped) holds both values of ``mask``."""
+    pad = np.pad(mask, 1, mode="edge")
+    lo = np.ones_like(mask)
+    hi = np.zeros_like(mask)
+    for dy in range(3):
+        for dx in range(3):
+            win = pad[dy:dy + mask.shape[0], dx:dx + mask.shape[1]]
+            lo &= win
+            hi |= win
+    return hi & ~lo
+
+
+def _psnr(ref, img):
+    from specwarp.evaluation.metrics import psnr
+
+    return psnr(ref, img)
+
+
+def test_unseeded_per_sample_fill_is_the_mean_of_single_warps(batch_setup):
+    warper, prep, cams, _, singles, _ = batch_setup
+    r = warper.warp_many(prep, cams, seed="none", fill="each")
+    np.testing.assert_allclose(r.image, np.mean([s.image for s in singles], axis=0), atol=1e-5)
+    assert r.fill == "each" and len(r.sample_ms) == S
+    for p, v in singles[0].converged.items():
+        assert r.converged[p][0] == pytest.approx(v, abs=1e-9) or r.reference != 0
+    many = warper.warp_many(prep, cams, mean=False, seed="none")
+    assert many.image is None and len(many.images) == S
+    for img, s in zip(many.images, singles):
+        np.testing.assert_allclose(img, s.image, atol=1e-5)
+
+
+def test_fill_once_equals_single_warps_where_nothing_is_filled(batch_setup):
+    warper, prep, cams, gts, singles, complete = batch_setup
+    mean_single = np.mean([s.image for s in singles], axis=0)
+    r = warper.warp_many(prep, cams, seed="none", fill="once")
+    assert complete.mean() > 0.7, "the comparison should cover most pixels"
+    np.testing.assert_allclose(r.image[complete], mean_single[complete], atol=1e-4)
+    assert np.isfinite(r.image).all() and r.image.shape == (H, W, 3)
+    gt = np.mean([g.composite for g in gts], axis=0)
+    assert _psnr(gt, r.image) >= _psnr(gt, mean_single) - 0.2
+    assert 0.9 < r.coverage <= 1.0
+
+
+def test_seeded_batch_keeps_quality(batch_setup):
+    warper, prep, cams, gts, singles, complete = batch_setup
+    mean_single = np.mean([s.image for s in singles], axis=0)
+    gt = np.mean([g.composite for g in gts], axis=0)
+    for seed in ("specular", "all"):
+        r = warper.warp_many(prep, cams, seed=seed)
+        assert np.isfinite(r.image).all()
+        assert np.abs(r.image[complete] - mean_single[complete]).mean() < 0.02, seed
+        assert _psnr(gt, r.image) >= _psnr(gt, mean_single) - 0.2, seed
+        for p in ("D", "R", "T"):
+            assert len(r.converged[p]) == S and all(0.0 <= c <= 1.0 for c in r.converged[p])
+
+
+def test_naive_and_none(batch_setup):
+    warper, prep, cams, _, _, _ = batch_setup
+    none = warper.warp_many(prep, cams, method="none")
+    np.testing.assert_allclose(none.image, warper.warp(prep, cams[0], method="none").image, atol=1e-6)
+    naive_single = np.mean([warper.warp(prep, c, method="naive").image for c in cams], axis=0)
+    naive = warper.warp_many(prep, cams, method="naive", seed="none", fill="each")
+    np.testing.assert_allclose(naive.image, naive_single, atol=1e-5)
+    once = warper.warp_many(prep, cams, method="naive")
+    assert _psnr(naive_single, once.image) > 35.0
+
+
+def test_reference_is_the_sample_nearest_the_mean_eye(batch_setup):
+    from specwarp.client.batch import reference_index
+
+    _, _, cams, _, _, _ = batch_setup
+    eyes = np.array([c.eye for c in cams])
+    assert reference_index(cams) == int(np.argmin(np.linalg.norm(eyes - eyes.mean(0), axis=1)))
+    assert reference_index(cams[:1]) == 0
+
+
+def test_bad_input_is_a_clear_error(batch_setup):
+    from specwarp.apps.rig import AppError
+    from specwarp.apps.views import expose
+    from specwarp.errors import WarpError
+
+    warper, prep, cams, _, _, _ = batch_setup
+    with pytest.raises(WarpError, match="cameras: expected at least one camera"):
+        warper.warp_many(prep, [])
+    with pytest.raises(WarpError, match=r"cameras\[1\]: expected size 160x90"):
+        warper.warp_many(prep, [cams[0], cams[1].with_size(80, 45)])
+    with pytest.raises(WarpError, match="cameras: expected a sequence"):
+        warper.warp_many(prep, 3)
+    with pytest.raises(WarpError, match="prepared: expected the result of Warper.prepare"):
+        warper.warp_many("tree.exr", cams)
+    for kw, field in ((dict(method="fast"), "method"), (dict(solver="x"), "solver"), (dict(seed="x"), "seed"),
+                      (dict(fill="x"), "fill"), (dict(seed_deg=float("nan")), "seed_deg")):
+        with pytest.raises(WarpError, match=f"^{field}: expected"):
+            warper.warp_many(prep, cams, **kw)
+    with pytest.raises(AppError, match="samples: expected at least one"):
+        expose(warper, prep, [])
+    with pytest.raises(WarpError, match=r"cameras\[0\]: expected size"):
+        expose(warper, prep, [cams[0].with_size(80, 45)])
