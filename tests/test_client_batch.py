@@ -3,14 +3,14 @@
 Scene ``pool`` at 160x90 (planar reflection + refraction), a depth-1 tree, S = 4 thin-lens samples
 (lens radius 0.03·d focused at the median depth d, as docs/apps.md).
 
-* ``seed="none", fill="each"`` is the unbatched computation: equal to the mean of S ``Warper.warp``
-  calls to 1e-5 (float32 summation order); ``mean=False`` gives each of them.
-* ``fill="once"`` (hole filling once per exposure): equal to that mean to 1e-4 on every pixel where
-  no sample needs hole filling (root found, every needed child converged; "needed" taken from the
-  renderer's own tree of the sample camera, so the check does not use the code under test), and
-  within 0.2 dB of its PSNR against the renderer's ground truth (the mean of the S renders).
-* The seeded default (``seed="specular"``): within 0.2 dB of it against ground truth, and within
-  0.02 (mean absolute, linear RGB) of the unseeded mean on those pixels.
+* ``fill="each"`` is the unbatched computation: equal to the mean of S ``Warper.warp`` calls to
+  1e-5 (float32 summation order), with the same per-sample statistics; ``mean=False`` gives each.
+* ``fill="children"`` (default) and ``"once"`` (hole filling shared by the samples): equal to that
+  mean to 1e-4 on every pixel where no sample needs hole filling (root found, every needed child
+  converged; "needed" taken from the renderer's own tree of the sample camera, so the check does
+  not use the code under test); the default within 0.05 dB of the single warps' PSNR against the
+  renderer's ground truth (the mean of the S renders).
+* ``Warper(frozen=True)`` (``dr.freeze`` replays) gives the instrumented result to 1e-5.
 * Bad input is a ``WarpError`` (``AppError`` through the applications) naming the field; never NaN.
 """
 from __future__ import annotations
@@ -69,42 +69,64 @@ def _psnr(ref, img):
     return psnr(ref, img)
 
 
-def test_unseeded_per_sample_fill_is_the_mean_of_single_warps(batch_setup):
+def test_per_sample_fill_is_the_mean_of_single_warps(batch_setup):
     warper, prep, cams, _, singles, _ = batch_setup
-    r = warper.warp_many(prep, cams, seed="none", fill="each")
+    r = warper.warp_many(prep, cams, fill="each")
     np.testing.assert_allclose(r.image, np.mean([s.image for s in singles], axis=0), atol=1e-5)
     assert r.fill == "each" and len(r.sample_ms) == S
-    for p, v in singles[0].converged.items():
-        assert r.converged[p][0] == pytest.approx(v, abs=1e-9) or r.reference != 0
-    many = warper.warp_many(prep, cams, mean=False, seed="none")
+    for p, v in singles[1].converged.items():
+        assert r.converged[p][1] == pytest.approx(v, abs=1e-9)
+        assert r.holes[p][1] == pytest.approx(singles[1].holes[p], abs=1e-9)
+    for p, v in singles[1].iterations.items():
+        assert r.iterations[p][1] == pytest.approx(v, rel=1e-6)
+    many = warper.warp_many(prep, cams, mean=False)
     assert many.image is None and len(many.images) == S
     for img, s in zip(many.images, singles):
         np.testing.assert_allclose(img, s.image, atol=1e-5)
 
 
-def test_fill_once_equals_single_warps_where_nothing_is_filled(batch_setup):
+@pytest.mark.parametrize("fill", ["children", "once"])
+def test_shared_fill_equals_single_warps_where_nothing_is_filled(batch_setup, fill):
     warper, prep, cams, gts, singles, complete = batch_setup
     mean_single = np.mean([s.image for s in singles], axis=0)
-    r = warper.warp_many(prep, cams, seed="none", fill="once")
+    r = warper.warp_many(prep, cams, fill=fill)
+    assert r.fill == fill
     assert complete.mean() > 0.7, "the comparison should cover most pixels"
     np.testing.assert_allclose(r.image[complete], mean_single[complete], atol=1e-4)
     assert np.isfinite(r.image).all() and r.image.shape == (H, W, 3)
-    gt = np.mean([g.composite for g in gts], axis=0)
-    assert _psnr(gt, r.image) >= _psnr(gt, mean_single) - 0.2
     assert 0.9 < r.coverage <= 1.0
 
 
-def test_seeded_batch_keeps_quality(batch_setup):
-    warper, prep, cams, gts, singles, complete = batch_setup
-    mean_single = np.mean([s.image for s in singles], axis=0)
+def test_default_batch_keeps_quality_against_ground_truth(batch_setup):
+    """``fill="children"`` (the default) within 0.05 dB of the single warps' mean against the
+    renderer's ground truth (measured: +0.00 dB here; docs/apps.md for 320x180, S = 16)."""
+    warper, prep, cams, gts, singles, _ = batch_setup
     gt = np.mean([g.composite for g in gts], axis=0)
-    for seed in ("specular", "all"):
-        r = warper.warp_many(prep, cams, seed=seed)
-        assert np.isfinite(r.image).all()
-        assert np.abs(r.image[complete] - mean_single[complete]).mean() < 0.02, seed
-        assert _psnr(gt, r.image) >= _psnr(gt, mean_single) - 0.2, seed
-        for p in ("D", "R", "T"):
-            assert len(r.converged[p]) == S and all(0.0 <= c <= 1.0 for c in r.converged[p])
+    mean_single = np.mean([s.image for s in singles], axis=0)
+    r = warper.warp_many(prep, cams)
+    assert r.fill == "children"
+    assert _psnr(gt, r.image) >= _psnr(gt, mean_single) - 0.05
+
+
+def test_frozen_batch_equals_instrumented(batch_setup):
+    """``Warper(frozen=True)``: the per-sample stages replayed by ``dr.freeze`` give the same mean
+    (1e-5), also on a second batch with other cameras (replays, not the recording)."""
+    from specwarp.client import Warper
+
+    warper, prep, cams, _, _, _ = batch_setup
+    wf = Warper(W, H, frozen=True)
+    from specwarp.server import load_scene, render
+
+    scene = load_scene("pool")
+    tree = render(scene, scene.default_camera(W, H), depth=1).tree
+    prep_f = wf.prepare(tree)
+    for cs in (cams, cams[::-1][:3]):
+        a = wf.warp_many(prep_f, cs)
+        b = warper.warp_many(prep, cs)
+        assert a.frozen and not b.frozen
+        np.testing.assert_allclose(a.image, b.image, atol=1e-5)
+        for k in b.converged:
+            assert a.converged[k] == pytest.approx(b.converged[k])
 
 
 def test_naive_and_none(batch_setup):
@@ -112,19 +134,10 @@ def test_naive_and_none(batch_setup):
     none = warper.warp_many(prep, cams, method="none")
     np.testing.assert_allclose(none.image, warper.warp(prep, cams[0], method="none").image, atol=1e-6)
     naive_single = np.mean([warper.warp(prep, c, method="naive").image for c in cams], axis=0)
-    naive = warper.warp_many(prep, cams, method="naive", seed="none", fill="each")
+    naive = warper.warp_many(prep, cams, method="naive")
     np.testing.assert_allclose(naive.image, naive_single, atol=1e-5)
-    once = warper.warp_many(prep, cams, method="naive")
+    once = warper.warp_many(prep, cams, method="naive", fill="once")
     assert _psnr(naive_single, once.image) > 35.0
-
-
-def test_reference_is_the_sample_nearest_the_mean_eye(batch_setup):
-    from specwarp.client.batch import reference_index
-
-    _, _, cams, _, _, _ = batch_setup
-    eyes = np.array([c.eye for c in cams])
-    assert reference_index(cams) == int(np.argmin(np.linalg.norm(eyes - eyes.mean(0), axis=1)))
-    assert reference_index(cams[:1]) == 0
 
 
 def test_bad_input_is_a_clear_error(batch_setup):
@@ -141,8 +154,7 @@ def test_bad_input_is_a_clear_error(batch_setup):
         warper.warp_many(prep, 3)
     with pytest.raises(WarpError, match="prepared: expected the result of Warper.prepare"):
         warper.warp_many("tree.exr", cams)
-    for kw, field in ((dict(method="fast"), "method"), (dict(solver="x"), "solver"), (dict(seed="x"), "seed"),
-                      (dict(fill="x"), "fill"), (dict(seed_deg=float("nan")), "seed_deg")):
+    for kw, field in ((dict(method="fast"), "method"), (dict(solver="x"), "solver"), (dict(fill="x"), "fill")):
         with pytest.raises(WarpError, match=f"^{field}: expected"):
             warper.warp_many(prep, cams, **kw)
     with pytest.raises(AppError, match="samples: expected at least one"):

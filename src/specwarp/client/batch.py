@@ -1,33 +1,39 @@
 """Batched warps of one prepared ray tree to S cameras (``Warper.warp_many``): the exposures of the
 applications (depth of field, motion blur, stereo and multi-view rigs; :mod:`specwarp.apps.views`).
 
-S separate ``Warper.warp`` calls share only the decode (``Warper.prepare``). ``warp_many`` also shares
-work *between the samples*:
+S separate ``Warper.warp`` calls share only the decode (``Warper.prepare``). ``warp_many`` also
+shares work between the samples and runs them as one batch:
 
-* **Hole filling once per exposure** (``mean=True``, ``fill="once"``). A single warp fills the holes
-  of every child node and of the root by push–pull and composites per sample. Here each sample only
-  adds, at every new pixel, what it found there to running sums: the root's colour where the root
-  is valid (and a count), and for each child ``c`` of the root its Fresnel-weighted subtree radiance
-  ``w_c·I_c`` where that subtree is complete (the child and every needed descendant converged), the
-  weight of those complete samples, and the weight of every sample that needs ``c``. After the last
-  sample, the mean child radiance ``Σ w_c I_c / Σ_complete w̄_c`` is push–pulled over the pixels with
-  a complete sample (one lockstep pyramid for all children), scaled by the mean weight of the
-  samples that need it, added to the mean root colour, and the result push–pulled once over the
-  pixels where some sample found the root. Where every sample is complete this is exactly the mean
-  of the single warps' composites; elsewhere a pixel averages the samples that found it (a single
-  warp would average hole-filled guesses in).
-* **Seeding from a reference sample** (``seed``). The sample camera nearest to the mean eye is
-  warped in full first. ``"specular"``: every other sample's specular solve starts, per child node,
-  from the reference's converged ``p*`` at the same new pixel when its angular error there is below
-  ``seed_deg`` (skipping the three-fetch blended initial guess; ``specular_flow(p_init=...)``), the
-  blended guess elsewhere. ``"all"``: also the root's fixed-point iterations start from the
-  reference's backward flow (one iteration from its nearest pixel) instead of the depth-tested splat
-  and 3×3 hole closing; pixels where the reference has no flow, or the iteration does not converge,
-  are holes of that sample. ``"none"``: every sample as a single warp.
+* **The children's hole filling once per exposure** (``mean=True``, ``fill="children"``, the
+  default). A single warp push–pulls, per sample, every child node's subtree radiance (one pyramid
+  per tree level), composites, and push–pulls the root. Here each sample composites
+  ``X = D + Σ_c w_c·I_c`` over only the children ``c`` of the root whose subtree it found
+  *complete* (the child and every needed descendant converged), push–pulls ``X`` over the root's
+  valid pixels (one pyramid per sample: the root's holes are filled from that sample's own
+  neighbourhood, as in a single warp), and adds to running sums, per child, ``w_c·I_c`` and the
+  weight ``w̄_c`` (mean of the RGB Fresnel weight) of its complete samples and the weight of the
+  samples that needed it and missed it. After the last sample each child's mean radiance over its
+  complete samples is push–pulled once (weighted by their share of the samples that needed it: a
+  pixel some samples found keeps their mean for that share, the rest comes from the neighbourhood)
+  and added with the missed weight. Where every sample is complete this is exactly the mean of the
+  single warps; measured within 0.03 dB of it against ground truth (docs/apps.md, "Batching").
+* ``fill="once"``: the root's holes too are filled once, from the sums (a pixel averages the
+  samples that found it, the rest from the neighbourhood of the mean image): one pyramid per
+  exposure, but measured 0.2–0.6 dB worse (the samples that miss a pixel near an occlusion edge
+  are not like those that find it). ``fill="each"``: every sample exactly as ``Warper.warp``.
+* **One batch**: no host read until the end (the statistics of all samples come back in one
+  copy), no per-stage synchronisation, and with ``Warper(frozen=True)`` each per-sample stage
+  (root, each child, accumulation) is recorded once by ``dr.freeze`` and replayed for every other
+  sample (split like ``Warper._core``, so that no recording holds both a ``dr.compress`` and a
+  ``scatter_reduce``).
 
-The sums stay in Dr.Jit arrays; the statistics of all samples are read back once. ``naive`` accumulates
-the gathered old composite (one push–pull at the end); ``none`` is the old composite. Measured in
-docs/apps.md ("Batching").
+Tried and dropped (measured, commit e19eed7): seeding the samples from a reference sample's flows
+(the specular solve from its ``p*``, the diffuse fixed-point iterations from its backward flow
+instead of the splat): more solver iterations than the blended initial guess (which is nearly
+exact on planar reflectors) and lower quality at occlusion edges, so no faster.
+
+``naive`` accumulates the old composite read through each sample's diffuse flow (per-sample
+push–pull, as a single warp; ``fill="once"``: one at the end); ``none`` is the old composite.
 """
 from __future__ import annotations
 
@@ -41,10 +47,7 @@ from ..raytree import child_path, node_depth, parent_of, preorder
 from . import stages as S
 from .kernels import CamParams, MaterialArrays, Taps, sum1
 
-SEEDS = ("none", "specular", "all")
-FILLS = ("once", "each")
-#: a reference p* seeds a sample's solve where its angular error there is below this (degrees)
-SEED_DEG = 2.0
+FILLS = ("children", "once", "each")
 
 
 def _dr():
@@ -60,15 +63,14 @@ class BatchResult:
     Attributes:
         image: (H, W, 3) float32 NumPy, the mean of the S warps (``mean=True``; holes filled, never
             NaN), else None. image_dr: the same as a Dr.Jit Array3f.
-        images: ``mean=False``: the S warped images (each hole-filled as ``Warper.warp``), NumPy
-            and Dr.Jit (``images_dr``); empty with ``mean=True``.
+        images: ``mean=False``: the S warped images (each as ``Warper.warp``), NumPy and Dr.Jit
+            (``images_dr``); empty with ``mean=True``.
         converged: {path: [fraction per sample]} (as ``WarpResult.converged``).
         holes: {path: [fraction per sample]}. iterations: {path: [mean solver iterations per sample]}.
-        coverage: fraction of the pixels found by at least one sample (root), ``mean=True`` only.
-        sample_ms: wall milliseconds of each sample (synchronised); reference: the index of the
-            sample warped first (the seed of the others). timings: {stage: ms} of the whole batch
-            (``samples``, ``fill``, ``download``, ``total``).
-        method, solver, seed, fill: what ran.
+        coverage: fraction of the pixels where at least one sample found the root.
+        sample_ms: wall milliseconds of each sample (synchronised after each). timings: {stage: ms}
+            of the batch (``samples``, ``fill``, ``download``, ``total``).
+        method, solver, fill: what ran. frozen: the stages were ``dr.freeze`` replays.
     """
 
     image: np.ndarray | None
@@ -80,25 +82,19 @@ class BatchResult:
     iterations: dict = field(default_factory=dict)
     coverage: float = 1.0
     sample_ms: list = field(default_factory=list)
-    reference: int = 0
     timings: dict = field(default_factory=dict)
     method: str = "ours"
     solver: str = "gn"
-    seed: str = "specular"
-    fill: str = "once"
+    fill: str = "children"
+    frozen: bool = False
 
     def mean_converged(self) -> dict:
         """{path: mean converged fraction over the samples}."""
         return {k: float(np.mean(v)) for k, v in self.converged.items()}
 
 
-def reference_index(cameras) -> int:
-    """The sample whose eye is nearest to the mean eye (the first of equals)."""
-    eyes = np.array([c.eye for c in cameras], dtype=np.float64)
-    return int(np.argmin(np.linalg.norm(eyes - eyes.mean(axis=0), axis=1)))
-
-
-def check_args(warper, prepared, cameras, method: str, solver: str, seed: str, fill: str):
+def check_args(warper, prepared, cameras, method: str, solver: str, fill: str) -> list:
+    """Validate ``warp_many``'s arguments (``WarpError`` naming the field); returns the cameras."""
     from .warper import METHODS, SOLVERS, Prepared, _check_camera
 
     if not isinstance(prepared, Prepared):
@@ -109,14 +105,11 @@ def check_args(warper, prepared, cameras, method: str, solver: str, seed: str, f
         raise WarpError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
     if solver not in SOLVERS:
         raise WarpError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
-    if seed not in SEEDS:
-        raise WarpError(f"seed: expected one of {', '.join(SEEDS)}, got {seed!r}")
     if fill not in FILLS:
         raise WarpError(f"fill: expected one of {', '.join(FILLS)}, got {fill!r}")
-    try:
-        cameras = list(cameras)
-    except TypeError:
-        raise WarpError(f"cameras: expected a sequence of specwarp.Camera, got {type(cameras).__name__}") from None
+    if isinstance(cameras, (str, bytes)) or not hasattr(cameras, "__iter__"):
+        raise WarpError(f"cameras: expected a sequence of specwarp.Camera, got {type(cameras).__name__}")
+    cameras = list(cameras)
     if not cameras:
         raise WarpError("cameras: expected at least one camera, got none")
     for i, c in enumerate(cameras):
@@ -124,8 +117,15 @@ def check_args(warper, prepared, cameras, method: str, solver: str, seed: str, f
     return cameras
 
 
+def _shape_key(warper, prepared) -> tuple:
+    """What a recording depends on besides the method (as ``Warper._core``)."""
+    paths = preorder(prepared.nodes)
+    return tuple(paths) + tuple(p for p in paths if prepared.nodes[p].material is not None) \
+        + tuple("leaf:" + p for p in prepared.leaf_specular) + (warper.leaf_flow,)
+
+
 def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn", mean: bool = True, *,
-              seed: str = "specular", fill: str = "once", seed_deg: float = SEED_DEG, on_sample=None) -> BatchResult:
+              fill: str = "children", on_sample=None) -> BatchResult:
     """Warp ``prepared`` to every camera of ``cameras`` (see the module doc).
 
     Args:
@@ -133,145 +133,112 @@ def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn
         prepared: ``warper.prepare(tree)``.
         cameras: S >= 1 cameras of the warper's size.
         method, solver: as ``Warper.warp``.
-        mean: return the mean image (hole filling once, ``fill``), else the S images.
-        seed: ``"none"``, ``"specular"`` (default) or ``"all"`` (see the module doc).
-        fill: ``"once"`` (default; ``mean=True`` only) or ``"each"`` (every sample hole-filled and
-            composited as ``Warper.warp``, then averaged).
-        seed_deg: the largest angular error (degrees) at which a reference ``p*`` seeds a solve.
+        mean: return the mean image, else the S images (each as ``Warper.warp``; ``fill`` unused).
+        fill: ``"children"`` (default), ``"once"`` or ``"each"`` (see the module doc).
         on_sample: optional callable run after each sample (progress bars).
     Raises:
         WarpError: an empty camera list, a camera of another size or not rigid, a bad option.
     """
     dr, m = _dr(), warper.m
-    cameras = check_args(warper, prepared, cameras, method, solver, seed, fill)
-    if not (np.isfinite(seed_deg) and 0.0 < seed_deg <= 180.0):
-        raise WarpError(f"seed_deg: expected a value in (0, 180], got {seed_deg!r}")
+    cameras = check_args(warper, prepared, cameras, method, solver, fill)
     W, H, N = warper.width, warper.height, warper.width * warper.height
     n_s = len(cameras)
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     paths = preorder(prepared.nodes)
-    children = [p for p in paths[1:]] if method in ("ours", "diffuse") else []
-    ref = reference_index(cameras)
-    order = [ref] + [i for i in range(n_s) if i != ref]
-    per_fill = fill == "each" or not mean
+    children = list(paths[1:]) if method in ("ours", "diffuse") else []
+    # (``naive`` has no children: its default is the per-sample fill of a single warp)
+    per_sample = fill == "each" or not mean or (method == "naive" and fill == "children")
     inp0 = {"cam_old": prepared.cam, "nodes": prepared.nodes, "mats": prepared.mats.as_dict(),
             "old_composite": prepared.old_composite, "leaf_specular": prepared.leaf_specular}
-    def noop(name, *arrays):  # the stages' marks: evaluate (as the instrumented warp), no sync, no timing
+    frozen = bool(getattr(warper, "frozen", False))
+    shape = _shape_key(warper, prepared)
+
+    def mark(name, *arrays):  # the stages' marks: evaluate each stage's outputs (no sync, no timing)
         if arrays:
             dr.eval(*arrays)
 
-    mats = MaterialArrays(m, arrays=inp0["mats"])
+    def call(key, fn, *args):
+        if frozen:
+            return warper._frozen_fn(("batch",) + key + (method, solver, shape), fn)(*args)
+        return fn(*args)
+
+    def finish(i, nn):  # per-sample hole filling and composite, as a single warp
+        fin = warper._stage_finish(i, nn, {}, method, paths, mark)
+        return fin["image"], _stats(warper, method, paths, nn)
+
+    def accumulate(i, nn, a):
+        return _accumulate(warper, MaterialArrays(m, arrays=i["mats"]), i, method, paths, nn, a, fill), \
+            _stats(warper, method, paths, nn)
+
     acc = None
     images_dr = [None] * n_s
     stats = [None] * n_s
     sample_ms = [0.0] * n_s
-    seeds: dict = {}
     dr.sync_thread()
-    for k, i in enumerate(order):
+    for i, cam in enumerate(cameras):
         ts = time.perf_counter()
-        inp = dict(inp0, cam_new=CamParams.upload(m, cameras[i]))
         if method == "none":
             images_dr[i] = m.Array3f(prepared.old_composite)
             stats[i] = dr.zeros(m.Float, 1)
-            sample_ms[i] = (time.perf_counter() - ts) * 1e3
-            if on_sample is not None:
-                on_sample()
-            continue
-        seeded = k > 0 and seed != "none"
-        if seeded and seed == "all":
-            rootw = _seeded_root(warper, inp, method, seeds["D"])
         else:
-            rootw = warper._stage_root(inp, method, noop)
-        nodes_new = {"D": rootw}
-        for p in children:
-            sd = seeds.get(p) if (seeded and method == "ours") else None
-            nodes_new[p] = warper._stage_child(inp, p, nodes_new[parent_of(p)], rootw, method, solver,
-                                               noop, seed=sd)
-        if k == 0 and seed != "none":  # the reference: its flows seed the others
-            seeds["D"] = (rootw.loc, rootw.valid)
+            inp = dict(inp0, cam_new=CamParams.upload(m, cam))
+            rootw = call(("root",), lambda x: warper._stage_root(x, method, mark), inp)
+            nodes_new = {"D": rootw}
             for p in children:
-                if method == "ours":
-                    nw = nodes_new[p]
-                    seeds[p] = (nw.loc, nw.valid & nw.needed, float(seed_deg))
-            dr.eval(*[a for v in seeds.values() for a in v[:2]])
-        stats[i] = _stats(warper, method, paths, nodes_new)
-        if per_fill:
-            fin = warper._stage_finish(inp, nodes_new, {}, method, paths, noop)
-            img = fin["image"]
-            if mean:
-                acc = img if acc is None else acc + img
-                dr.eval(acc, stats[i])
+                nodes_new[p] = call(("child", p), lambda x, par, root, _p=p: warper._stage_child(x, _p, par, root, method, solver, mark),
+                                    inp, nodes_new[parent_of(p)], rootw)
+            if per_sample:
+                img, stats[i] = call(("finish",), finish, inp, nodes_new)
+                if mean:
+                    acc = img if acc is None else acc + img
+                else:
+                    images_dr[i] = img
+                dr.eval(acc if mean else img, stats[i])
             else:
-                images_dr[i] = img
-                dr.eval(img, stats[i])
-        else:
-            acc = _accumulate(warper, mats, inp, method, paths, nodes_new, acc)
-            dr.eval(acc, stats[i])
+                acc, stats[i] = call(("acc", fill, acc is None), accumulate, inp, nodes_new, acc)
+                dr.eval(acc, stats[i])
         dr.sync_thread()
         sample_ms[i] = (time.perf_counter() - ts) * 1e3
         if on_sample is not None:
             on_sample()
     timings["samples"] = sum(sample_ms)
     t = time.perf_counter()
-    coverage = 1.0
+    coverage = None
     image = image_dr = None
     images, out_dr = [], []
+    inv = dr.opaque(m.Float, 1.0 / n_s)  # S as data: one kernel for every S
     if mean:
-        inv = dr.opaque(m.Float, 1.0 / n_s)  # S as data: one kernel for every S
         if method == "none":
             image_dr = m.Array3f(prepared.old_composite)
-        elif per_fill:
+        elif per_sample:
             image_dr = acc * inv
         else:
-            image_dr, cov = _finish_mean(warper, method, acc, inv)
-            coverage = cov
+            image_dr, coverage = _finish_mean(warper, acc, inv)
         image_dr = m.Array3f(*(dr.select(dr.isfinite(image_dr[c]), image_dr[c], 0.0) for c in range(3)))
         dr.eval(image_dr)
         dr.sync_thread()
         timings["fill"] = (time.perf_counter() - t) * 1e3
         t = time.perf_counter()
         image = np.asarray(dr.ravel(image_dr).numpy(), dtype=np.float32).reshape(H, W, 3)
-        if not isinstance(coverage, float):
-            coverage = float(coverage.numpy()[0]) / N
     else:
         for img in images_dr:
             img = m.Array3f(*(dr.select(dr.isfinite(img[c]), img[c], 0.0) for c in range(3)))
             out_dr.append(img)
             images.append(np.asarray(dr.ravel(img).numpy(), dtype=np.float32).reshape(H, W, 3))
-    st = np.asarray(dr.ravel(_stack(m, stats)).numpy(), dtype=np.float64).reshape(n_s, -1)
+    st = np.asarray(_stack(m, stats).numpy(), dtype=np.float64).reshape(n_s, -1)
     timings["download"] = (time.perf_counter() - t) * 1e3
     converged, holes, iterations = _unpack(warper, method, prepared, st)
+    if coverage is not None:
+        coverage = float(coverage.numpy()[0]) / N
+    elif "D" in converged:
+        coverage = float(np.max(converged["D"]))  # a lower bound: per-sample paths count no union
+    else:
+        coverage = 1.0
     timings["total"] = (time.perf_counter() - t_start) * 1e3
     return BatchResult(image=image, image_dr=image_dr, images=images, images_dr=out_dr, converged=converged, holes=holes,
-                       iterations=iterations, coverage=coverage, sample_ms=sample_ms, reference=ref, timings=timings,
-                       method=method, solver=solver, seed=seed, fill="each" if per_fill else "once")
-
-
-# --------------------------------------------------------------------------- seeded root
-def _seeded_root(warper, inp, method, seed) -> S.NewNode:
-    """The root's diffuse flow from the reference's backward flow ``seed = (loc, valid)``: the
-    fixed-point iterations start one iteration from the reference's nearest source pixel (no splat,
-    no hole closing); then the root read through it (``naive``: only the flow)."""
-    dr, m, W, H = _dr(), warper.m, warper.width, warper.height
-    root_old = inp["nodes"]["D"]
-    target, _, ok = S.forward_project(m, inp["cam_new"], root_old)
-    fwd_key = dr.select(ok, dr.select(root_old.inf, dr.inf, root_old.z), -1.0)
-    loc, valid = seed
-    xi = m.Int32(dr.floor(loc.x))
-    yi = m.Int32(dr.floor(loc.y))
-    inb = valid & (xi >= 0) & (xi < W) & (yi >= 0) & (yi < H)
-    src = m.UInt32(dr.clip(yi, 0, H - 1) * W + dr.clip(xi, 0, W - 1))
-    buf = dr.select(inb, m.UInt64(src), m.UInt64(S.U64_MAX))
-    dr.eval(target, fwd_key, buf)
-    loc, valid = S.fixed_point(m, W, H, buf, target, fwd_key, warper.fpi_iterations)
-    dr.eval(loc, valid)
-    if method == "naive":
-        return S.NewNode(valid=valid, needed=m.Bool(valid) | True, loc=loc, P=None, inf=None, dir_in=None, rgb=None)
-    rootw = S.warp_root(m, W, H, inp["cam_new"], root_old, loc, valid)
-    dr.eval(rootw.rgb, rootw.P, rootw.dir_in, rootw.valid,
-            *[a for a in (rootw.inf, rootw.normal, rootw.material, rootw.inside) if a is not None])
-    return rootw
+                       iterations=iterations, coverage=coverage, sample_ms=sample_ms, timings=timings, method=method,
+                       solver=solver, fill="each" if per_sample else fill, frozen=frozen)
 
 
 # --------------------------------------------------------------------------- statistics
@@ -346,8 +313,11 @@ def _root_weights(m, mats, rootw):
     return {"R": w_r, "T": w_t}
 
 
-def _accumulate(warper, mats, inp, method, paths, nodes_new, acc):
-    """Add one sample to the running sums (see the module doc). ``acc``: None for the first."""
+def _accumulate(warper, mats, inp, method, paths, nodes_new, acc, fill="once"):
+    """Add one sample to the running sums (see the module doc). ``acc``: None for the first.
+    ``fill="children"``: the root part is this sample's ``D + Σ w_c·I_c`` over its complete
+    children, push–pulled over the root's valid pixels (key ``X``); the children's sums get the
+    weight of the samples that missed them (third entry) instead of all that need them."""
     dr, m, W, H = _dr(), warper.m, warper.width, warper.height
     rootw = nodes_new["D"]
     if method == "naive":
@@ -367,7 +337,13 @@ def _accumulate(warper, mats, inp, method, paths, nodes_new, acc):
             wbar = (w[0] + w[1] + w[2]) * (1.0 / 3.0)
             need = nw.needed & rootw.valid
             full = need & ok_c
-            add[p] = (dr.select(full, w * i_c, 0.0), dr.select(full, wbar, 0.0), dr.select(need, wbar, 0.0))
+            add[p] = (dr.select(full, w * i_c, 0.0), dr.select(full, wbar, 0.0),
+                      dr.select(need & ~full if fill == "children" else need, wbar, 0.0))
+        if fill == "children":
+            x = add.pop("D")[0]
+            for p in list(add):
+                x = x + add[p][0]
+            add["X"] = (S.push_pull(m, W, H, x, rootw.valid), dr.select(rootw.valid, 1.0, 0.0))
     if acc is None:
         return {k: tuple(type(a)(a) for a in v) for k, v in add.items()}
     return {k: tuple(a + b for a, b in zip(acc[k], add[k])) for k in add}
@@ -431,13 +407,23 @@ def push_pull_weighted(m, width: int, height: int, items):
     return ups
 
 
-def _finish_mean(warper, method, acc, inv):
+def _finish_mean(warper, acc, inv):
     """The mean image from the running sums: each child's mean radiance over its complete samples,
     push–pulled with their share of the samples that need it as weight, times the children's
     summed weights, plus the root's colours, over the samples that found the root; then one
     weighted push–pull of that (weight: the share of the S samples that found the root). Returns
     ``(Array3f, number of pixels some sample found (Float, 1 entry))``."""
     dr, m, W, H = _dr(), warper.m, warper.width, warper.height
+    if "X" in acc:  # fill="children"
+        img, n_d = acc["X"]
+        kids = [p for p in acc if p != "X"]
+        items = []
+        for p in kids:
+            s_c, w_ok, w_miss = acc[p]
+            items.append((s_c * dr.rcp(dr.maximum(w_ok, 1e-20)), w_ok / dr.maximum(w_ok + w_miss, 1e-20)))
+        for p, f in zip(kids, push_pull_weighted(m, W, H, items) if items else []):
+            img = img + acc[p][2] * f
+        return img * inv, sum1(m, 1.0, n_d > 0.0)
     s_d, n_d = acc["D"]
     found = n_d > 0.0
     rn = dr.rcp(dr.maximum(n_d, 1e-20))
@@ -456,4 +442,4 @@ def _finish_mean(warper, method, acc, inv):
     return img, sum1(m, 1.0, found)
 
 
-__all__ = ["BatchResult", "warp_many", "reference_index", "SEEDS", "FILLS", "SEED_DEG"]
+__all__ = ["BatchResult", "warp_many", "push_pull_weighted", "FILLS"]

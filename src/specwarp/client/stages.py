@@ -432,27 +432,6 @@ def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str
     return p0, e0, d0, ok0
 
 
-def seeded_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str, w, n, v, omega, p_d, active, seed,
-                 max_deg: float):
-    """:func:`initial_guess` where no good seed exists: ``seed = (p_s, ok_s)`` (compacted lanes) is
-    used where its fetch is valid and its angular error is below ``max_deg``; the other active lanes
-    run the blended guess inside a symbolic ``if`` (SIMD packets whose lanes all take the seed skip
-    its three fetches). Returns ``(p0, Δ0, d0, ok0)`` as :func:`initial_guess`."""
-    p_s, s_ok = seed
-    d_s, ok_s = _direction_at(m, width, height, old, w, p_s, active & s_ok)
-    e_s = dr.select(ok_s, angle_deg(d_s, omega), 180.0)
-    use = ok_s & (e_s < max_deg)
-
-    def full(p_s, e_s, d_s, ok_s, w, n, v, omega, p_d, act):
-        return initial_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act)
-
-    def keep(p_s, e_s, d_s, ok_s, w, n, v, omega, p_d, act):
-        return m.Array2f(p_s), m.Float(e_s), m.Array3f(d_s), m.Bool(ok_s)
-
-    return dr.if_stmt(args=(p_s, e_s, d_s, ok_s, w, n, v, omega, p_d, active & ~use), cond=active & ~use,
-                      true_fn=full, false_fn=keep, label="seeded initial guess")
-
-
 def solve_gd(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, h: float = 0.75, tol_deg: float = 0.01):
     """The paper's solver: ``max_iter`` gradient steps on ``Δ(p) = ∠(ω, Ws(p) − w)`` with
     forward finite differences in image space (backward where the forward fetch is invalid). The
@@ -581,18 +560,13 @@ def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
 
 
 def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, event: str, parent: NewNode,
-                  old: OldNode, solver: str = "gn", eps_deg: float = 1.0, max_iter: int = 10, p_init=None) -> NewNode:
+                  old: OldNode, solver: str = "gn", eps_deg: float = 1.0, max_iter: int = 10) -> NewNode:
     """Stage 5: warp child node ``old`` (event ``R``/``T``) of the warped ``parent`` (paper §3.4).
 
     At every new pixel where the parent is valid and its material has this child, compute the new
     specular direction ``ω`` from the warped position ``w``, normal ``n`` and incoming ray ``v``, then
     search the old image for ``p* = argmin ∠(ω, Ws(p) − w)``. Only those lanes run (compacted with
-    ``dr.compress`` and gathered); ``Δ(p*) > eps_deg`` marks the pixel undefined.
-
-    ``p_init`` (batched warps, :mod:`specwarp.client.batch`): ``(loc Array2f, ok Bool, max_deg)``,
-    full-size old-image locations (e.g. another sample's converged ``p*`` at the same new pixel);
-    lanes where ``ok`` and the angular error there is below ``max_deg`` start from it and skip the
-    blended initial guess (:func:`seeded_guess`), the others run it as without a seed."""
+    ``dr.compress`` and gathered); ``Δ(p*) > eps_deg`` marks the pixel undefined."""
     N = width * height
     needed = parent.valid & ~parent.inf & mats.has_child(parent.material, event, parent.valid)
     dr.eval(needed)  # once: the compaction below and the outputs read it
@@ -608,11 +582,7 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     p_d = dr.gather(m.Array2f, parent.loc, idx)
     omega, ok, child_inside = specular_direction(m, mats, event, v, n, mat, ins, act)
     act &= ok
-    if p_init is None:
-        p0, e0, d0, ok0 = initial_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act)
-    else:
-        seed = (dr.gather(m.Array2f, p_init[0], idx, act), act & dr.gather(m.Bool, p_init[1], idx, act))
-        p0, e0, d0, ok0 = seeded_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act, seed, p_init[2])
+    p0, e0, d0, ok0 = initial_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act)
     dr.eval(p0, e0, d0, ok0, omega, w, act)
     if solver == "gd":
         p, e, it = solve_gd(m, width, height, old, w, omega, p0, e0, act, max_iter)

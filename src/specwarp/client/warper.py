@@ -365,9 +365,9 @@ class Warper:
     def warp_many(self, prepared: Prepared, cameras, method: str = "ours", solver: str = "gn", mean: bool = True,
                   **kw):
         """Warp one prepared tree to S cameras as one batch: the mean image (``mean=True``) or the
-        S images, with per-sample statistics; hole filling once per exposure and the samples seeded
-        from a reference sample (see :mod:`specwarp.client.batch`; options ``seed``, ``fill``,
-        ``seed_deg``). Returns a :class:`~specwarp.client.batch.BatchResult`.
+        S images, with per-sample statistics; the children's hole filling once per exposure (see
+        :mod:`specwarp.client.batch`, option ``fill``). Returns a
+        :class:`~specwarp.client.batch.BatchResult`.
 
         Raises:
             WarpError: an empty camera list, a camera of another size, a tree not prepared here.
@@ -435,18 +435,16 @@ class Warper:
              *[a for a in (rootw.inf, rootw.normal, rootw.material, rootw.inside) if a is not None])
         return rootw
 
-    def _stage_child(self, inp, p, par, rootw, method, solver, mark, seed=None) -> S.NewNode:
-        """One child node: the specular flow (``ours``) or the root's diffuse flow (``diffuse``).
-        ``seed``: ``specular_flow``'s ``p_init`` (batched warps, :mod:`specwarp.client.batch`)."""
+    def _stage_child(self, inp, p, par, rootw, method, solver, mark) -> S.NewNode:
+        """One child node: the specular flow (``ours``) or the root's diffuse flow (``diffuse``)."""
         m, W, H = self.m, self.width, self.height
         mats = MaterialArrays(m, arrays=inp["mats"])
         old = inp["nodes"][p]
         spec_leaf = inp.get("leaf_specular", {}).get(p)
         if method == "ours" and spec_leaf is not None and self.leaf_flow != "specular":
-            nw = self._leaf_child(inp, p, par, mats, old, spec_leaf, solver, mark, seed)
+            nw = self._leaf_child(inp, p, par, mats, old, spec_leaf, solver, mark)
         elif method == "ours":
-            nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter,
-                                 **({"p_init": seed} if seed is not None else {}))
+            nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter)
             mark(f"specular_flow.{p}", nw.rgb, nw.valid, nw.loc, nw.delta,
              *[a for a in (nw.P, nw.normal, nw.material, nw.inside) if a is not None])
         else:
@@ -454,7 +452,7 @@ class Warper:
             mark(f"warp_nodes.{p}", nw.rgb, nw.valid, nw.P)
         return nw
 
-    def _leaf_child(self, inp, p, par, mats, old, spec_leaf, solver, mark, seed=None) -> S.NewNode:
+    def _leaf_child(self, inp, p, par, mats, old, spec_leaf, solver, mark) -> S.NewNode:
         """A child of the root that is a leaf with leaf materials (``ours``): at the new pixels where
         the leaf, read through the parent's (the root's diffuse) flow, hit a refractive surface
         (``spec_leaf`` at the nearest tap), its radiance is view-dependent and its Z is not the depth
@@ -483,10 +481,9 @@ class Warper:
         mark(f"warp_nodes.{p}", nd.rgb, nd.valid, use_par)
         if self.leaf_flow == "parent":
             nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], replace(par, valid=par.valid & ~use_par), old,
-                                 solver, self.eps_deg, self.max_iter, **({"p_init": seed} if seed is not None else {}))
+                                 solver, self.eps_deg, self.max_iter)
         else:  # "fallback": solve everywhere, keep the specular result where it converged
-            nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter,
-                                 **({"p_init": seed} if seed is not None else {}))
+            nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter)
             use_par &= ~nw.valid
         res = S.NewNode(
             valid=dr.select(use_par, nd.valid, nw.valid), needed=nw.needed | use_par,
