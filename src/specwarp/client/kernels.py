@@ -158,6 +158,8 @@ class Taps:
         xi, yi = m.Int32(x0), m.Int32(y0)
         self.m = m
         self.idx, self.ok, w, zs = [], [], [], []
+        #: pixel-centre coordinates of the four taps (for attributes computed from the key)
+        self.centres = []
         for dx, dy, wt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
             xx, yy = xi + dx, yi + dy
             inb = (xx >= 0) & (xx < width) & (yy >= 0) & (yy < height) & active
@@ -165,6 +167,7 @@ class Taps:
             z = dr.gather(m.Float, key, i, inb)
             ok = inb & (z >= 0.0)
             self.idx.append(i)
+            self.centres.append((m.Float(xx) + 0.5, m.Float(yy) + 0.5))
             self.ok.append(ok)
             w.append(wt)
             zs.append(dr.select(ok, z, 0.0))
@@ -187,9 +190,14 @@ class Taps:
         #: the key at the nearest valid tap (0 where no tap is valid): ``nearest(Float, key)``
         #: without a second gather
         self.z_best = z_best
+        #: the key at each tap (0 where the tap is invalid)
+        self.z = zs
         ws = []
+        best_inf = dr.isinf(z_best)
         for k in range(4):
-            same = self.ok[k] & ((dr.abs(zs[k] - z_best) <= tau * z_best) | (dr.isinf(zs[k]) & dr.isinf(z_best)))
+            # the nearest tap's surface: within ``tau`` of its key, or (environment) +inf as it is;
+            # a finite tap never joins an infinite nearest tap (``|z − inf| <= tau·inf`` is True)
+            same = self.ok[k] & dr.select(best_inf, dr.isinf(zs[k]), dr.abs(zs[k] - z_best) <= tau * z_best)
             ws.append(dr.select(same, w[k], 0.0))
         tot = ws[0] + ws[1] + ws[2] + ws[3]
         one_hot = tot <= 1e-12
@@ -202,6 +210,14 @@ class Taps:
         out = dr.zeros(tp)
         for k in range(4):
             out += self.w[k] * dr.gather(tp, source, self.idx[k], self.ok[k] & (self.w[k] > 0.0))
+        return out
+
+    def lerp_list(self, values):
+        """``Σ w_k·values[k]`` of four per-tap values computed from the taps themselves (no gather;
+        every value must be finite where the tap is invalid, its weight is 0 there)."""
+        out = self.w[0] * values[0]
+        for k in range(1, 4):
+            out += self.w[k] * values[k]
         return out
 
     def nearest_inf(self):

@@ -274,8 +274,11 @@ def close_holes(m, width: int, height: int, buf):
 
 def fixed_point(m, width: int, height: int, buf, target, fwd_key, iterations: int = 4, tol: float = 0.5):
     """Fixed-point iterations ``l ← x − F(l)`` (F: forward flow, read bilinearly without crossing
-    discontinuities) from the splatted seed ``l0 = s + (x − target(s))``; ``converged`` where the
-    final residual ``|l + F(l) − x|`` is below ``tol`` pixels. Returns ``(loc Array2f, converged)``."""
+    discontinuities) from the splatted seed ``l0 = s + (x − target(s))``, at least one and at most
+    ``iterations``; a lane stops when its step is below 0.05 px. ``converged`` where the residual
+    ``|l + F(l) − x|`` of the last iteration was below ``tol`` pixels (the final update moved the
+    location by that residual, towards the fixed point, so no extra fetch tests it).
+    Returns ``(loc Array2f, converged)``."""
     _, x, y = pixel_grid(m, width, height)
     xnew = m.Array2f(x, y)
     seeded = buf != U64_MAX
@@ -286,24 +289,25 @@ def fixed_point(m, width: int, height: int, buf, target, fwd_key, iterations: in
     l = m.Array2f(m.Float(sx) + 0.5, m.Float(sy) + 0.5) + (xnew - t0)
     it = m.UInt32(0)
     active = m.Bool(seeded)
+    rn = dr.full(m.Float, 1e9, width * height)
+    n_iter = max(int(iterations), 1)
 
-    def cond(l, it, active):
+    def cond(l, it, rn, active):
         return active
 
-    def body(l, it, active):
+    def body(l, it, rn, active):
         taps = Taps(m, width, height, fwd_key, l.x, l.y, TAU_DIFFUSE, active)
         r = xnew - taps.lerp(m.Array2f, target)
-        l = dr.select(active & taps.valid, l + r, l)
+        r2 = dr.squared_norm(r)
+        step = active & taps.valid
+        l = dr.select(step, l + r, l)
+        rn = dr.select(active, dr.select(step, r2, 1e9), rn)
         it += 1
-        active &= taps.valid & (dr.squared_norm(r) > 0.05 * 0.05) & (it < iterations)
-        return l, it, active
+        active &= taps.valid & (r2 > 0.05 * 0.05) & (it < n_iter)
+        return l, it, rn, active
 
-    l, it, active = dr.while_loop((l, it, active), cond, body, label="diffuse FPI")
-    # the convergence test: the residual at the final location
-    taps = Taps(m, width, height, fwd_key, l.x, l.y, TAU_DIFFUSE, seeded)
-    res = dr.norm(xnew - taps.lerp(m.Array2f, target))
-    converged = seeded & taps.valid & (res < tol)
-    return l, converged
+    l, it, rn, active = dr.while_loop((l, it, rn, active), cond, body, label="diffuse FPI")
+    return l, seeded & (rn < tol * tol)
 
 
 def diffuse_flow(m, width: int, height: int, cam_new: CamParams, root: OldNode, iterations: int = 4, tol: float = 0.5):
@@ -320,7 +324,8 @@ def diffuse_flow(m, width: int, height: int, cam_new: CamParams, root: OldNode, 
     return fixed_point(m, width, height, buf, target, fwd_key, iterations, tol)
 
 
-def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float = TAU_DIFFUSE, with_dir: bool = True) -> dict:
+def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float = TAU_DIFFUSE, with_dir: bool = True,
+               root: bool = False) -> dict:
     """Read every attribute of an old node at old-image locations ``loc`` (bilinear within a
     surface, nearest across edges). Returns a dict of the :class:`NewNode` fields plus ``ok`` and
     ``taps`` (the :class:`Taps` read, for further fetches at the same locations)."""
@@ -339,13 +344,14 @@ def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float
         out["material"] = dr.select(ok, taps.nearest(m.UInt32, old.material), 0)
         n = taps.lerp(m.Array3f, old.normal)
         out["normal"] = dr.select(dr.squared_norm(n) > 1e-12, dr.normalize(n), 0.0)
-        out["inside"] = dr.select(ok, taps.nearest(m.Bool, old.inside), False)
+        # root rays start outside every medium: no gather
+        out["inside"] = dr.zeros(m.Bool, dr.width(ok)) if root else dr.select(ok, taps.nearest(m.Bool, old.inside), False)
     return out
 
 
 def warp_root(m, width: int, height: int, cam_new: CamParams, root: OldNode, loc, valid) -> NewNode:
     """The root node read through the diffuse flow; ``dir_in`` becomes the new view ray."""
-    f = fetch_node(m, width, height, root, loc, valid, with_dir=False)
+    f = fetch_node(m, width, height, root, loc, valid, with_dir=False, root=True)
     ok = f["ok"]
     _, x, y = pixel_grid(m, width, height)
     ray = cam_new.ray_dir(x, y)

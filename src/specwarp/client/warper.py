@@ -420,6 +420,9 @@ class Warper:
         mark("warp_nodes.D", rootw.rgb, rootw.P, rootw.dir_in, rootw.valid,
              *[a for a in (rootw.inf, rootw.normal, rootw.material, rootw.inside) if a is not None])
         return rootw
+        mark("warp_nodes.D", rootw.rgb, rootw.P, rootw.dir_in, rootw.valid,
+             *[a for a in (rootw.inf, rootw.normal, rootw.material, rootw.inside) if a is not None])
+        return rootw
 
     def _stage_child(self, inp, p, par, rootw, method, solver, mark) -> S.NewNode:
         """One child node: the specular flow (``ours``) or the root's diffuse flow (``diffuse``)."""
