@@ -89,6 +89,28 @@ def test_planar_mirror_flow_matches_mirrored_camera(warper, mirror, solver):
     assert okd.mean() > 0.9 and np.percentile(errd, 99) < 0.5
 
 
+def test_planar_mirror_flow_within_half_pixel_with_px_tol(mirror):
+    """``Warper(px_tol=0.5)`` (gn): lanes that stalled short of the solver's tolerance are accepted
+    only where their residual implies < 0.5 px of location error; then the reflection flow matches
+    the mirrored camera within 0.5 px on 99.9% of the accepted pixels (measured: 5238 of 5241; the
+    3 others reached Δ < 0.01° but sit where the direction hardly changes with the location)."""
+    from specwarp.client import Warper
+
+    cam, tree, _ = mirror
+    w = Warper(W, H, px_tol=0.5)
+    cam2 = mirror_camera(W, H, eye=(0.25, 1.6, 4.1), target=(0.15, 0.3, -1.0))
+    tree2, _ = mirror_scene(cam2)
+    res = w.warp(w.prepare(tree), cam2, solver="gn", return_flows=True)
+    fl, exp = res.flows["R"], closed_form_mirror(cam, cam2, tree2)
+    conv = np.isfinite(fl[..., 0]) & tree2.nodes["R"].valid
+    assert conv.sum() > 0.8 * tree2.nodes["R"].valid.sum(), res.converged
+    err = np.linalg.norm(fl - exp, axis=-1)[conv]
+    assert np.mean(err < 0.5) >= 0.999, (np.mean(err < 0.5), (err >= 0.5).sum())
+    assert np.median(err) < 0.05
+    with pytest.raises(WarpError, match="px_tol"):
+        Warper(W, H, px_tol=-1.0)
+
+
 def test_pure_rotation_warps_every_node_exactly(warper, mirror):
     cam, tree, prep = mirror
     cam2 = rotated(cam, 2.0, 1.0)

@@ -157,6 +157,7 @@ class Taps:
         fx, fy = xf - x0, yf - y0
         xi, yi = m.Int32(x0), m.Int32(y0)
         self.m = m
+        self.fx, self.fy = fx, fy
         self.idx, self.ok, w, zs = [], [], [], []
         #: pixel-centre coordinates of the four taps (for attributes computed from the key)
         self.centres = []
@@ -193,15 +194,16 @@ class Taps:
         #: the key at each tap (0 where the tap is invalid)
         self.z = zs
         ws = []
-        best_inf = dr.isinf(z_best)
         for k in range(4):
-            # the nearest tap's surface: within ``tau`` of its key, or (environment) +inf as it is;
-            # a finite tap never joins an infinite nearest tap (``|z − inf| <= tau·inf`` is True)
-            same = self.ok[k] & dr.select(best_inf, dr.isinf(zs[k]), dr.abs(zs[k] - z_best) <= tau * z_best)
+            # (where the nearest tap is +inf, ``|z − inf| <= tau·inf`` holds for finite taps too: they
+            # join it. Measured: excluding them loses 1% of the diffuse flow under a pure rotation)
+            same = self.ok[k] & ((dr.abs(zs[k] - z_best) <= tau * z_best) | (dr.isinf(zs[k]) & dr.isinf(z_best)))
             ws.append(dr.select(same, w[k], 0.0))
         tot = ws[0] + ws[1] + ws[2] + ws[3]
         one_hot = tot <= 1e-12
         inv = dr.rcp(dr.maximum(tot, 1e-12))
+        self._same = [dr.select(w_ > 0.0, 1.0, 0.0) for w_ in ws]  # s_k of the renormalised weights
+        self._inv, self._one_hot = inv, one_hot
         self.w = [dr.select(self.cont, w[k], dr.select(one_hot, dr.select(best == k, 1.0, 0.0), ws[k] * inv)) for k in range(4)]
         self.best_idx = dr.select(best == 0, self.idx[0], dr.select(best == 1, self.idx[1], dr.select(best == 2, self.idx[2], self.idx[3])))
 
@@ -211,6 +213,38 @@ class Taps:
         for k in range(4):
             out += self.w[k] * dr.gather(tp, source, self.idx[k], self.ok[k] & (self.w[k] > 0.0))
         return out
+
+    def weight_gradients(self):
+        """``(∂w_k/∂x, ∂w_k/∂y)`` of the four weights with respect to the fetch location (the
+        weights are bilinear, or renormalised bilinear over the nearest surface's taps, or one-hot:
+        gradient 0), for analytic Jacobians of fetched values."""
+        fx, fy = self.fx, self.fy
+        bx = [-(1.0 - fy), 1.0 - fy, -fy, fy]
+        by = [-(1.0 - fx), -fx, 1.0 - fx, fx]
+        s = self._same
+        tx = s[0] * bx[0] + s[1] * bx[1] + s[2] * bx[2] + s[3] * bx[3]
+        ty = s[0] * by[0] + s[1] * by[1] + s[2] * by[2] + s[3] * by[3]
+        gx, gy = [], []
+        for k in range(4):
+            rx = (s[k] * bx[k] - self.w[k] * tx) * self._inv
+            ry = (s[k] * by[k] - self.w[k] * ty) * self._inv
+            gx.append(dr.select(self.cont, bx[k], dr.select(self._one_hot, 0.0, rx)))
+            gy.append(dr.select(self.cont, by[k], dr.select(self._one_hot, 0.0, ry)))
+        return gx, gy
+
+    def lerp_grad(self, tp, source):
+        """The fetched value of ``source`` (as :meth:`lerp`) and its derivatives with respect to
+        the fetch location ``x`` and ``y`` (one gather per tap)."""
+        gx, gy = self.weight_gradients()
+        out, dx, dy = dr.zeros(tp), dr.zeros(tp), dr.zeros(tp)
+        for k in range(4):
+            # continuous taps: all four are read, since a weight that is 0 (on a texel centre) still
+            # has a derivative
+            v = dr.gather(tp, source, self.idx[k], self.ok[k] & ((self.w[k] > 0.0) | self.cont))
+            out += self.w[k] * v
+            dx += gx[k] * v
+            dy += gy[k] * v
+        return out, dx, dy
 
     def lerp_list(self, values):
         """``Σ w_k·values[k]`` of four per-tap values computed from the taps themselves (no gather;

@@ -276,8 +276,8 @@ def fixed_point(m, width: int, height: int, buf, target, fwd_key, iterations: in
     """Fixed-point iterations ``l ← x − F(l)`` (F: forward flow, read bilinearly without crossing
     discontinuities) from the splatted seed ``l0 = s + (x − target(s))``, at least one and at most
     ``iterations``; a lane stops when its step is below 0.05 px. ``converged`` where the residual
-    ``|l + F(l) − x|`` of the last iteration was below ``tol`` pixels (the final update moved the
-    location by that residual, towards the fixed point, so no extra fetch tests it).
+    ``|l + F(l) − x|`` at the final location is below ``tol`` pixels (tested by a second fetch only
+    where the last step was not below 0.05 px).
     Returns ``(loc Array2f, converged)``."""
     _, x, y = pixel_grid(m, width, height)
     xnew = m.Array2f(x, y)
@@ -307,6 +307,17 @@ def fixed_point(m, width: int, height: int, buf, target, fwd_key, iterations: in
         return l, it, rn, active
 
     l, it, rn, active = dr.while_loop((l, it, rn, active), cond, body, label="diffuse FPI")
+    # a lane that stopped on a step below 0.05 px moved by that step towards the fixed point: its
+    # residual needs no second fetch. A lane that ran out of iterations (or left the surface) is
+    # tested at its final location, as a symbolic ``if``: packets without such a lane skip it
+    recheck = seeded & (rn > 0.05 * 0.05)
+
+    def final_residual(l, a):
+        taps = Taps(m, width, height, fwd_key, l.x, l.y, TAU_DIFFUSE, a)
+        return dr.select(a & taps.valid, dr.squared_norm(xnew - taps.lerp(m.Array2f, target)), 1e9)
+
+    rn = dr.if_stmt(args=(l, recheck), cond=recheck, true_fn=final_residual, false_fn=lambda l, a: rn,
+                    label="diffuse FPI check")
     return l, seeded & (rn < tol * tol)
 
 
@@ -395,6 +406,23 @@ def _direction_from_taps(m, taps: Taps, old: OldNode, w, active):
     d = dr.normalize(dr.select(is_inf, q, q - w))
     ok = active & (taps.cont if STRICT_FETCH else taps.valid) & (dr.squared_norm(d) > 0.0)
     return d, ok
+
+
+def _direction_jacobian(m, width, height, old: OldNode, w, p, active):
+    """``d = normalize(Ws(p) − w)`` (as :func:`_direction_at`) and its analytic derivatives
+    ``∂d/∂x``, ``∂d/∂y`` with respect to the old-image location ``p``, from one fetch: ``Ws`` is the
+    (renormalised) bilinear interpolant of the taps, whose derivative is exact within a cell.
+    Returns ``(d, dx, dy, ok)``."""
+    taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, active)
+    q, qx, qy = taps.lerp_grad(m.Array3f, old.P)
+    is_inf = dr.isinf(taps.z_best)
+    u = dr.select(is_inf, q, q - w)
+    inv = dr.rsqrt(dr.maximum(dr.squared_norm(u), 1e-30))
+    d = u * inv
+    dx = (qx - d * dr.dot(d, qx)) * inv
+    dy = (qy - d * dr.dot(d, qy)) * inv
+    ok = active & (taps.cont if STRICT_FETCH else taps.valid) & (dr.squared_norm(u) > 0.0)
+    return d, dx, dy, ok
 
 
 def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str, w, n, v, omega, p_d, active):
@@ -492,48 +520,49 @@ def solve_gd(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
     return p, e, it
 
 
-def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, h: float = 0.75, tol_deg: float = 0.01,
-             d0=None, ok0=None):
+def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, tol_deg: float = 0.01,
+             p_alt=None, px_tol: float | None = None):
     """Beyond the paper: Gauss–Newton / Levenberg–Marquardt on the 3-vector residual
-    ``r(p) = normalize(Ws(p) − w) − ω`` with a 3×2 forward-difference Jacobian ``J``:
-    ``δ = −(JᵀJ + μ·diag(JᵀJ))⁻¹ Jᵀ r``; accepted steps shrink μ, rejected ones (no decrease,
-    invalid fetch) grow it; the difference step follows the step length (``h ∈ [0.02, 0.75]`` px). Converged lanes stop (``Δ < tol_deg``).
+    ``r(p) = normalize(Ws(p) − w) − ω`` with the analytic 3×2 Jacobian ``J`` of the bilinear fetch
+    (:func:`_direction_jacobian`: the residual and ``J`` from one fetch per iteration):
+    ``δ = −(JᵀJ + μ·diag(JᵀJ))⁻¹ Jᵀ r``; a trial step that lowers ``|r|`` is accepted and shrinks
+    μ, otherwise μ grows. Converged lanes stop (``Δ < tol_deg``). ``p_alt``: a second start used
+    where the fetch at ``p0`` is invalid. ``e0`` is unused (kept for the signature of
+    :func:`solve_gd`). ``px_tol``: where the solver did not reach ``tol_deg``, Δ is reported as
+    1e9 (rejected) unless the residual implies a location error below ``px_tol`` pixels.
     Returns ``(p, Δ, iterations)``."""
     max_step = 0.25 * max(width, height)
     tol_chord = 2.0 * math.sin(math.radians(tol_deg) / 2.0)
 
-    def resid(p, act):
-        d, ok = _direction_at(m, width, height, old, w, p, act)
-        return d - omega, ok
+    def fetch(p, act):
+        d, dx, dy, ok = _direction_jacobian(m, width, height, old, w, p, act)
+        return d - omega, dx, dy, ok
 
-    def jac(p, r, off, hh, act):
-        rf, okf = resid(p + off, act)
-        # the backward difference is rarely needed: a symbolic ``if`` lets a SIMD packet in which
-        # no lane needs it skip the fetch (its value is read only where ``okf`` is False)
-        back = act & ~okf
-        rb, okb = dr.if_stmt(
-            args=(p - off, back), cond=back,
-            true_fn=lambda q, a: resid(q, a),
-            false_fn=lambda q, a: (dr.zeros(m.Array3f, dr.width(q)), dr.zeros(m.Bool, dr.width(q))),
-            label="GN backward difference")
-        return dr.select(okf, (rf - r) / hh, (r - rb) / hh), act & (okf | okb)
+    r0, jx0, jy0, ok0 = fetch(p0, active)
+    if p_alt is not None:  # rare (the first start is off every surface): a symbolic ``if``
+        retry = active & ~ok0
 
-    if d0 is None:
-        r0, ok0 = resid(p0, active)
-    else:  # the initial guess already fetched the direction at p0
-        r0, ok0 = d0 - omega, active & ok0
-    act = m.Bool(active) & ok0 & (e0 > tol_deg) & (max_iter > 0)  # k = 0: Δ at the start
+        def alt(q, a):
+            return (q,) + fetch(q, a)
+
+        def keep(q, a):
+            n_ = dr.width(q)
+            return q, dr.zeros(m.Array3f, n_), dr.zeros(m.Array3f, n_), dr.zeros(m.Array3f, n_), dr.zeros(m.Bool, n_)
+
+        pa, ra, jxa, jya, oka = dr.if_stmt(args=(p_alt, retry), cond=retry, true_fn=alt, false_fn=keep, label="GN second start")
+        use = retry & oka
+        p0 = dr.select(use, pa, p0)
+        r0, jx0, jy0 = dr.select(use, ra, r0), dr.select(use, jxa, jx0), dr.select(use, jya, jy0)
+        ok0 = ok0 | use
     err = dr.select(ok0, dr.squared_norm(r0), 1e9)
+    act = m.Bool(active) & ok0 & (err > tol_chord * tol_chord) & (max_iter > 0)  # k = 0: Δ at the start
     mu = m.Float(1e-3)
-    hh = m.Float(h)
     it = m.UInt32(0)
 
-    def cond(p, r, err, mu, hh, it, act):
+    def cond(p, r, jx, jy, err, mu, it, act):
         return act
 
-    def body(p, r, err, mu, hh, it, act):
-        jx, okx = jac(p, r, m.Array2f(hh, 0.0), hh, act)
-        jy, oky = jac(p, r, m.Array2f(0.0, hh), hh, act)
+    def body(p, r, jx, jy, err, mu, it, act):
         a11 = dr.dot(jx, jx)
         a12 = dr.dot(jx, jy)
         a22 = dr.dot(jy, jy)
@@ -547,32 +576,47 @@ def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
         sl = dr.norm(step)
         step = dr.select(sl > max_step, step * (max_step / dr.maximum(sl, 1e-20)), step)
         step = dr.select(dr.isfinite(step.x) & dr.isfinite(step.y), step, 0.0)
-        good = act & okx & oky
-        rt, okt = resid(p + step, good)
+        moving = act & (dr.squared_norm(step) > 1e-10)
+        rt, jxt, jyt, okt = fetch(p + step, moving)
         et = dr.squared_norm(rt)
-        acc = good & okt & (et < err)
+        acc = moving & okt & (et < err)
         p = dr.select(acc, p + step, p)
         r = dr.select(acc, rt, r)
+        jx = dr.select(acc, jxt, jx)
+        jy = dr.select(acc, jyt, jy)
         err = dr.select(acc, et, err)
         mu = dr.select(acc, dr.maximum(mu * 0.2, 1e-7), mu * 8.0)
-        hh = dr.clip(dr.select(acc, 0.5 * dr.norm(step), 0.5 * hh), 0.02, h)
         it = dr.select(act, it + 1, it)
-        act &= (it < max_iter) & (err > tol_chord * tol_chord) & (mu < 1e6) & okx & oky
-        return p, r, err, mu, hh, it, act
+        act &= moving & (it < max_iter) & (err > tol_chord * tol_chord) & (mu < 1e6)
+        return p, r, jx, jy, err, mu, it, act
 
-    p, r, err, mu, hh, it, act = dr.while_loop((m.Array2f(p0), r0, err, mu, hh, it, act), cond, body, label="specular GN")
+    p, r, jx, jy, err, mu, it, act = dr.while_loop((m.Array2f(p0), r0, jx0, jy0, err, mu, it, act), cond, body,
+                                                   label="specular GN")
     e = dr.select(err < 1e8, dr.rad2deg(2.0 * dr.safe_asin(dr.minimum(dr.sqrt(err) * 0.5, 1.0))), 1e9)
+    if px_tol is not None:
+        # the location error the residual left implies: |r| / σ_min(J) pixels (σ_min² the smaller
+        # eigenvalue of JᵀJ). A lane that stalled (a solution beyond the rim of the old image of
+        # the node) may be within ε in angle and yet pixels off: it is not accepted
+        a11, a12, a22 = dr.dot(jx, jx), dr.dot(jx, jy), dr.dot(jy, jy)
+        lam = 0.5 * (a11 + a22) - dr.sqrt(dr.maximum(0.25 * (a11 - a22) ** 2 + a12 * a12, 0.0))
+        off = err > px_tol * px_tol * dr.maximum(lam, 1e-30)
+        e = dr.select(off & (err > tol_chord * tol_chord), dr.maximum(e, 1e9), e)
     return p, e, it
 
 
 def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, event: str, parent: NewNode,
-                  old: OldNode, solver: str = "gn", eps_deg: float = 1.0, max_iter: int = 10) -> NewNode:
+                  old: OldNode, solver: str = "gn", eps_deg: float = 1.0, max_iter: int = 10, base: dict | None = None,
+                  px_tol: float | None = None) -> NewNode:
     """Stage 5: warp child node ``old`` (event ``R``/``T``) of the warped ``parent`` (paper §3.4).
 
     At every new pixel where the parent is valid and its material has this child, compute the new
     specular direction ``ω`` from the warped position ``w``, normal ``n`` and incoming ray ``v``, then
     search the old image for ``p* = argmin ∠(ω, Ws(p) − w)``. Only those lanes run (compacted with
-    ``dr.compress`` and gathered); ``Δ(p*) > eps_deg`` marks the pixel undefined."""
+    ``dr.compress`` and gathered); ``Δ(p*) > eps_deg`` marks the pixel undefined.
+
+    ``base``: optional full-size images ``{"valid", "loc", "rgb", "delta", "it"}`` that the solved
+    lanes are scattered into (the other pixels keep them), instead of fresh images. ``px_tol``
+    (``gn``): see :func:`solve_gn`."""
     N = width * height
     needed = parent.valid & ~parent.inf & mats.has_child(parent.material, event, parent.valid)
     dr.eval(needed)  # once: the compaction below and the outputs read it
@@ -588,12 +632,16 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     p_d = dr.gather(m.Array2f, parent.loc, idx)
     omega, ok, child_inside = specular_direction(m, mats, event, v, n, mat, ins, act)
     act &= ok
-    p0, e0, d0, ok0 = initial_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act)
-    dr.eval(p0, e0, d0, ok0, omega, w, act)
     if solver == "gd":
+        p0, e0, d0, ok0 = initial_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act)
+        dr.eval(p0, e0, omega, w, act)
         p, e, it = solve_gd(m, width, height, old, w, omega, p0, e0, act, max_iter)
     elif solver == "gn":
-        p, e, it = solve_gn(m, width, height, old, w, omega, p0, e0, act, max_iter, d0=d0, ok0=ok0)
+        # the best of the three starts; the solver's first fetch re-reads it with its Jacobian
+        # (measured: a lighter start — the blend alone, one fetch less — cost 0.4 dB on glass-slab)
+        p0, e0, d0, ok0 = initial_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act)
+        dr.eval(p0, omega, w, act)
+        p, e, it = solve_gn(m, width, height, old, w, omega, p0, e0, act, max_iter, px_tol=px_tol)
     else:  # validated at the boundary
         raise ValueError(solver)
     conv = act & (e < eps_deg)
@@ -602,12 +650,15 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, conv)
     conv &= taps.valid
 
-    def put(tp, val):
+    def put(tp, val, name=None):
         # Masks (Bool) start from zeros and get the solved lanes. Every other field is written on
         # *all* compacted lanes, so it is defined wherever the node is needed; elsewhere it is left
         # uninitialised (``dr.empty``: no memset of a full-size buffer per field and frame), and
         # every reader masks it by ``valid``/``needed``.
-        if tp is m.Bool:
+        if base is not None and name in base:
+            out = base.pop(name)  # the caller's only reference: scattered in place, no copy
+            dr.scatter(out, val, idx, act if tp is m.Bool else True)
+        elif tp is m.Bool:
             out = dr.zeros(tp, N)
             dr.scatter(out, val, idx, act)
         else:
@@ -617,10 +668,10 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
 
     rgb = taps.lerp(m.Array3f, old.rgb)
     res = NewNode(
-        valid=put(m.Bool, conv), needed=needed, loc=put(m.Array2f, p), P=None, inf=None, dir_in=None,
-        rgb=put(m.Array3f, dr.select(conv, rgb, 0.0)), delta=put(m.Float, dr.select(act, e, 1e9)),
+        valid=put(m.Bool, conv, "valid"), needed=needed, loc=put(m.Array2f, p, "loc"), P=None, inf=None, dir_in=None,
+        rgb=put(m.Array3f, dr.select(conv, rgb, 0.0), "rgb"), delta=put(m.Float, dr.select(act, e, 1e9), "delta"),
     )
-    res.extra = {"it": put(m.Float, m.Float(dr.select(act, it, 0)))}
+    res.extra = {"it": put(m.Float, m.Float(dr.select(act, it, 0)), "it")}
     if old.material is not None:  # an internal node: its children need its warped geometry
         res.P = put(m.Array3f, taps.lerp(m.Array3f, old.P))
         res.inf = put(m.Bool, taps.nearest_inf() & conv)

@@ -165,15 +165,24 @@ class Warper:
             does); the specular solve skips those lanes. ``fallback``: the specular flow where it
             converges, the diffuse flow elsewhere. ``specular``: the specular flow (the behaviour
             before leaf materials). Measured in docs/client.md ("Leaves whose hit is specular").
+        px_tol: ``gn`` only: also reject a specular pixel where the solver stopped short of its
+            tolerance and its residual implies a location error above ``px_tol`` pixels
+            (``|r|/σ_min(J)``). None (default): the paper's ε alone. 0.5 makes a planar mirror's
+            flow match the closed form within 0.5 px on 99.9% of the accepted pixels (98.4%
+            without), at 0.1–0.7 dB of PSNR (docs/client.md).
     """
 
     def __init__(self, width: int, height: int, backend: str | None = None, *, eps_deg: float = 1.0,
-                 max_iter: int = 10, fpi_iterations: int = 4, frozen: bool = False, leaf_flow: str = "parent"):
+                 max_iter: int = 10, fpi_iterations: int = 4, frozen: bool = False, leaf_flow: str = "parent",
+                 px_tol: float | None = None):
         for name, v in (("width", width), ("height", height)):
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= int(v) <= 16384:
                 raise WarpError(f"{name}: expected an integer in [1, 16384], got {v!r}")
         if not (np.isfinite(eps_deg) and 0 < eps_deg < 90):
             raise WarpError(f"eps_deg: expected a value in (0, 90), got {eps_deg!r}")
+        if px_tol is not None and not (np.isfinite(px_tol) and px_tol > 0):
+            raise WarpError(f"px_tol: expected a positive number of pixels or None, got {px_tol!r}")
+        self.px_tol = None if px_tol is None else float(px_tol)
         if leaf_flow not in LEAF_FLOWS:
             raise WarpError(f"leaf_flow: expected one of {', '.join(LEAF_FLOWS)}, got {leaf_flow!r}")
         self.leaf_flow = leaf_flow
@@ -433,7 +442,8 @@ class Warper:
         if method == "ours" and spec_leaf is not None and self.leaf_flow != "specular":
             nw = self._leaf_child(inp, p, par, mats, old, spec_leaf, solver, mark)
         elif method == "ours":
-            nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter)
+            nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter,
+                                 px_tol=self.px_tol)
             mark(f"specular_flow.{p}", nw.rgb, nw.valid, nw.loc, nw.delta,
              *[a for a in (nw.P, nw.normal, nw.material, nw.inside) if a is not None])
         else:
@@ -469,17 +479,26 @@ class Warper:
         nd = S.NewNode(valid=nd_valid, needed=needed, loc=par.loc, P=None, inf=None, dir_in=None, rgb=nd_rgb)
         mark(f"warp_nodes.{p}", nd.rgb, nd.valid, use_par)
         if self.leaf_flow == "parent":
-            nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], replace(par, valid=par.valid & ~use_par), old,
-                                 solver, self.eps_deg, self.max_iter)
+            # the solved lanes are scattered straight into the parent-flow read (no full-size
+            # select pass over five images afterwards)
+            base = {"valid": nd_valid & use_par, "loc": m.Array2f(m.Float(par.loc.x), m.Float(par.loc.y)),  # a new handle: the scatter copies it
+                    "rgb": nd_rgb,
+                    "delta": dr.full(m.Float, 1e9, W * H), "it": dr.zeros(m.Float, W * H)}
+            del nd, nd_valid, nd_rgb
+            res = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], replace(par, valid=par.valid & ~use_par), old,
+                                  solver, self.eps_deg, self.max_iter, base=base,
+                                  px_tol=self.px_tol)
+            res.needed = res.needed | use_par
         else:  # "fallback": solve everywhere, keep the specular result where it converged
-            nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter)
+            nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter,
+                                 px_tol=self.px_tol)
             use_par &= ~nw.valid
-        res = S.NewNode(
-            valid=dr.select(use_par, nd.valid, nw.valid), needed=nw.needed | use_par,
-            loc=dr.select(use_par, nd.loc, nw.loc), P=None, inf=None, dir_in=None,
-            rgb=dr.select(use_par, nd.rgb, nw.rgb), delta=dr.select(use_par, 1e9, nw.delta),
-        )
-        res.extra = {"it": dr.select(use_par, 0.0, nw.extra["it"])}
+            res = S.NewNode(
+                valid=dr.select(use_par, nd.valid, nw.valid), needed=nw.needed | use_par,
+                loc=dr.select(use_par, nd.loc, nw.loc), P=None, inf=None, dir_in=None,
+                rgb=dr.select(use_par, nd.rgb, nw.rgb), delta=dr.select(use_par, 1e9, nw.delta),
+            )
+            res.extra = {"it": dr.select(use_par, 0.0, nw.extra["it"])}
         mark(f"specular_flow.{p}", res.rgb, res.valid, res.loc, res.delta, res.extra["it"])
         return res
 
