@@ -24,6 +24,7 @@ import drjit as dr
 
 from .kernels import (
     KIND_DIELECTRIC,
+    KIND_DIFFUSE,
     KIND_THIN,
     CamParams,
     MaterialArrays,
@@ -794,13 +795,20 @@ def local_radiance(m, mats: MaterialArrays, p: str, nodes: dict, filled_children
     kids = [(e, child_path(p, e)) for e in "RT" if child_path(p, e) in filled_children]
     if not kids or node.material is None:
         return c
-    cos_i = dr.abs(dr.dot(node.dir_in, node.normal))
-    cos_i = dr.select(node.inside, -cos_i, cos_i)
-    w_r, w_t = mats.weights(node.material, cos_i, node.valid)
-    for e, cp in kids:
-        wgt = w_r if e == "R" else w_t
-        c = c + dr.select(nodes[cp].needed, wgt * filled_children[cp], 0.0)
-    return c
+    def add_children(c):
+        cos_i = dr.abs(dr.dot(node.dir_in, node.normal))
+        cos_i = dr.select(node.inside, -cos_i, cos_i)
+        w_r, w_t = mats.weights(node.material, cos_i, node.valid)
+        for e, cp in kids:
+            wgt = w_r if e == "R" else w_t
+            c = c + dr.select(nodes[cp].needed, wgt * filled_children[cp], 0.0)
+        return c
+
+    # a symbolic ``if``: SIMD packets of diffuse surfaces only (no child needed anywhere in them)
+    # skip the Fresnel weights and the children's reads (in a frozen warp, also their last push)
+    has_kids = node.valid & (mats.kind_of(node.material, node.valid) != KIND_DIFFUSE)
+    return dr.if_stmt(args=(m.Array3f(c),), cond=has_kids, true_fn=add_children, false_fn=lambda c: c,
+                      label="composite children")
 
 
 def fill_and_composite(m, width: int, height: int, mats: MaterialArrays, paths: list[str], nodes: dict, mark=None):
