@@ -415,6 +415,10 @@ def _direction_jacobian(m, width, height, old: OldNode, w, p, active):
     (renormalised) bilinear interpolant of the taps, whose derivative is exact within a cell.
     Returns ``(d, dx, dy, ok)``."""
     taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, active)
+    return _direction_jacobian_from_taps(m, taps, old, w, active)
+
+
+def _direction_jacobian_from_taps(m, taps: Taps, old: OldNode, w, active):
     q, qx, qy = taps.lerp_grad(m.Array3f, old.P)
     is_inf = dr.isinf(taps.z_best)
     u = dr.select(is_inf, q, q - w)
@@ -426,12 +430,14 @@ def _direction_jacobian(m, width, height, old: OldNode, w, p, active):
     return d, dx, dy, ok
 
 
-def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str, w, n, v, omega, p_d, active):
+def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str, w, n, v, omega, p_d, active,
+                  jacobian: bool = False):
     """The blended initial guess of DESIGN §4: the diffuse guess ``p_d`` and a specular guess
     (reflection: mirror ``w + Z_s·ω`` about the tangent plane (w, n) and project it into the old
     camera; refraction: project ``w + Z_s·v`` as if η = 1), blended with
     ``λ = 1 − Δd/(Δd + Δs)``. Returns the best of {blend, p_d, p_s}: ``(p0, Δ0, d0, ok0)`` with the
-    direction ``d0`` found there."""
+    direction ``d0`` found there; with ``jacobian``, also ``(jx0, jy0)``: the analytic derivatives
+    of the direction there (:func:`_direction_jacobian`), read from the same fetches."""
     taps = Taps(m, width, height, old.key, p_d.x, p_d.y, TAU_SPECULAR, active)
     zs = taps.z_best  # = nearest(Float, key), already fetched
     has_z = active & taps.valid
@@ -450,20 +456,32 @@ def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str
     s_ok = has_z & dr.select(zs_inf, front_d, front)
     p_s = dr.select(s_ok, p_s, p_d)
 
-    d_d, ok_d = _direction_from_taps(m, taps, old, w, active)  # the same taps as Z_s
-    d_s, ok_s = _direction_at(m, width, height, old, w, p_s, active & s_ok)
+    if jacobian:
+        def fetch(q, a):
+            return _direction_jacobian(m, width, height, old, w, q, a)
+        d_d, jxd, jyd, ok_d = _direction_jacobian_from_taps(m, taps, old, w, active)  # the same taps as Z_s
+    else:
+        def fetch(q, a):
+            d_, ok_ = _direction_at(m, width, height, old, w, q, a)
+            return d_, None, None, ok_
+        d_d, ok_d = _direction_from_taps(m, taps, old, w, active)
+        jxd = jyd = None
+    d_s, jxs, jys, ok_s = fetch(p_s, active & s_ok)
     big = 180.0
     e_d = dr.select(ok_d, angle_deg(d_d, omega), big)
     e_s = dr.select(ok_s, angle_deg(d_s, omega), big)
     lam = 1.0 - e_d / dr.maximum(e_d + e_s, 1e-12)
     p_b = lam * p_d + (1.0 - lam) * p_s
-    d_b, ok_b = _direction_at(m, width, height, old, w, p_b, active)
+    d_b, jxb, jyb, ok_b = fetch(p_b, active)
     e_b = dr.select(ok_b, angle_deg(d_b, omega), big)
-    p0, e0, d0, ok0 = p_b, e_b, d_b, ok_b
-    better = e_d < e0
-    p0, e0, d0, ok0 = dr.select(better, p_d, p0), dr.select(better, e_d, e0), dr.select(better, d_d, d0), dr.select(better, ok_d, ok0)
-    better = e_s < e0
-    p0, e0, d0, ok0 = dr.select(better, p_s, p0), dr.select(better, e_s, e0), dr.select(better, d_s, d0), dr.select(better, ok_s, ok0)
+    p0, e0, d0, ok0, jx0, jy0 = p_b, e_b, d_b, ok_b, jxb, jyb
+    for pc, ec, dc, okc, jxc, jyc in ((p_d, e_d, d_d, ok_d, jxd, jyd), (p_s, e_s, d_s, ok_s, jxs, jys)):
+        better = ec < e0
+        p0, e0, d0, ok0 = dr.select(better, pc, p0), dr.select(better, ec, e0), dr.select(better, dc, d0), dr.select(better, okc, ok0)
+        if jacobian:
+            jx0, jy0 = dr.select(better, jxc, jx0), dr.select(better, jyc, jy0)
+    if jacobian:
+        return p0, e0, d0, ok0, jx0, jy0
     return p0, e0, d0, ok0
 
 
@@ -522,14 +540,14 @@ def solve_gd(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
 
 
 def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, tol_deg: float = 0.01,
-             p_alt=None, px_tol: float | None = None):
+             p_alt=None, px_tol: float | None = None, start=None):
     """Beyond the paper: Gauss–Newton / Levenberg–Marquardt on the 3-vector residual
     ``r(p) = normalize(Ws(p) − w) − ω`` with the analytic 3×2 Jacobian ``J`` of the bilinear fetch
     (:func:`_direction_jacobian`: the residual and ``J`` from one fetch per iteration):
     ``δ = −(JᵀJ + μ·diag(JᵀJ))⁻¹ Jᵀ r``; a trial step that lowers ``|r|`` is accepted and shrinks
     μ, otherwise μ grows. Converged lanes stop (``Δ < tol_deg``). ``p_alt``: a second start used
     where the fetch at ``p0`` is invalid. ``e0`` is unused (kept for the signature of
-    :func:`solve_gd`). ``px_tol``: where the solver did not reach ``tol_deg``, Δ is reported as
+    :func:`solve_gd`). ``start``: ``(d0, jx0, jy0, ok0)`` read at ``p0`` already. ``px_tol``: where the solver did not reach ``tol_deg``, Δ is reported as
     1e9 (rejected) unless the residual implies a location error below ``px_tol`` pixels.
     Returns ``(p, Δ, iterations)``."""
     max_step = 0.25 * max(width, height)
@@ -539,7 +557,11 @@ def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
         d, dx, dy, ok = _direction_jacobian(m, width, height, old, w, p, act)
         return d - omega, dx, dy, ok
 
-    r0, jx0, jy0, ok0 = fetch(p0, active)
+    if start is None:
+        r0, jx0, jy0, ok0 = fetch(p0, active)
+    else:  # the initial guess already read the direction and its Jacobian at p0
+        d0, jx0, jy0, ok0 = start
+        r0, ok0 = d0 - omega, active & ok0
     if p_alt is not None:  # rare (the first start is off every surface): a symbolic ``if``
         retry = active & ~ok0
 
@@ -640,9 +662,9 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     elif solver == "gn":
         # the best of the three starts; the solver's first fetch re-reads it with its Jacobian
         # (measured: a lighter start — the blend alone, one fetch less — cost 0.4 dB on glass-slab)
-        p0, e0, d0, ok0 = initial_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act)
-        dr.eval(p0, omega, w, act)
-        p, e, it = solve_gn(m, width, height, old, w, omega, p0, e0, act, max_iter, px_tol=px_tol)
+        p0, e0, d0, ok0, jx0, jy0 = initial_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act, jacobian=True)
+        dr.eval(p0, e0, d0, ok0, jx0, jy0, omega, w, act)
+        p, e, it = solve_gn(m, width, height, old, w, omega, p0, e0, act, max_iter, px_tol=px_tol, start=(d0, jx0, jy0, ok0))
     else:  # validated at the boundary
         raise ValueError(solver)
     conv = act & (e < eps_deg)
