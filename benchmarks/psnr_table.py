@@ -5,7 +5,7 @@ ours/naive/diffuse/none, over the specular pixels (ground-truth root has R or T)
 leaf whose hit is refractive is warped).
 
     PYTHONPATH=src python benchmarks/psnr_table.py [--size 320x180] [--depth 1] [--solver gn] [--json out.json]
-        [--leaf-flows parent,fallback,specular] [--srgb]
+        [--leaf-flows parent,fallback,specular] [--srgb] [--px-tol 0.5]
 """
 from __future__ import annotations
 
@@ -29,6 +29,7 @@ def main() -> int:
     ap.add_argument("--scenes", default=",".join(SCENES + ["glass-sphere", "showcase"]))
     ap.add_argument("--leaf-flows", default="", help="extra ours variants, e.g. parent,fallback,specular")
     ap.add_argument("--srgb", action="store_true", help="PSNR on display images (specwarp.evaluation.metrics) instead of linear")
+    ap.add_argument("--px-tol", type=float, default=None, help="Warper(px_tol=...) for every ours column (gn)")
     ap.add_argument("--json")
     a = ap.parse_args()
     w, h = map(int, a.size.split("x"))
@@ -39,9 +40,9 @@ def main() -> int:
     from specwarp.evaluation import metrics
 
     score = metrics.psnr if a.srgb else psnr
-    warper = Warper(w, h)
+    warper = Warper(w, h, px_tol=a.px_tol)
     variants = [v for v in a.leaf_flows.split(",") if v]
-    extra = {v: Warper(w, h, leaf_flow=v) for v in variants}
+    extra = {v: Warper(w, h, leaf_flow=v, px_tol=a.px_tol) for v in variants}
     cols = ["ours", "naive", "diffuse", "none"] + [f"ours:{v}" for v in variants]
     rows = {}
     print(f"| scene ({a.solver}) | depth | " + " | ".join(f"{c} spec" for c in cols) + " | " + " | ".join(f"{c} all" for c in cols) + " |")

@@ -79,7 +79,7 @@ def test_planar_mirror_flow_matches_mirrored_camera(warper, mirror, solver):
     err_all = np.linalg.norm(fl - exp, axis=-1)[conv]
     err = np.linalg.norm(fl - exp, axis=-1)[conv & ~rim]
     assert (conv & rim).sum() < 0.15 * conv.sum()
-    # measured: within 0.5 px on 98% of all converged pixels, 99% off the rims; median 0.004 px
+    # measured: within 0.5 px on 98.8% (gn) / 98.5% (gd) of all converged pixels; median 0.004 px
     assert np.mean(err_all < 0.5) >= 0.97 and np.mean(err < 0.5) >= 0.985, (np.mean(err_all < 0.5), np.mean(err < 0.5))
     assert np.median(err) < 0.05, np.median(err)
     # and the diffuse flow equals its closed form
@@ -92,8 +92,8 @@ def test_planar_mirror_flow_matches_mirrored_camera(warper, mirror, solver):
 def test_planar_mirror_flow_within_half_pixel_with_px_tol(mirror):
     """``Warper(px_tol=0.5)`` (gn): lanes that stalled short of the solver's tolerance are accepted
     only where their residual implies < 0.5 px of location error; then the reflection flow matches
-    the mirrored camera within 0.5 px on 99.9% of the accepted pixels (measured: 5238 of 5241; the
-    3 others reached Δ < 0.01° but sit where the direction hardly changes with the location)."""
+    the mirrored camera within 0.5 px on every accepted pixel (measured: 5239 pixels, max error
+    below 0.5 px, median 0.004 px)."""
     from specwarp.client import Warper
 
     cam, tree, _ = mirror
@@ -105,7 +105,7 @@ def test_planar_mirror_flow_within_half_pixel_with_px_tol(mirror):
     conv = np.isfinite(fl[..., 0]) & tree2.nodes["R"].valid
     assert conv.sum() > 0.8 * tree2.nodes["R"].valid.sum(), res.converged
     err = np.linalg.norm(fl - exp, axis=-1)[conv]
-    assert np.mean(err < 0.5) >= 0.999, (np.mean(err < 0.5), (err >= 0.5).sum())
+    assert err.max() < 0.5, (np.mean(err < 0.5), (err >= 0.5).sum(), err.max())
     assert np.median(err) < 0.05
     with pytest.raises(WarpError, match="px_tol"):
         Warper(W, H, px_tol=-1.0)

@@ -214,6 +214,13 @@ class Taps:
             out += self.w[k] * dr.gather(tp, source, self.idx[k], self.ok[k] & (self.w[k] > 0.0))
         return out
 
+    def inside(self):
+        """Whether the pixel whose footprint contains the fetch location (the tap of largest
+        bilinear weight) is valid: the location lies on the image's own pixels, not in the
+        continuation of the nearest surface beyond its rim."""
+        right, down = self.fx >= 0.5, self.fy >= 0.5
+        return dr.select(down, dr.select(right, self.ok[3], self.ok[2]), dr.select(right, self.ok[1], self.ok[0]))
+
     def weight_gradients(self):
         """``(∂w_k/∂x, ∂w_k/∂y)`` of the four weights with respect to the fetch location (the
         weights are bilinear, or renormalised bilinear over the nearest surface's taps, or one-hot:

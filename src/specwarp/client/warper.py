@@ -168,8 +168,8 @@ class Warper:
         px_tol: ``gn`` only: also reject a specular pixel where the solver stopped short of its
             tolerance and its residual implies a location error above ``px_tol`` pixels
             (``|r|/σ_min(J)``). None (default): the paper's ε alone. 0.5 makes a planar mirror's
-            flow match the closed form within 0.5 px on 99.9% of the accepted pixels (98.4%
-            without), at 0.1–0.7 dB of PSNR (docs/client.md).
+            flow match the closed form within 0.5 px on every accepted pixel (98.8% without), at
+            0.0–0.75 dB of specular PSNR (docs/client.md: the lanes it rejects are holes to fill).
     """
 
     def __init__(self, width: int, height: int, backend: str | None = None, *, eps_deg: float = 1.0,
