@@ -79,7 +79,7 @@ def test_planar_mirror_flow_matches_mirrored_camera(warper, mirror, solver):
     err_all = np.linalg.norm(fl - exp, axis=-1)[conv]
     err = np.linalg.norm(fl - exp, axis=-1)[conv & ~rim]
     assert (conv & rim).sum() < 0.15 * conv.sum()
-    # measured: within 0.5 px on 98% of all converged pixels, 99% off the rims; median 0.004 px
+    # measured: within 0.5 px on 98.8% (gn) / 98.5% (gd) of all converged pixels; median 0.004 px
     assert np.mean(err_all < 0.5) >= 0.97 and np.mean(err < 0.5) >= 0.985, (np.mean(err_all < 0.5), np.mean(err < 0.5))
     assert np.median(err) < 0.05, np.median(err)
     # and the diffuse flow equals its closed form
@@ -87,6 +87,28 @@ def test_planar_mirror_flow_matches_mirrored_camera(warper, mirror, solver):
     okd = np.isfinite(fd[..., 0])
     errd = np.linalg.norm(fd - closed_form_diffuse(cam, cam2, tree2), axis=-1)[okd]
     assert okd.mean() > 0.9 and np.percentile(errd, 99) < 0.5
+
+
+def test_planar_mirror_flow_within_half_pixel_with_px_tol(mirror):
+    """``Warper(px_tol=0.5)`` (gn): lanes that stalled short of the solver's tolerance are accepted
+    only where their residual implies < 0.5 px of location error; then the reflection flow matches
+    the mirrored camera within 0.5 px on every accepted pixel (measured: 5239 pixels, max error
+    below 0.5 px, median 0.004 px)."""
+    from specwarp.client import Warper
+
+    cam, tree, _ = mirror
+    w = Warper(W, H, px_tol=0.5)
+    cam2 = mirror_camera(W, H, eye=(0.25, 1.6, 4.1), target=(0.15, 0.3, -1.0))
+    tree2, _ = mirror_scene(cam2)
+    res = w.warp(w.prepare(tree), cam2, solver="gn", return_flows=True)
+    fl, exp = res.flows["R"], closed_form_mirror(cam, cam2, tree2)
+    conv = np.isfinite(fl[..., 0]) & tree2.nodes["R"].valid
+    assert conv.sum() > 0.8 * tree2.nodes["R"].valid.sum(), res.converged
+    err = np.linalg.norm(fl - exp, axis=-1)[conv]
+    assert err.max() < 0.5, (np.mean(err < 0.5), (err >= 0.5).sum(), err.max())
+    assert np.median(err) < 0.05
+    with pytest.raises(WarpError, match="px_tol"):
+        Warper(W, H, px_tol=-1.0)
 
 
 def test_pure_rotation_warps_every_node_exactly(warper, mirror):

@@ -157,7 +157,10 @@ class Taps:
         fx, fy = xf - x0, yf - y0
         xi, yi = m.Int32(x0), m.Int32(y0)
         self.m = m
+        self.fx, self.fy = fx, fy
         self.idx, self.ok, w, zs = [], [], [], []
+        #: pixel-centre coordinates of the four taps (for attributes computed from the key)
+        self.centres = []
         for dx, dy, wt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
             xx, yy = xi + dx, yi + dy
             inb = (xx >= 0) & (xx < width) & (yy >= 0) & (yy < height) & active
@@ -165,6 +168,7 @@ class Taps:
             z = dr.gather(m.Float, key, i, inb)
             ok = inb & (z >= 0.0)
             self.idx.append(i)
+            self.centres.append((m.Float(xx) + 0.5, m.Float(yy) + 0.5))
             self.ok.append(ok)
             w.append(wt)
             zs.append(dr.select(ok, z, 0.0))
@@ -187,13 +191,19 @@ class Taps:
         #: the key at the nearest valid tap (0 where no tap is valid): ``nearest(Float, key)``
         #: without a second gather
         self.z_best = z_best
+        #: the key at each tap (0 where the tap is invalid)
+        self.z = zs
         ws = []
         for k in range(4):
+            # (where the nearest tap is +inf, ``|z − inf| <= tau·inf`` holds for finite taps too: they
+            # join it. Measured: excluding them loses 1% of the diffuse flow under a pure rotation)
             same = self.ok[k] & ((dr.abs(zs[k] - z_best) <= tau * z_best) | (dr.isinf(zs[k]) & dr.isinf(z_best)))
             ws.append(dr.select(same, w[k], 0.0))
         tot = ws[0] + ws[1] + ws[2] + ws[3]
         one_hot = tot <= 1e-12
         inv = dr.rcp(dr.maximum(tot, 1e-12))
+        self._same = [dr.select(w_ > 0.0, 1.0, 0.0) for w_ in ws]  # s_k of the renormalised weights
+        self._inv, self._one_hot = inv, one_hot
         self.w = [dr.select(self.cont, w[k], dr.select(one_hot, dr.select(best == k, 1.0, 0.0), ws[k] * inv)) for k in range(4)]
         self.best_idx = dr.select(best == 0, self.idx[0], dr.select(best == 1, self.idx[1], dr.select(best == 2, self.idx[2], self.idx[3])))
 
@@ -202,6 +212,53 @@ class Taps:
         out = dr.zeros(tp)
         for k in range(4):
             out += self.w[k] * dr.gather(tp, source, self.idx[k], self.ok[k] & (self.w[k] > 0.0))
+        return out
+
+    def inside(self):
+        """Whether the pixel whose footprint contains the fetch location (the tap of largest
+        bilinear weight) is valid: the location lies on the image's own pixels, not in the
+        continuation of the nearest surface beyond its rim."""
+        right, down = self.fx >= 0.5, self.fy >= 0.5
+        return dr.select(down, dr.select(right, self.ok[3], self.ok[2]), dr.select(right, self.ok[1], self.ok[0]))
+
+    def weight_gradients(self):
+        """``(∂w_k/∂x, ∂w_k/∂y)`` of the four weights with respect to the fetch location (the
+        weights are bilinear, or renormalised bilinear over the nearest surface's taps, or one-hot:
+        gradient 0), for analytic Jacobians of fetched values."""
+        fx, fy = self.fx, self.fy
+        bx = [-(1.0 - fy), 1.0 - fy, -fy, fy]
+        by = [-(1.0 - fx), -fx, 1.0 - fx, fx]
+        s = self._same
+        tx = s[0] * bx[0] + s[1] * bx[1] + s[2] * bx[2] + s[3] * bx[3]
+        ty = s[0] * by[0] + s[1] * by[1] + s[2] * by[2] + s[3] * by[3]
+        gx, gy = [], []
+        for k in range(4):
+            rx = (s[k] * bx[k] - self.w[k] * tx) * self._inv
+            ry = (s[k] * by[k] - self.w[k] * ty) * self._inv
+            gx.append(dr.select(self.cont, bx[k], dr.select(self._one_hot, 0.0, rx)))
+            gy.append(dr.select(self.cont, by[k], dr.select(self._one_hot, 0.0, ry)))
+        return gx, gy
+
+    def lerp_grad(self, tp, source):
+        """The fetched value of ``source`` (as :meth:`lerp`) and its derivatives with respect to
+        the fetch location ``x`` and ``y`` (one gather per tap)."""
+        gx, gy = self.weight_gradients()
+        out, dx, dy = dr.zeros(tp), dr.zeros(tp), dr.zeros(tp)
+        for k in range(4):
+            # continuous taps: all four are read, since a weight that is 0 (on a texel centre) still
+            # has a derivative
+            v = dr.gather(tp, source, self.idx[k], self.ok[k] & ((self.w[k] > 0.0) | self.cont))
+            out += self.w[k] * v
+            dx += gx[k] * v
+            dy += gy[k] * v
+        return out, dx, dy
+
+    def lerp_list(self, values):
+        """``Σ w_k·values[k]`` of four per-tap values computed from the taps themselves (no gather;
+        every value must be finite where the tap is invalid, its weight is 0 there)."""
+        out = self.w[0] * values[0]
+        for k in range(1, 4):
+            out += self.w[k] * values[k]
         return out
 
     def nearest_inf(self):

@@ -24,6 +24,7 @@ import drjit as dr
 
 from .kernels import (
     KIND_DIELECTRIC,
+    KIND_DIFFUSE,
     KIND_THIN,
     CamParams,
     MaterialArrays,
@@ -274,8 +275,11 @@ def close_holes(m, width: int, height: int, buf):
 
 def fixed_point(m, width: int, height: int, buf, target, fwd_key, iterations: int = 4, tol: float = 0.5):
     """Fixed-point iterations ``l ← x − F(l)`` (F: forward flow, read bilinearly without crossing
-    discontinuities) from the splatted seed ``l0 = s + (x − target(s))``; ``converged`` where the
-    final residual ``|l + F(l) − x|`` is below ``tol`` pixels. Returns ``(loc Array2f, converged)``."""
+    discontinuities) from the splatted seed ``l0 = s + (x − target(s))``, at least one and at most
+    ``iterations``; a lane stops when its step is below 0.05 px. ``converged`` where the residual
+    ``|l + F(l) − x|`` at the final location is below ``tol`` pixels (tested by a second fetch only
+    where the last step was not below 0.05 px).
+    Returns ``(loc Array2f, converged)``."""
     _, x, y = pixel_grid(m, width, height)
     xnew = m.Array2f(x, y)
     seeded = buf != U64_MAX
@@ -286,24 +290,36 @@ def fixed_point(m, width: int, height: int, buf, target, fwd_key, iterations: in
     l = m.Array2f(m.Float(sx) + 0.5, m.Float(sy) + 0.5) + (xnew - t0)
     it = m.UInt32(0)
     active = m.Bool(seeded)
+    rn = dr.full(m.Float, 1e9, width * height)
+    n_iter = max(int(iterations), 1)
 
-    def cond(l, it, active):
+    def cond(l, it, rn, active):
         return active
 
-    def body(l, it, active):
+    def body(l, it, rn, active):
         taps = Taps(m, width, height, fwd_key, l.x, l.y, TAU_DIFFUSE, active)
         r = xnew - taps.lerp(m.Array2f, target)
-        l = dr.select(active & taps.valid, l + r, l)
+        r2 = dr.squared_norm(r)
+        step = active & taps.valid
+        l = dr.select(step, l + r, l)
+        rn = dr.select(active, dr.select(step, r2, 1e9), rn)
         it += 1
-        active &= taps.valid & (dr.squared_norm(r) > 0.05 * 0.05) & (it < iterations)
-        return l, it, active
+        active &= taps.valid & (r2 > 0.05 * 0.05) & (it < n_iter)
+        return l, it, rn, active
 
-    l, it, active = dr.while_loop((l, it, active), cond, body, label="diffuse FPI")
-    # the convergence test: the residual at the final location
-    taps = Taps(m, width, height, fwd_key, l.x, l.y, TAU_DIFFUSE, seeded)
-    res = dr.norm(xnew - taps.lerp(m.Array2f, target))
-    converged = seeded & taps.valid & (res < tol)
-    return l, converged
+    l, it, rn, active = dr.while_loop((l, it, rn, active), cond, body, label="diffuse FPI")
+    # a lane that stopped on a step below 0.05 px moved by that step towards the fixed point: its
+    # residual needs no second fetch. A lane that ran out of iterations (or left the surface) is
+    # tested at its final location, as a symbolic ``if``: packets without such a lane skip it
+    recheck = seeded & (rn > 0.05 * 0.05)
+
+    def final_residual(l, a):
+        taps = Taps(m, width, height, fwd_key, l.x, l.y, TAU_DIFFUSE, a)
+        return dr.select(a & taps.valid, dr.squared_norm(xnew - taps.lerp(m.Array2f, target)), 1e9)
+
+    rn = dr.if_stmt(args=(l, recheck), cond=recheck, true_fn=final_residual, false_fn=lambda l, a: rn,
+                    label="diffuse FPI check")
+    return l, seeded & (rn < tol * tol)
 
 
 def diffuse_flow(m, width: int, height: int, cam_new: CamParams, root: OldNode, iterations: int = 4, tol: float = 0.5):
@@ -320,7 +336,8 @@ def diffuse_flow(m, width: int, height: int, cam_new: CamParams, root: OldNode, 
     return fixed_point(m, width, height, buf, target, fwd_key, iterations, tol)
 
 
-def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float = TAU_DIFFUSE, with_dir: bool = True) -> dict:
+def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float = TAU_DIFFUSE, with_dir: bool = True,
+               root: bool = False) -> dict:
     """Read every attribute of an old node at old-image locations ``loc`` (bilinear within a
     surface, nearest across edges). Returns a dict of the :class:`NewNode` fields plus ``ok`` and
     ``taps`` (the :class:`Taps` read, for further fetches at the same locations)."""
@@ -339,13 +356,14 @@ def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float
         out["material"] = dr.select(ok, taps.nearest(m.UInt32, old.material), 0)
         n = taps.lerp(m.Array3f, old.normal)
         out["normal"] = dr.select(dr.squared_norm(n) > 1e-12, dr.normalize(n), 0.0)
-        out["inside"] = dr.select(ok, taps.nearest(m.Bool, old.inside), False)
+        # root rays start outside every medium: no gather
+        out["inside"] = dr.zeros(m.Bool, dr.width(ok)) if root else dr.select(ok, taps.nearest(m.Bool, old.inside), False)
     return out
 
 
 def warp_root(m, width: int, height: int, cam_new: CamParams, root: OldNode, loc, valid) -> NewNode:
     """The root node read through the diffuse flow; ``dir_in`` becomes the new view ray."""
-    f = fetch_node(m, width, height, root, loc, valid, with_dir=False)
+    f = fetch_node(m, width, height, root, loc, valid, with_dir=False, root=True)
     ok = f["ok"]
     _, x, y = pixel_grid(m, width, height)
     ray = cam_new.ray_dir(x, y)
@@ -391,12 +409,35 @@ def _direction_from_taps(m, taps: Taps, old: OldNode, w, active):
     return d, ok
 
 
-def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str, w, n, v, omega, p_d, active):
+def _direction_jacobian(m, width, height, old: OldNode, w, p, active):
+    """``d = normalize(Ws(p) − w)`` (as :func:`_direction_at`) and its analytic derivatives
+    ``∂d/∂x``, ``∂d/∂y`` with respect to the old-image location ``p``, from one fetch: ``Ws`` is the
+    (renormalised) bilinear interpolant of the taps, whose derivative is exact within a cell.
+    Returns ``(d, dx, dy, ok)``."""
+    taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, active)
+    return _direction_jacobian_from_taps(m, taps, old, w, active)
+
+
+def _direction_jacobian_from_taps(m, taps: Taps, old: OldNode, w, active):
+    q, qx, qy = taps.lerp_grad(m.Array3f, old.P)
+    is_inf = dr.isinf(taps.z_best)
+    u = dr.select(is_inf, q, q - w)
+    inv = dr.rsqrt(dr.maximum(dr.squared_norm(u), 1e-30))
+    d = u * inv
+    dx = (qx - d * dr.dot(d, qx)) * inv
+    dy = (qy - d * dr.dot(d, qy)) * inv
+    ok = active & (taps.cont if STRICT_FETCH else taps.valid) & (dr.squared_norm(u) > 0.0)
+    return d, dx, dy, ok
+
+
+def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str, w, n, v, omega, p_d, active,
+                  jacobian: bool = False):
     """The blended initial guess of DESIGN §4: the diffuse guess ``p_d`` and a specular guess
     (reflection: mirror ``w + Z_s·ω`` about the tangent plane (w, n) and project it into the old
     camera; refraction: project ``w + Z_s·v`` as if η = 1), blended with
     ``λ = 1 − Δd/(Δd + Δs)``. Returns the best of {blend, p_d, p_s}: ``(p0, Δ0, d0, ok0)`` with the
-    direction ``d0`` found there."""
+    direction ``d0`` found there; with ``jacobian``, also ``(jx0, jy0)``: the analytic derivatives
+    of the direction there (:func:`_direction_jacobian`), read from the same fetches."""
     taps = Taps(m, width, height, old.key, p_d.x, p_d.y, TAU_SPECULAR, active)
     zs = taps.z_best  # = nearest(Float, key), already fetched
     has_z = active & taps.valid
@@ -415,20 +456,32 @@ def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str
     s_ok = has_z & dr.select(zs_inf, front_d, front)
     p_s = dr.select(s_ok, p_s, p_d)
 
-    d_d, ok_d = _direction_from_taps(m, taps, old, w, active)  # the same taps as Z_s
-    d_s, ok_s = _direction_at(m, width, height, old, w, p_s, active & s_ok)
+    if jacobian:
+        def fetch(q, a):
+            return _direction_jacobian(m, width, height, old, w, q, a)
+        d_d, jxd, jyd, ok_d = _direction_jacobian_from_taps(m, taps, old, w, active)  # the same taps as Z_s
+    else:
+        def fetch(q, a):
+            d_, ok_ = _direction_at(m, width, height, old, w, q, a)
+            return d_, None, None, ok_
+        d_d, ok_d = _direction_from_taps(m, taps, old, w, active)
+        jxd = jyd = None
+    d_s, jxs, jys, ok_s = fetch(p_s, active & s_ok)
     big = 180.0
     e_d = dr.select(ok_d, angle_deg(d_d, omega), big)
     e_s = dr.select(ok_s, angle_deg(d_s, omega), big)
     lam = 1.0 - e_d / dr.maximum(e_d + e_s, 1e-12)
     p_b = lam * p_d + (1.0 - lam) * p_s
-    d_b, ok_b = _direction_at(m, width, height, old, w, p_b, active)
+    d_b, jxb, jyb, ok_b = fetch(p_b, active)
     e_b = dr.select(ok_b, angle_deg(d_b, omega), big)
-    p0, e0, d0, ok0 = p_b, e_b, d_b, ok_b
-    better = e_d < e0
-    p0, e0, d0, ok0 = dr.select(better, p_d, p0), dr.select(better, e_d, e0), dr.select(better, d_d, d0), dr.select(better, ok_d, ok0)
-    better = e_s < e0
-    p0, e0, d0, ok0 = dr.select(better, p_s, p0), dr.select(better, e_s, e0), dr.select(better, d_s, d0), dr.select(better, ok_s, ok0)
+    p0, e0, d0, ok0, jx0, jy0 = p_b, e_b, d_b, ok_b, jxb, jyb
+    for pc, ec, dc, okc, jxc, jyc in ((p_d, e_d, d_d, ok_d, jxd, jyd), (p_s, e_s, d_s, ok_s, jxs, jys)):
+        better = ec < e0
+        p0, e0, d0, ok0 = dr.select(better, pc, p0), dr.select(better, ec, e0), dr.select(better, dc, d0), dr.select(better, okc, ok0)
+        if jacobian:
+            jx0, jy0 = dr.select(better, jxc, jx0), dr.select(better, jyc, jy0)
+    if jacobian:
+        return p0, e0, d0, ok0, jx0, jy0
     return p0, e0, d0, ok0
 
 
@@ -486,48 +539,53 @@ def solve_gd(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
     return p, e, it
 
 
-def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, h: float = 0.75, tol_deg: float = 0.01,
-             d0=None, ok0=None):
+def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, tol_deg: float = 0.01,
+             p_alt=None, px_tol: float | None = None, start=None):
     """Beyond the paper: Gauss–Newton / Levenberg–Marquardt on the 3-vector residual
-    ``r(p) = normalize(Ws(p) − w) − ω`` with a 3×2 forward-difference Jacobian ``J``:
-    ``δ = −(JᵀJ + μ·diag(JᵀJ))⁻¹ Jᵀ r``; accepted steps shrink μ, rejected ones (no decrease,
-    invalid fetch) grow it; the difference step follows the step length (``h ∈ [0.02, 0.75]`` px). Converged lanes stop (``Δ < tol_deg``).
+    ``r(p) = normalize(Ws(p) − w) − ω`` with the analytic 3×2 Jacobian ``J`` of the bilinear fetch
+    (:func:`_direction_jacobian`: the residual and ``J`` from one fetch per iteration):
+    ``δ = −(JᵀJ + μ·diag(JᵀJ))⁻¹ Jᵀ r``; a trial step that lowers ``|r|`` is accepted and shrinks
+    μ, otherwise μ grows. Converged lanes stop (``Δ < tol_deg``). ``p_alt``: a second start used
+    where the fetch at ``p0`` is invalid. ``e0`` is unused (kept for the signature of
+    :func:`solve_gd`). ``start``: ``(d0, jx0, jy0, ok0)`` read at ``p0`` already. ``px_tol``: where the solver did not reach ``tol_deg``, Δ is reported as
+    1e9 (rejected) unless the residual implies a location error below ``px_tol`` pixels.
     Returns ``(p, Δ, iterations)``."""
     max_step = 0.25 * max(width, height)
     tol_chord = 2.0 * math.sin(math.radians(tol_deg) / 2.0)
 
-    def resid(p, act):
-        d, ok = _direction_at(m, width, height, old, w, p, act)
-        return d - omega, ok
+    def fetch(p, act):
+        d, dx, dy, ok = _direction_jacobian(m, width, height, old, w, p, act)
+        return d - omega, dx, dy, ok
 
-    def jac(p, r, off, hh, act):
-        rf, okf = resid(p + off, act)
-        # the backward difference is rarely needed: a symbolic ``if`` lets a SIMD packet in which
-        # no lane needs it skip the fetch (its value is read only where ``okf`` is False)
-        back = act & ~okf
-        rb, okb = dr.if_stmt(
-            args=(p - off, back), cond=back,
-            true_fn=lambda q, a: resid(q, a),
-            false_fn=lambda q, a: (dr.zeros(m.Array3f, dr.width(q)), dr.zeros(m.Bool, dr.width(q))),
-            label="GN backward difference")
-        return dr.select(okf, (rf - r) / hh, (r - rb) / hh), act & (okf | okb)
-
-    if d0 is None:
-        r0, ok0 = resid(p0, active)
-    else:  # the initial guess already fetched the direction at p0
+    if start is None:
+        r0, jx0, jy0, ok0 = fetch(p0, active)
+    else:  # the initial guess already read the direction and its Jacobian at p0
+        d0, jx0, jy0, ok0 = start
         r0, ok0 = d0 - omega, active & ok0
-    act = m.Bool(active) & ok0 & (e0 > tol_deg) & (max_iter > 0)  # k = 0: Δ at the start
+    if p_alt is not None:  # rare (the first start is off every surface): a symbolic ``if``
+        retry = active & ~ok0
+
+        def alt(q, a):
+            return (q,) + fetch(q, a)
+
+        def keep(q, a):
+            n_ = dr.width(q)
+            return q, dr.zeros(m.Array3f, n_), dr.zeros(m.Array3f, n_), dr.zeros(m.Array3f, n_), dr.zeros(m.Bool, n_)
+
+        pa, ra, jxa, jya, oka = dr.if_stmt(args=(p_alt, retry), cond=retry, true_fn=alt, false_fn=keep, label="GN second start")
+        use = retry & oka
+        p0 = dr.select(use, pa, p0)
+        r0, jx0, jy0 = dr.select(use, ra, r0), dr.select(use, jxa, jx0), dr.select(use, jya, jy0)
+        ok0 = ok0 | use
     err = dr.select(ok0, dr.squared_norm(r0), 1e9)
+    act = m.Bool(active) & ok0 & (err > tol_chord * tol_chord) & (max_iter > 0)  # k = 0: Δ at the start
     mu = m.Float(1e-3)
-    hh = m.Float(h)
     it = m.UInt32(0)
 
-    def cond(p, r, err, mu, hh, it, act):
+    def cond(p, r, jx, jy, err, mu, it, act):
         return act
 
-    def body(p, r, err, mu, hh, it, act):
-        jx, okx = jac(p, r, m.Array2f(hh, 0.0), hh, act)
-        jy, oky = jac(p, r, m.Array2f(0.0, hh), hh, act)
+    def body(p, r, jx, jy, err, mu, it, act):
         a11 = dr.dot(jx, jx)
         a12 = dr.dot(jx, jy)
         a22 = dr.dot(jy, jy)
@@ -541,32 +599,47 @@ def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
         sl = dr.norm(step)
         step = dr.select(sl > max_step, step * (max_step / dr.maximum(sl, 1e-20)), step)
         step = dr.select(dr.isfinite(step.x) & dr.isfinite(step.y), step, 0.0)
-        good = act & okx & oky
-        rt, okt = resid(p + step, good)
+        moving = act & (dr.squared_norm(step) > 1e-10)
+        rt, jxt, jyt, okt = fetch(p + step, moving)
         et = dr.squared_norm(rt)
-        acc = good & okt & (et < err)
+        acc = moving & okt & (et < err)
         p = dr.select(acc, p + step, p)
         r = dr.select(acc, rt, r)
+        jx = dr.select(acc, jxt, jx)
+        jy = dr.select(acc, jyt, jy)
         err = dr.select(acc, et, err)
         mu = dr.select(acc, dr.maximum(mu * 0.2, 1e-7), mu * 8.0)
-        hh = dr.clip(dr.select(acc, 0.5 * dr.norm(step), 0.5 * hh), 0.02, h)
         it = dr.select(act, it + 1, it)
-        act &= (it < max_iter) & (err > tol_chord * tol_chord) & (mu < 1e6) & okx & oky
-        return p, r, err, mu, hh, it, act
+        act &= moving & (it < max_iter) & (err > tol_chord * tol_chord) & (mu < 1e6)
+        return p, r, jx, jy, err, mu, it, act
 
-    p, r, err, mu, hh, it, act = dr.while_loop((m.Array2f(p0), r0, err, mu, hh, it, act), cond, body, label="specular GN")
+    p, r, jx, jy, err, mu, it, act = dr.while_loop((m.Array2f(p0), r0, jx0, jy0, err, mu, it, act), cond, body,
+                                                   label="specular GN")
     e = dr.select(err < 1e8, dr.rad2deg(2.0 * dr.safe_asin(dr.minimum(dr.sqrt(err) * 0.5, 1.0))), 1e9)
+    if px_tol is not None:
+        # the location error the residual left implies: |r| / σ_min(J) pixels (σ_min² the smaller
+        # eigenvalue of JᵀJ). A lane that stalled (a solution beyond the rim of the old image of
+        # the node) may be within ε in angle and yet pixels off: it is not accepted
+        a11, a12, a22 = dr.dot(jx, jx), dr.dot(jx, jy), dr.dot(jy, jy)
+        lam = 0.5 * (a11 + a22) - dr.sqrt(dr.maximum(0.25 * (a11 - a22) ** 2 + a12 * a12, 0.0))
+        off = err > px_tol * px_tol * dr.maximum(lam, 1e-30)
+        e = dr.select(off & (err > tol_chord * tol_chord), dr.maximum(e, 1e9), e)
     return p, e, it
 
 
 def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, event: str, parent: NewNode,
-                  old: OldNode, solver: str = "gn", eps_deg: float = 1.0, max_iter: int = 10) -> NewNode:
+                  old: OldNode, solver: str = "gn", eps_deg: float = 1.0, max_iter: int = 10, base: dict | None = None,
+                  px_tol: float | None = None) -> NewNode:
     """Stage 5: warp child node ``old`` (event ``R``/``T``) of the warped ``parent`` (paper §3.4).
 
     At every new pixel where the parent is valid and its material has this child, compute the new
     specular direction ``ω`` from the warped position ``w``, normal ``n`` and incoming ray ``v``, then
     search the old image for ``p* = argmin ∠(ω, Ws(p) − w)``. Only those lanes run (compacted with
-    ``dr.compress`` and gathered); ``Δ(p*) > eps_deg`` marks the pixel undefined."""
+    ``dr.compress`` and gathered); ``Δ(p*) > eps_deg`` marks the pixel undefined.
+
+    ``base``: optional full-size images ``{"valid", "loc", "rgb", "delta", "it"}`` that the solved
+    lanes are scattered into (the other pixels keep them), instead of fresh images. ``px_tol``
+    (``gn``): see :func:`solve_gn`."""
     N = width * height
     needed = parent.valid & ~parent.inf & mats.has_child(parent.material, event, parent.valid)
     dr.eval(needed)  # once: the compaction below and the outputs read it
@@ -582,26 +655,37 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     p_d = dr.gather(m.Array2f, parent.loc, idx)
     omega, ok, child_inside = specular_direction(m, mats, event, v, n, mat, ins, act)
     act &= ok
-    p0, e0, d0, ok0 = initial_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act)
-    dr.eval(p0, e0, d0, ok0, omega, w, act)
     if solver == "gd":
+        p0, e0, d0, ok0 = initial_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act)
+        dr.eval(p0, e0, omega, w, act)
         p, e, it = solve_gd(m, width, height, old, w, omega, p0, e0, act, max_iter)
     elif solver == "gn":
-        p, e, it = solve_gn(m, width, height, old, w, omega, p0, e0, act, max_iter, d0=d0, ok0=ok0)
+        # the best of the three starts; the solver's first fetch re-reads it with its Jacobian
+        # (measured: a lighter start — the blend alone, one fetch less — cost 0.4 dB on glass-slab)
+        p0, e0, d0, ok0, jx0, jy0 = initial_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act, jacobian=True)
+        dr.eval(p0, e0, d0, ok0, jx0, jy0, omega, w, act)
+        p, e, it = solve_gn(m, width, height, old, w, omega, p0, e0, act, max_iter, px_tol=px_tol, start=(d0, jx0, jy0, ok0))
     else:  # validated at the boundary
         raise ValueError(solver)
     conv = act & (e < eps_deg)
     dr.eval(p, e, it, conv)
     # ---- read the child at p* and scatter back to full-size images
     taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, conv)
-    conv &= taps.valid
+    # p* must lie on the node's own old image: a solution in the continuation of a surface beyond
+    # its rim (where the fetch repeats the rim's values) is not one
+    # (measured: planar mirror within 0.5 px on 98.8% of the accepted pixels instead of 98.4%;
+    # the PSNR table unchanged within 0.01 dB)
+    conv &= taps.valid & taps.inside()
 
-    def put(tp, val):
+    def put(tp, val, name=None):
         # Masks (Bool) start from zeros and get the solved lanes. Every other field is written on
         # *all* compacted lanes, so it is defined wherever the node is needed; elsewhere it is left
         # uninitialised (``dr.empty``: no memset of a full-size buffer per field and frame), and
         # every reader masks it by ``valid``/``needed``.
-        if tp is m.Bool:
+        if base is not None and name in base:
+            out = base.pop(name)  # the caller's only reference: scattered in place, no copy
+            dr.scatter(out, val, idx, act if tp is m.Bool else True)
+        elif tp is m.Bool:
             out = dr.zeros(tp, N)
             dr.scatter(out, val, idx, act)
         else:
@@ -611,10 +695,10 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
 
     rgb = taps.lerp(m.Array3f, old.rgb)
     res = NewNode(
-        valid=put(m.Bool, conv), needed=needed, loc=put(m.Array2f, p), P=None, inf=None, dir_in=None,
-        rgb=put(m.Array3f, dr.select(conv, rgb, 0.0)), delta=put(m.Float, dr.select(act, e, 1e9)),
+        valid=put(m.Bool, conv, "valid"), needed=needed, loc=put(m.Array2f, p, "loc"), P=None, inf=None, dir_in=None,
+        rgb=put(m.Array3f, dr.select(conv, rgb, 0.0), "rgb"), delta=put(m.Float, dr.select(act, e, 1e9), "delta"),
     )
-    res.extra = {"it": put(m.Float, m.Float(dr.select(act, it, 0)))}
+    res.extra = {"it": put(m.Float, m.Float(dr.select(act, it, 0)), "it")}
     if old.material is not None:  # an internal node: its children need its warped geometry
         res.P = put(m.Array3f, taps.lerp(m.Array3f, old.P))
         res.inf = put(m.Bool, taps.nearest_inf() & conv)
@@ -737,13 +821,20 @@ def local_radiance(m, mats: MaterialArrays, p: str, nodes: dict, filled_children
     kids = [(e, child_path(p, e)) for e in "RT" if child_path(p, e) in filled_children]
     if not kids or node.material is None:
         return c
-    cos_i = dr.abs(dr.dot(node.dir_in, node.normal))
-    cos_i = dr.select(node.inside, -cos_i, cos_i)
-    w_r, w_t = mats.weights(node.material, cos_i, node.valid)
-    for e, cp in kids:
-        wgt = w_r if e == "R" else w_t
-        c = c + dr.select(nodes[cp].needed, wgt * filled_children[cp], 0.0)
-    return c
+    def add_children(c):
+        cos_i = dr.abs(dr.dot(node.dir_in, node.normal))
+        cos_i = dr.select(node.inside, -cos_i, cos_i)
+        w_r, w_t = mats.weights(node.material, cos_i, node.valid)
+        for e, cp in kids:
+            wgt = w_r if e == "R" else w_t
+            c = c + dr.select(nodes[cp].needed, wgt * filled_children[cp], 0.0)
+        return c
+
+    # a symbolic ``if``: SIMD packets of diffuse surfaces only (no child needed anywhere in them)
+    # skip the Fresnel weights and the children's reads (in a frozen warp, also their last push)
+    has_kids = node.valid & (mats.kind_of(node.material, node.valid) != KIND_DIFFUSE)
+    return dr.if_stmt(args=(m.Array3f(c),), cond=has_kids, true_fn=add_children, false_fn=lambda c: c,
+                      label="composite children")
 
 
 def fill_and_composite(m, width: int, height: int, mats: MaterialArrays, paths: list[str], nodes: dict, mark=None):
