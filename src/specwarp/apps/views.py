@@ -3,9 +3,11 @@ blur and their combinations, each as a function of a :class:`~specwarp.client.Wa
 
 Every output image is an exposure (see :mod:`specwarp.apps.rig`): the mean of S warps of the same
 ray tree to S pinhole sample cameras. The tree is decoded and uploaded once
-(``Warper.prepare``) and every sample warp reuses it; the running sum stays in Dr.Jit arrays and is
-read back to NumPy once per output image. A stereo pair with depth of field is 2·S warps of one
-prepared tree.
+(``Warper.prepare``); each exposure is one ``Warper.warp_many`` batch (:mod:`specwarp.client.batch`:
+the children's hole filling shared by the S samples, no host read until the end, ``dr.freeze``
+replays with ``Warper(frozen=True)``), read back to NumPy once per output image (``expose(...,
+batch=False)``: S ``Warper.warp`` calls instead). A stereo pair with depth of field is two batches
+of S warps of one prepared tree.
 
 >>> from specwarp.client import Warper                                  # doctest: +SKIP
 >>> w = Warper(tree.camera.width, tree.camera.height)                   # doctest: +SKIP

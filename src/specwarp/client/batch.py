@@ -340,10 +340,22 @@ def _accumulate(warper, mats, inp, method, paths, nodes_new, acc, fill="once"):
             add[p] = (dr.select(full, w * i_c, 0.0), dr.select(full, wbar, 0.0),
                       dr.select(need & ~full if fill == "children" else need, wbar, 0.0))
         if fill == "children":
+            # this sample's composite over its complete children, and the weight of the children
+            # it missed, both hole-filled over the root's valid pixels (one lockstep pyramid): a
+            # root hole takes its neighbourhood's composite *with* the missed children, as the
+            # composite push-pull of a single warp does
             x = add.pop("D")[0]
-            for p in list(add):
+            kids = list(add)
+            for p in kids:
                 x = x + add[p][0]
-            add["X"] = (S.push_pull(m, W, H, x, rootw.valid), dr.select(rootw.valid, 1.0, 0.0))
+            if kids:
+                miss = m.Array3f(*[add[p][2] for p in kids] + [m.Float(0.0)] * (3 - len(kids)))
+                x, miss = S.push_pull_many(m, W, H, [(x, rootw.valid), (miss, rootw.valid)])
+                for j, p in enumerate(kids):
+                    add[p] = add[p][:2] + (miss[j],)
+            else:
+                x = S.push_pull(m, W, H, x, rootw.valid)
+            add["X"] = (x, dr.select(rootw.valid, 1.0, 0.0))
     if acc is None:
         return {k: tuple(type(a)(a) for a in v) for k, v in add.items()}
     return {k: tuple(a + b for a, b in zip(acc[k], add[k])) for k in add}
