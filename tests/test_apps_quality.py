@@ -82,18 +82,19 @@ def test_dof_blurs_off_focus_and_keeps_the_focus_plane(case_results, apps_setup)
 
 
 def test_batched_exposure_equals_the_mean_of_single_warps(apps_setup):
-    """The unbatched path (``batch=False``: one prepare, S warps, the sum kept in Dr.Jit) gives the
-    mean of independent ``Warper.warp(tree, camera)`` calls (tolerance 1e-5, float32 summation
-    order). The batched default (``Warper.warp_many``) is checked in tests/test_client_batch.py."""
+    """The batched exposure (``Warper.warp_many``, one prepare) and the unbatched one
+    (``batch=False``: S warps of the prepared tree, the sum kept in Dr.Jit) give the mean of
+    independent ``Warper.warp(tree, camera)`` calls (tolerance 1e-5, float32 summation order);
+    more in tests/test_client_batch.py."""
     from specwarp.apps.rig import Exposure
     from specwarp.apps.views import expose, scene_depth
 
     _, tree, warper, prep = apps_setup
     d = scene_depth(tree)
     cams = Exposure(samples=3, aperture=0.03 * d, focus_distance=d).cameras(tree.camera)
-    batched = expose(warper, prep.prepared, cams, batch=False).image
     single = np.mean([warper.warp(tree, c).image for c in cams], axis=0)
-    np.testing.assert_allclose(batched, single, atol=1e-5)
+    for batch in (True, False):
+        np.testing.assert_allclose(expose(warper, prep.prepared, cams, batch=batch).image, single, atol=1e-5)
 
 
 def test_new_sample_cameras_compile_no_new_kernels(apps_setup):

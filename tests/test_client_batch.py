@@ -3,14 +3,14 @@
 Scene ``pool`` at 160x90 (planar reflection + refraction), a depth-1 tree, S = 4 thin-lens samples
 (lens radius 0.03·d focused at the median depth d, as docs/apps.md).
 
-* ``fill="each"`` is the unbatched computation: equal to the mean of S ``Warper.warp`` calls to
-  1e-5 (float32 summation order), with the same per-sample statistics; ``mean=False`` gives each.
-* ``fill="children"`` (default) and ``"once"`` (hole filling shared by the samples): equal to that
-  mean to 1e-4 on every pixel where no sample needs hole filling (root found, every needed child
-  converged; "needed" taken from the renderer's own tree of the sample camera, so the check does
-  not use the code under test); the default within 0.05 dB of the single warps' PSNR against the
-  renderer's ground truth (the mean of the S renders).
-* ``Warper(frozen=True)`` (``dr.freeze`` replays) gives the instrumented result to 1e-5.
+* ``fill="each"`` (default) is the computation of S single warps: equal to the mean of S
+  ``Warper.warp`` calls to 1e-5 (float32 summation order), with the same per-sample statistics;
+  ``mean=False`` gives each of them; ``Warper(frozen=True)`` (``dr.freeze`` replays) the same.
+* ``fill="once"`` (hole filling shared by the samples): equal to that mean to 1e-4 on every pixel
+  where no sample needs hole filling (root found, every needed child converged; "needed" taken from
+  the renderer's own tree of the sample camera, so the check does not use the code under test),
+  and within 1 dB of the single warps' PSNR against the renderer's ground truth (the mean of the S
+  renders; measured 0.2–0.8 dB lower at 320x180, docs/apps.md).
 * Bad input is a ``WarpError`` (``AppError`` through the applications) naming the field; never NaN.
 """
 from __future__ import annotations
@@ -71,7 +71,7 @@ def _psnr(ref, img):
 
 def test_per_sample_fill_is_the_mean_of_single_warps(batch_setup):
     warper, prep, cams, _, singles, _ = batch_setup
-    r = warper.warp_many(prep, cams, fill="each")
+    r = warper.warp_many(prep, cams)
     np.testing.assert_allclose(r.image, np.mean([s.image for s in singles], axis=0), atol=1e-5)
     assert r.fill == "each" and len(r.sample_ms) == S
     for p, v in singles[1].converged.items():
@@ -85,27 +85,23 @@ def test_per_sample_fill_is_the_mean_of_single_warps(batch_setup):
         np.testing.assert_allclose(img, s.image, atol=1e-5)
 
 
-@pytest.mark.parametrize("fill", ["children", "once"])
-def test_shared_fill_equals_single_warps_where_nothing_is_filled(batch_setup, fill):
+def test_shared_fill_equals_single_warps_where_nothing_is_filled(batch_setup):
     warper, prep, cams, gts, singles, complete = batch_setup
     mean_single = np.mean([s.image for s in singles], axis=0)
-    r = warper.warp_many(prep, cams, fill=fill)
-    assert r.fill == fill
+    r = warper.warp_many(prep, cams, fill="once")
+    assert r.fill == "once"
     assert complete.mean() > 0.7, "the comparison should cover most pixels"
     np.testing.assert_allclose(r.image[complete], mean_single[complete], atol=1e-4)
     assert np.isfinite(r.image).all() and r.image.shape == (H, W, 3)
     assert 0.9 < r.coverage <= 1.0
 
 
-def test_default_batch_keeps_quality_against_ground_truth(batch_setup):
-    """``fill="children"`` (the default) within 0.05 dB of the single warps' mean against the
-    renderer's ground truth (measured: +0.00 dB here; docs/apps.md for 320x180, S = 16)."""
+def test_shared_fill_quality_against_ground_truth(batch_setup):
     warper, prep, cams, gts, singles, _ = batch_setup
     gt = np.mean([g.composite for g in gts], axis=0)
     mean_single = np.mean([s.image for s in singles], axis=0)
-    r = warper.warp_many(prep, cams)
-    assert r.fill == "children"
-    assert _psnr(gt, r.image) >= _psnr(gt, mean_single) - 0.05
+    r = warper.warp_many(prep, cams, fill="once")
+    assert _psnr(gt, r.image) >= _psnr(gt, mean_single) - 1.0
 
 
 def test_frozen_batch_equals_instrumented(batch_setup):
@@ -120,9 +116,9 @@ def test_frozen_batch_equals_instrumented(batch_setup):
     scene = load_scene("pool")
     tree = render(scene, scene.default_camera(W, H), depth=1).tree
     prep_f = wf.prepare(tree)
-    for cs in (cams, cams[::-1][:3]):
-        a = wf.warp_many(prep_f, cs)
-        b = warper.warp_many(prep, cs)
+    for cs, fill in ((cams, "each"), (cams[::-1][:3], "each"), (cams, "once"), (cams[:2], "once")):
+        a = wf.warp_many(prep_f, cs, fill=fill)
+        b = warper.warp_many(prep, cs, fill=fill)
         assert a.frozen and not b.frozen
         np.testing.assert_allclose(a.image, b.image, atol=1e-5)
         for k in b.converged:

@@ -1,39 +1,41 @@
 """Batched warps of one prepared ray tree to S cameras (``Warper.warp_many``): the exposures of the
 applications (depth of field, motion blur, stereo and multi-view rigs; :mod:`specwarp.apps.views`).
 
-S separate ``Warper.warp`` calls share only the decode (``Warper.prepare``). ``warp_many`` also
-shares work between the samples and runs them as one batch:
+S separate ``Warper.warp(tree, camera)`` calls decode the tree S times; ``warp_many`` decodes it
+once (``Warper.prepare``) and runs the S warps as one batch:
 
-* **The children's hole filling once per exposure** (``mean=True``, ``fill="children"``, the
-  default). A single warp push–pulls, per sample, every child node's subtree radiance (one pyramid
-  per tree level), composites, and push–pulls the root. Here each sample composites
-  ``X = D + Σ_c w_c·I_c`` over only the children ``c`` of the root whose subtree it found
-  *complete* (the child and every needed descendant converged), push–pulls ``X`` over the root's
-  valid pixels (one pyramid per sample: the root's holes are filled from that sample's own
-  neighbourhood, as in a single warp), and adds to running sums, per child, ``w_c·I_c`` and the
-  weight ``w̄_c`` (mean of the RGB Fresnel weight) of its complete samples and the weight of the
-  samples that needed it and missed it. After the last sample each child's mean radiance over its
-  complete samples is push–pulled once (weighted by their share of the samples that needed it: a
-  pixel some samples found keeps their mean for that share, the rest comes from the neighbourhood)
-  and added with the missed weight. Where every sample is complete this is exactly the mean of the
-  single warps; measured within 0.03 dB of it against ground truth (docs/apps.md, "Batching").
-* ``fill="once"``: the root's holes too are filled once, from the sums (a pixel averages the
-  samples that found it, the rest from the neighbourhood of the mean image): one pyramid per
-  exposure, but measured 0.2–0.6 dB worse (the samples that miss a pixel near an occlusion edge
-  are not like those that find it). ``fill="each"``: every sample exactly as ``Warper.warp``.
-* **One batch**: no host read until the end (the statistics of all samples come back in one
-  copy), no per-stage synchronisation, and with ``Warper(frozen=True)`` each per-sample stage
-  (root, each child, accumulation) is recorded once by ``dr.freeze`` and replayed for every other
-  sample (split like ``Warper._core``, so that no recording holds both a ``dr.compress`` and a
-  ``scatter_reduce``).
+* **One batch, one read-back**: the stages of every sample are launched without per-stage
+  synchronisation or host reads; the mean (or the S images) and the statistics of all samples
+  come back in one copy at the end.
+* **No per-sample tracing** with ``Warper(frozen=True)``: each per-sample stage (root, each child,
+  finish) is recorded once by ``dr.freeze`` and replayed for every other sample and every later
+  batch (split like ``Warper._core``, so that no recording holds both a ``dr.compress`` and a
+  ``scatter_reduce``; the recordings are the batch's own, keyed like the warp's).
+* ``fill="each"`` (default): every sample is hole-filled and composited exactly as
+  ``Warper.warp``, so the mean equals the mean of S single warps (to float32 summation order).
+* ``fill="once"`` (opt-in, faster): the hole filling of an exposure is shared by its samples. Each
+  sample only adds what it found at every new pixel to running sums: the root's colour where the
+  root is valid (and a count), and, per child ``c`` of the root, its Fresnel-weighted subtree
+  radiance ``w_c·I_c`` where that subtree is complete (the child and every needed descendant
+  converged), the weight ``w̄_c`` (mean of the RGB weight) of those samples and of all that needed
+  it. After the last sample, the children's mean radiance is push–pulled once (one lockstep
+  pyramid; :func:`push_pull_weighted`, the weight of a pixel being the share of the samples that
+  needed the child and found it), scaled by the mean weight, added to the mean root colour, and
+  the result push–pulled once with the share of the S samples that found the root as weight. Where
+  every sample is complete this is exactly the mean of the single warps; elsewhere it is not: the
+  samples that miss a pixel near an occlusion edge are unlike those that find it, and their
+  neighbourhood in the mean image is not theirs. Measured: about half the per-sample finishing
+  work, 0.2–0.8 dB lower PSNR (docs/apps.md, "Batching").
 
-Tried and dropped (measured, commit e19eed7): seeding the samples from a reference sample's flows
-(the specular solve from its ``p*``, the diffuse fixed-point iterations from its backward flow
-instead of the splat): more solver iterations than the blended initial guess (which is nearly
-exact on planar reflectors) and lower quality at occlusion edges, so no faster.
+Tried and dropped (measured in docs/apps.md): seeding the samples from a reference sample's flows
+(the specular solve from its ``p*`` instead of the blended initial guess, the diffuse fixed-point
+iterations from its backward flow instead of the splat; commit e19eed7): more solver iterations
+(the blended guess is nearly exact on planar reflectors), lower quality at occlusion edges, no
+faster; the children's holes filled once with the root's per sample (commit 787ed12): the quality
+of ``"each"``, but its accumulation cost as much as the per-sample filling it saved.
 
-``naive`` accumulates the old composite read through each sample's diffuse flow (per-sample
-push–pull, as a single warp; ``fill="once"``: one at the end); ``none`` is the old composite.
+``naive`` accumulates the old composite read through each sample's diffuse flow; ``none`` is the
+old composite.
 """
 from __future__ import annotations
 
@@ -47,7 +49,7 @@ from ..raytree import child_path, node_depth, parent_of, preorder
 from . import stages as S
 from .kernels import CamParams, MaterialArrays, Taps, sum1
 
-FILLS = ("children", "once", "each")
+FILLS = ("each", "once")
 
 
 def _dr():
@@ -85,7 +87,7 @@ class BatchResult:
     timings: dict = field(default_factory=dict)
     method: str = "ours"
     solver: str = "gn"
-    fill: str = "children"
+    fill: str = "each"
     frozen: bool = False
 
     def mean_converged(self) -> dict:
@@ -125,7 +127,7 @@ def _shape_key(warper, prepared) -> tuple:
 
 
 def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn", mean: bool = True, *,
-              fill: str = "children", on_sample=None) -> BatchResult:
+              fill: str = "each", on_sample=None) -> BatchResult:
     """Warp ``prepared`` to every camera of ``cameras`` (see the module doc).
 
     Args:
@@ -134,7 +136,7 @@ def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn
         cameras: S >= 1 cameras of the warper's size.
         method, solver: as ``Warper.warp``.
         mean: return the mean image, else the S images (each as ``Warper.warp``; ``fill`` unused).
-        fill: ``"children"`` (default), ``"once"`` or ``"each"`` (see the module doc).
+        fill: ``"each"`` (default) or ``"once"`` (see the module doc).
         on_sample: optional callable run after each sample (progress bars).
     Raises:
         WarpError: an empty camera list, a camera of another size or not rigid, a bad option.
@@ -147,8 +149,7 @@ def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn
     timings: dict[str, float] = {}
     paths = preorder(prepared.nodes)
     children = list(paths[1:]) if method in ("ours", "diffuse") else []
-    # (``naive`` has no children: its default is the per-sample fill of a single warp)
-    per_sample = fill == "each" or not mean or (method == "naive" and fill == "children")
+    per_sample = fill == "each" or not mean
     inp0 = {"cam_old": prepared.cam, "nodes": prepared.nodes, "mats": prepared.mats.as_dict(),
             "old_composite": prepared.old_composite, "leaf_specular": prepared.leaf_specular}
     frozen = bool(getattr(warper, "frozen", False))
@@ -168,7 +169,7 @@ def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn
         return fin["image"], _stats(warper, method, paths, nn)
 
     def accumulate(i, nn, a):
-        return _accumulate(warper, MaterialArrays(m, arrays=i["mats"]), i, method, paths, nn, a, fill), \
+        return _accumulate(warper, MaterialArrays(m, arrays=i["mats"]), i, method, paths, nn, a), \
             _stats(warper, method, paths, nn)
 
     acc = None
@@ -313,11 +314,9 @@ def _root_weights(m, mats, rootw):
     return {"R": w_r, "T": w_t}
 
 
-def _accumulate(warper, mats, inp, method, paths, nodes_new, acc, fill="once"):
-    """Add one sample to the running sums (see the module doc). ``acc``: None for the first.
-    ``fill="children"``: the root part is this sample's ``D + Σ w_c·I_c`` over its complete
-    children, push–pulled over the root's valid pixels (key ``X``); the children's sums get the
-    weight of the samples that missed them (third entry) instead of all that need them."""
+def _accumulate(warper, mats, inp, method, paths, nodes_new, acc):
+    """Add one sample to the running sums of ``fill="once"`` (see the module doc). ``acc``: None
+    for the first sample."""
     dr, m, W, H = _dr(), warper.m, warper.width, warper.height
     rootw = nodes_new["D"]
     if method == "naive":
@@ -337,25 +336,7 @@ def _accumulate(warper, mats, inp, method, paths, nodes_new, acc, fill="once"):
             wbar = (w[0] + w[1] + w[2]) * (1.0 / 3.0)
             need = nw.needed & rootw.valid
             full = need & ok_c
-            add[p] = (dr.select(full, w * i_c, 0.0), dr.select(full, wbar, 0.0),
-                      dr.select(need & ~full if fill == "children" else need, wbar, 0.0))
-        if fill == "children":
-            # this sample's composite over its complete children, and the weight of the children
-            # it missed, both hole-filled over the root's valid pixels (one lockstep pyramid): a
-            # root hole takes its neighbourhood's composite *with* the missed children, as the
-            # composite push-pull of a single warp does
-            x = add.pop("D")[0]
-            kids = list(add)
-            for p in kids:
-                x = x + add[p][0]
-            if kids:
-                miss = m.Array3f(*[add[p][2] for p in kids] + [m.Float(0.0)] * (3 - len(kids)))
-                x, miss = S.push_pull_many(m, W, H, [(x, rootw.valid), (miss, rootw.valid)])
-                for j, p in enumerate(kids):
-                    add[p] = add[p][:2] + (miss[j],)
-            else:
-                x = S.push_pull(m, W, H, x, rootw.valid)
-            add["X"] = (x, dr.select(rootw.valid, 1.0, 0.0))
+            add[p] = (dr.select(full, w * i_c, 0.0), dr.select(full, wbar, 0.0), dr.select(need, wbar, 0.0))
     if acc is None:
         return {k: tuple(type(a)(a) for a in v) for k, v in add.items()}
     return {k: tuple(a + b for a, b in zip(acc[k], add[k])) for k in add}
@@ -426,16 +407,6 @@ def _finish_mean(warper, acc, inv):
     weighted push–pull of that (weight: the share of the S samples that found the root). Returns
     ``(Array3f, number of pixels some sample found (Float, 1 entry))``."""
     dr, m, W, H = _dr(), warper.m, warper.width, warper.height
-    if "X" in acc:  # fill="children"
-        img, n_d = acc["X"]
-        kids = [p for p in acc if p != "X"]
-        items = []
-        for p in kids:
-            s_c, w_ok, w_miss = acc[p]
-            items.append((s_c * dr.rcp(dr.maximum(w_ok, 1e-20)), w_ok / dr.maximum(w_ok + w_miss, 1e-20)))
-        for p, f in zip(kids, push_pull_weighted(m, W, H, items) if items else []):
-            img = img + acc[p][2] * f
-        return img * inv, sum1(m, 1.0, n_d > 0.0)
     s_d, n_d = acc["D"]
     found = n_d > 0.0
     rn = dr.rcp(dr.maximum(n_d, 1e-20))

@@ -374,9 +374,10 @@ class Warper:
     def warp_many(self, prepared: Prepared, cameras, method: str = "ours", solver: str = "gn", mean: bool = True,
                   **kw):
         """Warp one prepared tree to S cameras as one batch: the mean image (``mean=True``) or the
-        S images, with per-sample statistics; the children's hole filling once per exposure (see
-        :mod:`specwarp.client.batch`, option ``fill``). Returns a
-        :class:`~specwarp.client.batch.BatchResult`.
+        S images, with per-sample statistics: one batch (one read-back; ``dr.freeze`` replays of
+        the per-sample stages when ``frozen``), ``fill="each"`` (default: every sample as
+        :meth:`warp`) or ``"once"`` (hole filling shared by the samples; faster, less exact). See
+        :mod:`specwarp.client.batch`. Returns a :class:`~specwarp.client.batch.BatchResult`.
 
         Raises:
             WarpError: an empty camera list, a camera of another size, a tree not prepared here.
