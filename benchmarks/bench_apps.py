@@ -2,7 +2,8 @@
 ``Warper.warp`` calls on the same prepared tree, and against S calls that each decode the tree again
 (``Warper.warp(tree, camera)``), for depth of field (S lens samples) and a stereo pair with depth of
 field (2 eyes x S/2 lens samples, one ``warp_many`` per eye); each also with ``Warper(frozen=True)``
-(``dr.freeze`` replays, no per-warp Python tracing).
+(``dr.freeze`` replays, no per-warp Python tracing), and ``warp_many(fill="once")`` (the hole filling
+shared by the samples).
 
     PYTHONPATH=src /work/venv/bin/python benchmarks/bench_apps.py --scene pool --width 1280 --height 720 --samples 16
 
@@ -35,7 +36,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--method", default="ours")
     ap.add_argument("--solver", default="gn")
-    ap.add_argument("--fill", default="children", help="warp_many fill: children | once | each")
+    ap.add_argument("--fill", default="each", help="warp_many fill of the first two variants: each | once")
     ap.add_argument("--apps", nargs="+", default=["dof", "stereo+dof"], choices=("dof", "stereo+dof"))
     ap.add_argument("--threads", type=int, default=None, help="Dr.Jit thread count (default: all cores)")
     ap.add_argument("--kernel-time", action="store_true",
@@ -89,8 +90,8 @@ def main(argv=None) -> int:
         dr.sync_thread()
         return (time.perf_counter() - t) * 1e3
 
-    def batched(groups, warper, prepared):
-        return [warper.warp_many(prepared, cams, fill=args.fill, **kw).image for cams in groups]
+    def batched(groups, warper, prepared, fill=None):
+        return [warper.warp_many(prepared, cams, fill=fill or args.fill, **kw).image for cams in groups]
 
     def singles(groups, warper, target):
         out = []
@@ -105,6 +106,7 @@ def main(argv=None) -> int:
     variants = {
         "warp_many": lambda g: batched(g, w, prep),
         "warp_many frozen": lambda g: batched(g, wf, prep_f),
+        "warp_many frozen fill=once": lambda g: batched(g, wf, prep_f, "once"),
         "S warp(prepared)": lambda g: singles(g, w, prep),
         "S warp(prepared) frozen": lambda g: singles(g, wf, prep_f),
         "S warp(tree) (decode each)": lambda g: singles(g, w, tree),

@@ -1,0 +1,96 @@
+"""Single-thread kernel work of the stages of one sample warp, as ``Warper.warp_many`` runs them:
+the root and child stages, a single warp's finish (per-node push–pull, composite, root push–pull),
+``fill="once"``'s accumulation, the statistics. Sums ``execution_time`` of ``dr.kernel_history()``
+with ``dr.set_thread_count(0)``; median and minimum of ``--repeat`` runs (docs/apps.md, "Batching").
+
+    PYTHONPATH=src /work/venv/bin/python benchmarks/profile_batch.py --scene pool --width 1280 --height 720
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+
+import specwarp  # noqa: F401  (libLLVM before drjit)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scene", default="pool")
+    ap.add_argument("--tree", default=None, help="use this ray tree (.exr) instead of rendering --scene")
+    ap.add_argument("--width", type=int, default=1280)
+    ap.add_argument("--height", type=int, default=720)
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--backend", default=None)
+    args = ap.parse_args(argv)
+
+    import drjit as dr
+
+    from specwarp import backend
+    from specwarp.apps import Exposure
+    from specwarp.apps.views import scene_depth
+    from specwarp.client import Warper
+    from specwarp.client import batch as B
+    from specwarp.client.kernels import CamParams, MaterialArrays
+    from specwarp.raytree import RayTree, parent_of
+
+    backend.init(args.backend)
+    if args.tree:
+        tree = RayTree.load(args.tree)
+    else:
+        from specwarp.server import load_scene, render
+
+        scene = load_scene(args.scene)
+        tree = render(scene, scene.default_camera(args.width, args.height), depth=1).tree
+    W, H = tree.camera.width, tree.camera.height
+    d = scene_depth(tree)
+    cam = Exposure(samples=4, aperture=0.02 * d, focus_distance=d).cameras(tree.camera)[1]
+    w = Warper(W, H)
+    prep = w.prepare(tree)
+    m = w.m
+    inp = {"cam_old": prep.cam, "nodes": prep.nodes, "mats": prep.mats.as_dict(), "old_composite": prep.old_composite,
+           "leaf_specular": prep.leaf_specular, "cam_new": CamParams.upload(m, cam)}
+    paths = prep.paths
+
+    def mark(name, *a):
+        if a:
+            dr.eval(*a)
+
+    def stages():
+        r = w._stage_root(inp, "ours", mark)
+        nn = {"D": r}
+        for p in paths[1:]:
+            nn[p] = w._stage_child(inp, p, nn[parent_of(p)], r, "ours", "gn", mark)
+        return nn
+
+    nn = stages()
+    mats = MaterialArrays(m, arrays=inp["mats"])
+    acc = B._accumulate(w, mats, inp, "ours", paths, nn, None)
+    dr.eval(acc)
+    fns = {
+        "root + child stages": stages,
+        "single warp's finish": lambda: dr.eval(w._stage_finish(inp, nn, {}, "ours", paths, mark)["image"]),
+        "fill='once' accumulation": lambda: dr.eval(B._accumulate(w, mats, inp, "ours", paths, nn, acc)),
+        "statistics": lambda: dr.eval(B._stats(w, "ours", paths, nn)),
+    }
+    for f in fns.values():
+        f()
+    dr.set_thread_count(0)
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    res = {k: [] for k in fns}
+    for _ in range(args.repeat):
+        for k, f in fns.items():
+            dr.kernel_history()
+            f()
+            dr.sync_thread()
+            h = dr.kernel_history()
+            res[k].append((sum(x.get("execution_time", 0.0) for x in h), len(h)))
+    dr.set_flag(dr.JitFlag.KernelHistory, False)
+    print(f"{W}x{H}, one sample, single thread, {args.repeat} runs")
+    for k, v in res.items():
+        print(f"{k:28s} kernel ms median {statistics.median(x[0] for x in v):7.2f}  min {min(x[0] for x in v):7.2f}  launches {v[0][1]}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
