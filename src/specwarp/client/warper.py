@@ -392,7 +392,11 @@ class Warper:
         Each can be recorded by ``dr.freeze`` (``frozen``; split so that no ``dr.compress`` shares a
         recording with a ``scatter_reduce``). ``clock`` times each stage when not frozen.
         Returns ``({"image", "stats"}, nodes_new, filled)``."""
-        mark = clock.mark if (clock is not None and not frozen) else (lambda name, *a: None)
+        # frozen (or untimed): the same evaluation points as the instrumented path, without the
+        # synchronisation. Measured: leaving the stages lazy inside a recording fused the diffuse
+        # fixed-point loop with the root's fetch (one 37 ms kernel instead of 10 + 15 ms) and
+        # re-ran lazy multi-channel inputs once per channel (140 vs 113 ms of kernel time)
+        mark = clock.mark if (clock is not None and not frozen) else (lambda name, *a: _dr().eval(*a) if a else None)
         paths = preorder(inp["nodes"])
         shape = tuple(paths) + tuple(p for p in paths if inp["nodes"][p].material is not None) \
             + tuple("leaf:" + p for p in inp.get("leaf_specular", {})) + (self.leaf_flow,)
