@@ -633,8 +633,8 @@ def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
 
 
 def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, event: str, parent: NewNode,
-                  old: OldNode, solver: str = "gn", eps_deg: float = 1.0, max_iter: int = 10, base: dict | None = None,
-                  px_tol: float | None = None) -> NewNode:
+                  old: OldNode, solver: str = "gn", eps_deg: float = 1.0, max_iter: int = 10,
+                  px_tol: float | None = None, leaf=None) -> NewNode:
     """Stage 5: warp child node ``old`` (event ``R``/``T``) of the warped ``parent`` (paper §3.4).
 
     At every new pixel where the parent is valid and its material has this child, compute the new
@@ -642,9 +642,11 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     search the old image for ``p* = argmin ∠(ω, Ws(p) − w)``. Only those lanes run (compacted with
     ``dr.compress`` and gathered); ``Δ(p*) > eps_deg`` marks the pixel undefined.
 
-    ``base``: optional full-size images ``{"valid", "loc", "rgb", "delta", "it"}`` that the solved
-    lanes are scattered into (the other pixels keep them), instead of fresh images. ``px_tol``
-    (``gn``): see :func:`solve_gn`."""
+    ``leaf = (spec_leaf, mode)``: a leaf child of the root with leaf materials (``Warper``'s
+    ``leaf_flow``): on the same compacted lanes the leaf is first read through the parent's flow,
+    and where its nearest tap's ``spec_leaf`` (Bool image) is set, that read is the result —
+    ``mode "parent"``: those lanes skip the solve; ``"fallback"``: only where the solve did not
+    converge. ``px_tol`` (``gn``): see :func:`solve_gn`."""
     N = width * height
     needed = parent.valid & ~parent.inf & mats.has_child(parent.material, event, parent.valid)
     dr.eval(needed)  # once: the compaction below and the outputs read it
@@ -659,7 +661,17 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     ins = dr.gather(m.Bool, parent.inside, idx)
     p_d = dr.gather(m.Array2f, parent.loc, idx)
     omega, ok, child_inside = specular_direction(m, mats, event, v, n, mat, ins, act)
-    act &= ok
+    needed_c = act
+    use_par = None
+    if leaf is not None:
+        spec_leaf, leaf_mode = leaf
+        lt = Taps(m, width, height, old.key, p_d.x, p_d.y, TAU_DIFFUSE, act)
+        ok_l = act & lt.valid
+        rgb_l = dr.select(ok_l, lt.lerp(m.Array3f, old.rgb), 0.0)
+        use_par = ok_l & lt.nearest(m.Bool, spec_leaf)
+        if leaf_mode == "parent":
+            act = act & ~use_par  # (not ``&=``: that would change ``needed_c`` in place)
+    act = act & ok
     if solver == "gd":
         p0, e0, d0, ok0 = initial_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act)
         dr.eval(p0, e0, omega, w, act)
@@ -682,28 +694,36 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     # the PSNR table unchanged within 0.01 dB)
     conv &= taps.valid & taps.inside()
 
-    def put(tp, val, name=None):
+    def put(tp, val):
         # Masks (Bool) start from zeros and get the solved lanes. Every other field is written on
         # *all* compacted lanes, so it is defined wherever the node is needed; elsewhere it is left
         # uninitialised (``dr.empty``: no memset of a full-size buffer per field and frame), and
         # every reader masks it by ``valid``/``needed``.
-        if base is not None and name in base:
-            out = base.pop(name)  # the caller's only reference: scattered in place, no copy
-            dr.scatter(out, val, idx, act if tp is m.Bool else True)
-        elif tp is m.Bool:
+        if tp is m.Bool:
             out = dr.zeros(tp, N)
-            dr.scatter(out, val, idx, act)
+            dr.scatter(out, val, idx, needed_c)
         else:
             out = dr.empty(tp, N)
             dr.scatter(out, val, idx)
         return out
 
-    rgb = taps.lerp(m.Array3f, old.rgb)
+    rgb = dr.select(conv, taps.lerp(m.Array3f, old.rgb), 0.0)
+    delta = dr.select(act, e, 1e9)
+    it_f = m.Float(dr.select(act, it, 0))
+    valid, loc = conv, p
+    if use_par is not None:
+        if leaf[1] != "parent":
+            use_par = use_par & ~conv
+        valid = conv | use_par
+        rgb = dr.select(use_par, rgb_l, rgb)
+        loc = dr.select(use_par, p_d, p)
+        delta = dr.select(use_par, 1e9, delta)
+        it_f = dr.select(use_par, 0.0, it_f)
     res = NewNode(
-        valid=put(m.Bool, conv, "valid"), needed=needed, loc=put(m.Array2f, p, "loc"), P=None, inf=None, dir_in=None,
-        rgb=put(m.Array3f, dr.select(conv, rgb, 0.0), "rgb"), delta=put(m.Float, dr.select(act, e, 1e9), "delta"),
+        valid=put(m.Bool, valid), needed=needed, loc=put(m.Array2f, loc), P=None, inf=None, dir_in=None,
+        rgb=put(m.Array3f, rgb), delta=put(m.Float, delta),
     )
-    res.extra = {"it": put(m.Float, m.Float(dr.select(act, it, 0)), "it")}
+    res.extra = {"it": put(m.Float, it_f)}
     if old.material is not None:  # an internal node: its children need its warped geometry
         res.P = put(m.Array3f, taps.lerp(m.Array3f, old.P))
         res.inf = put(m.Bool, taps.nearest_inf() & conv)

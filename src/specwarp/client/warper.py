@@ -460,49 +460,13 @@ class Warper:
         the leaf, read through the parent's (the root's diffuse) flow, hit a refractive surface
         (``spec_leaf`` at the nearest tap), its radiance is view-dependent and its Z is not the depth
         of what it shows, so its own specular flow would move it wrongly; there it is read through
-        the parent's flow (``leaf_flow = "parent"``; those lanes are masked out of the specular
-        solve) or through the specular flow only where that converged (``"fallback"``). Every other
-        pixel: the specular flow, unchanged."""
-        dr, m, W, H = _dr(), self.m, self.width, self.height
-        # the taps of that read (active where needed) equal a read masked by ``nd.valid`` on every
-        # lane where ``nd.valid``, so they also give the nearest tap's ``spec_leaf``
-        # lanes where the child is not needed read nothing (valid False, rgb 0): a symbolic ``if``
-        # lets the SIMD packets with no such lane skip the whole fetch
-        needed = par.valid & mats.has_child(par.material, p[-1], par.valid)
-
-        def read(loc):
-            nd, taps = S.warp_diffuse_child(m, W, H, mats, p[-1], par, old, loc, return_taps=True)
-            return nd.valid, nd.rgb, nd.valid & taps.nearest(m.Bool, spec_leaf)
-
-        def skip(loc):
-            n = dr.width(loc)
-            return dr.zeros(m.Bool, n), dr.zeros(m.Array3f, n), dr.zeros(m.Bool, n)
-
-        nd_valid, nd_rgb, use_par = dr.if_stmt(args=(par.loc,), cond=needed, true_fn=read, false_fn=skip,
-                                               label="leaf child read")
-        nd = S.NewNode(valid=nd_valid, needed=needed, loc=par.loc, P=None, inf=None, dir_in=None, rgb=nd_rgb)
-        mark(f"warp_nodes.{p}", nd.rgb, nd.valid, use_par)
-        if self.leaf_flow == "parent":
-            # the solved lanes are scattered straight into the parent-flow read (no full-size
-            # select pass over five images afterwards)
-            base = {"valid": nd_valid & use_par, "loc": m.Array2f(m.Float(par.loc.x), m.Float(par.loc.y)),  # a new handle: the scatter copies it
-                    "rgb": nd_rgb,
-                    "delta": dr.full(m.Float, 1e9, W * H), "it": dr.zeros(m.Float, W * H)}
-            del nd, nd_valid, nd_rgb
-            res = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], replace(par, valid=par.valid & ~use_par), old,
-                                  solver, self.eps_deg, self.max_iter, base=base,
-                                  px_tol=self.px_tol)
-            res.needed = res.needed | use_par
-        else:  # "fallback": solve everywhere, keep the specular result where it converged
-            nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter,
-                                 px_tol=self.px_tol)
-            use_par &= ~nw.valid
-            res = S.NewNode(
-                valid=dr.select(use_par, nd.valid, nw.valid), needed=nw.needed | use_par,
-                loc=dr.select(use_par, nd.loc, nw.loc), P=None, inf=None, dir_in=None,
-                rgb=dr.select(use_par, nd.rgb, nw.rgb), delta=dr.select(use_par, 1e9, nw.delta),
-            )
-            res.extra = {"it": dr.select(use_par, 0.0, nw.extra["it"])}
+        the parent's flow (``leaf_flow = "parent"``; those lanes skip the specular solve) or through
+        the specular flow only where that converged (``"fallback"``). Every other pixel: the
+        specular flow, unchanged. The read runs on the solve's compacted lanes
+        (``stages.specular_flow(leaf=...)``)."""
+        m, W, H = self.m, self.width, self.height
+        res = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter,
+                              px_tol=self.px_tol, leaf=(spec_leaf, self.leaf_flow))
         mark(f"specular_flow.{p}", res.rgb, res.valid, res.loc, res.delta, res.extra["it"])
         return res
 
