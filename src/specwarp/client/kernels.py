@@ -159,8 +159,6 @@ class Taps:
         self.m = m
         self.fx, self.fy = fx, fy
         self.idx, self.ok, w, zs = [], [], [], []
-        #: pixel-centre coordinates of the four taps (for attributes computed from the key)
-        self.centres = []
         for dx, dy, wt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
             xx, yy = xi + dx, yi + dy
             inb = (xx >= 0) & (xx < width) & (yy >= 0) & (yy < height) & active
@@ -168,7 +166,6 @@ class Taps:
             z = dr.gather(m.Float, key, i, inb)
             ok = inb & (z >= 0.0)
             self.idx.append(i)
-            self.centres.append((m.Float(xx) + 0.5, m.Float(yy) + 0.5))
             self.ok.append(ok)
             w.append(wt)
             zs.append(dr.select(ok, z, 0.0))
@@ -191,8 +188,6 @@ class Taps:
         #: the key at the nearest valid tap (0 where no tap is valid): ``nearest(Float, key)``
         #: without a second gather
         self.z_best = z_best
-        #: the key at each tap (0 where the tap is invalid)
-        self.z = zs
         ws = []
         for k in range(4):
             # (where the nearest tap is +inf, ``|z − inf| <= tau·inf`` holds for finite taps too: they
@@ -252,14 +247,6 @@ class Taps:
             dx += gx[k] * v
             dy += gy[k] * v
         return out, dx, dy
-
-    def lerp_list(self, values):
-        """``Σ w_k·values[k]`` of four per-tap values computed from the taps themselves (no gather;
-        every value must be finite where the tap is invalid, its weight is 0 there)."""
-        out = self.w[0] * values[0]
-        for k in range(1, 4):
-            out += self.w[k] * values[k]
-        return out
 
     def nearest_inf(self):
         """``nearest(Bool, inf)`` of a node whose ``inf`` is ``valid & isinf(z)`` and whose key is
