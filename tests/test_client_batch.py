@@ -132,6 +132,7 @@ def test_naive_and_none(batch_setup):
     naive_single = np.mean([warper.warp(prep, c, method="naive").image for c in cams], axis=0)
     naive = warper.warp_many(prep, cams, method="naive")
     np.testing.assert_allclose(naive.image, naive_single, atol=1e-5)
+    assert naive.converged["D"][2] == pytest.approx(warper.warp(prep, cams[2], method="naive").converged["D"], abs=1e-9)
     once = warper.warp_many(prep, cams, method="naive", fill="once")
     assert _psnr(naive_single, once.image) > 35.0
 

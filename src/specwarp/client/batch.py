@@ -164,9 +164,9 @@ def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn
             return warper._frozen_fn(("batch",) + key + (method, solver, shape), fn)(*args)
         return fn(*args)
 
-    def finish(i, nn):  # per-sample hole filling and composite, as a single warp
+    def finish(i, nn):  # per-sample hole filling, composite and statistics, as a single warp
         fin = warper._stage_finish(i, nn, {}, method, paths, mark)
-        return fin["image"], _stats(warper, method, paths, nn)
+        return fin["image"], fin["stats"]
 
     def accumulate(i, nn, a):
         return _accumulate(warper, MaterialArrays(m, arrays=i["mats"]), i, method, paths, nn, a), \
@@ -246,8 +246,8 @@ def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn
 def _stats(warper, method, paths, nodes_new):
     """The statistics of one sample as one Float array (the order of ``Warper._stat_names``)."""
     m = warper.m
-    if method == "naive":
-        return sum1(m, 1.0, nodes_new["D"].valid)  # the gather's own validity is applied at the end
+    if method == "naive":  # (fill="once": the root's flow; a single warp also counts the gather's validity)
+        return sum1(m, 1.0, nodes_new["D"].valid)
     out = [sum1(m, 1.0, nodes_new["D"].valid)]
     for p in paths[1:]:
         nw = nodes_new[p]
