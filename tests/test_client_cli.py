@@ -35,3 +35,22 @@ def test_warp_cli_rejects_a_camera_of_another_size(tmp_path):
     r = run_cli("warp", str(tmp_path / "tree.exr"), "--camera", str(tmp_path / "new.json"), "-o", str(tmp_path / "out.png"), timeout=120)
     assert r.returncode == 2
     assert "camera: expected size 80x45" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_warp_cli_px_tol_rejects_stalled_lanes_and_bad_values(tmp_path):
+    """``--px-tol 0.5`` accepts no more reflection pixels than the default, and a non-positive
+    value is a one-line error naming the option."""
+    cam = mirror_camera(80, 45)
+    tree, _ = mirror_scene(cam)
+    tree.save(tmp_path / "tree.exr")
+    mirror_camera(80, 45, eye=(0.2, 1.55, 4.05)).save(tmp_path / "new.json")
+    conv = {}
+    for name, extra in (("default", []), ("px", ["--px-tol", "0.5"])):
+        r = run_cli("warp", str(tmp_path / "tree.exr"), "--camera", str(tmp_path / "new.json"), "-o", str(tmp_path / f"{name}.png"),
+                    "--stats", str(tmp_path / f"{name}.json"), *extra, timeout=120)
+        assert r.returncode == 0, r.stderr
+        conv[name] = json.loads((tmp_path / f"{name}.json").read_text())["converged"]["R"]
+    assert 0.5 < conv["px"] <= conv["default"] + 1e-9, conv
+    r = run_cli("warp", str(tmp_path / "tree.exr"), "--camera", str(tmp_path / "new.json"), "-o", str(tmp_path / "bad.png"),
+                "--px-tol", "-1", timeout=120)
+    assert r.returncode == 2 and "px_tol" in r.stderr and "Traceback" not in r.stderr

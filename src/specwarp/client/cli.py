@@ -23,6 +23,9 @@ def register(sub) -> None:
     p.add_argument("--nodes", metavar="DIR", help="also write every warped, hole-filled node as DIR/<node>.png")
     p.add_argument("--flow", metavar="PNG", help="write a colour-wheel visualisation of the flows (one panel per node)")
     p.add_argument("--stats", metavar="JSON", help="write per-stage ms (warm), compile ms, converged and hole fractions")
+    p.add_argument("--px-tol", type=float, default=None, metavar="PX",
+                   help="gn: also reject specular pixels whose stalled solve implies more than PX pixels of location error "
+                        "(0.5: planar mirrors within half a pixel everywhere; default: the paper's 1 degree alone)")
     p.set_defaults(func=run)
 
 
@@ -61,7 +64,7 @@ def run(args) -> int:
 
     tree = RayTree.load(args.tree)
     cam = Camera.load(args.camera)
-    warper = Warper(tree.camera.width, tree.camera.height)
+    warper = Warper(tree.camera.width, tree.camera.height, px_tol=args.px_tol)
     if (cam.width, cam.height) != (tree.camera.width, tree.camera.height):
         raise WarpError(f"camera: expected size {tree.camera.width}x{tree.camera.height} (the tree's), got {cam.width}x{cam.height}")
     prep = warper.prepare(tree)
