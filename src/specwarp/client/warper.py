@@ -21,7 +21,7 @@ from ..camera import Camera
 from ..errors import WarpError
 from ..raytree import RayTree, parent_of, preorder
 from . import stages as S
-from .kernels import KIND_DIELECTRIC, KIND_THIN, CamParams, MaterialArrays, Taps, sum1
+from .kernels import KIND_DIELECTRIC, KIND_THIN, CamParams, MaterialArrays, Taps, sum1, total
 
 METHODS = ("ours", "diffuse", "naive", "none")
 SOLVERS = ("gn", "gd")
@@ -217,9 +217,11 @@ class Warper:
         up = {}
         for p in paths:
             nd = tree.nodes[p]
-            rgb = np.nan_to_num(np.asarray(nd.rgb, np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+            rgb = dr.unravel(m.Array3f, m.Float(np.asarray(nd.rgb, np.float32).reshape(-1)))
+            # non-finite colours become 0 on the device (fused into the upload kernel; NumPy's
+            # nan_to_num took 8.5 ms per 720p node)
             up[p] = (
-                dr.unravel(m.Array3f, m.Float(rgb.reshape(-1))),
+                m.Array3f(*(dr.select(dr.isfinite(rgb[c]), rgb[c], 0.0) for c in range(3))),
                 m.Float(np.asarray(nd.z, np.float32).reshape(-1)),
                 m.Bool(np.asarray(nd.valid, bool).reshape(-1)),
                 m.UInt32(tree.material[p].astype(np.uint32).reshape(-1)) if p in tree.material else None,
@@ -255,7 +257,10 @@ class Warper:
                 if p in ("R", "T") and self.leaf_flow != "specular":  # a child of the root (see leaf_flow)
                     kind = mats.kind_of(nd.material, nd.valid)
                     refr = nd.valid & ~nd.inf & ((kind == KIND_DIELECTRIC) | (kind == KIND_THIN))
-                    if p == "T":  # a ray inside a medium hitting its far side: a window, or a lens?
+                    # (one host read per tree: a tree without such pixels skips the window test's
+                    # normal reconstruction, 24 ms at 720p)
+                    if p == "T" and total(m, dr.select(refr, 1.0, 0.0)) > 0.0:
+                        # a ray inside a medium hitting its far side: a window, or a lens?
                         # the exit ray (refracted at the far side, normals reconstructed from the
                         # leaf's positions) within WINDOW_DEG of the primary ray: parallel faces (a
                         # slab), which do not focus; its image lies beyond, so the leaf keeps its
