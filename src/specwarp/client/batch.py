@@ -19,7 +19,7 @@ once (``Warper.prepare``) and runs the S warps as one batch:
   radiance ``w_c·I_c`` where that subtree is complete (the child and every needed descendant
   converged), the weight ``w̄_c`` (mean of the RGB weight) of those samples and of all that needed
   it. After the last sample, the children's mean radiance is push–pulled once (one lockstep
-  pyramid; :func:`push_pull_weighted`, the weight of a pixel being the share of the samples that
+  pyramid; :func:`~specwarp.client.stages.push_pull_many` with fractional weights, the weight of a pixel being the share of the samples that
   needed the child and found it), scaled by the mean weight, added to the mean root colour, and
   the result push–pulled once with the share of the S samples that found the root as weight. Where
   every sample is complete this is exactly the mean of the single warps; elsewhere it is not: the
@@ -47,7 +47,8 @@ import numpy as np
 from ..errors import WarpError
 from ..raytree import child_path, node_depth, parent_of, preorder
 from . import stages as S
-from .kernels import CamParams, MaterialArrays, Taps, sum1
+from .kernels import CamParams, MaterialArrays, Taps, concat, sum1
+from .warper import child_stats, stat_fractions
 
 FILLS = ("each", "once")
 
@@ -227,9 +228,10 @@ def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn
             img = m.Array3f(*(dr.select(dr.isfinite(img[c]), img[c], 0.0) for c in range(3)))
             out_dr.append(img)
             images.append(np.asarray(dr.ravel(img).numpy(), dtype=np.float32).reshape(H, W, 3))
-    st = np.asarray(_stack(m, stats).numpy(), dtype=np.float64).reshape(n_s, -1)
+    st = np.asarray(concat(m, stats).numpy(), dtype=np.float64).reshape(n_s, -1)
     timings["download"] = (time.perf_counter() - t) * 1e3
-    converged, holes, iterations = _unpack(warper, method, prepared, st)
+    converged, holes, iterations = ({p: v.tolist() for p, v in d.items()} for d in stat_fractions(
+        method, prepared.paths, warper._stat_names(method, prepared), st, N))
     if coverage is not None:
         coverage = float(coverage.numpy()[0]) / N
     elif "D" in converged:
@@ -248,43 +250,7 @@ def _stats(warper, method, paths, nodes_new):
     m = warper.m
     if method == "naive":  # (fill="once": the root's flow; a single warp also counts the gather's validity)
         return sum1(m, 1.0, nodes_new["D"].valid)
-    out = [sum1(m, 1.0, nodes_new["D"].valid)]
-    for p in paths[1:]:
-        nw = nodes_new[p]
-        out += [sum1(m, 1.0, nw.needed), sum1(m, 1.0, nw.valid & nw.needed)]
-        if method == "ours":
-            out += [sum1(m, nw.extra["it"], nw.needed), sum1(m, 1.0, nw.needed)]
-    return _stack(m, out)
-
-
-def _stack(m, arrays):
-    dr = _dr()
-    n = sum(dr.width(a) for a in arrays)
-    out = dr.zeros(m.Float, n)
-    o = 0
-    for a in arrays:
-        dr.scatter(out, a, dr.arange(m.UInt32, dr.width(a)) + o)
-        o += dr.width(a)
-    return out
-
-
-def _unpack(warper, method, prepared, st):
-    N = warper.width * warper.height
-    names = warper._stat_names(method, prepared)
-    converged, holes, iterations = {}, {}, {}
-    if method == "none":
-        return converged, holes, iterations
-    cols = {n: st[:, j] for j, n in enumerate(names)}
-    converged["D"] = (cols["D.valid"] / N).tolist()
-    holes["D"] = [1.0 - c for c in converged["D"]]
-    for p in prepared.paths[1:] if method in ("ours", "diffuse") else []:
-        need, got = cols[f"{p}.need"], cols[f"{p}.got"]
-        c = np.where(need > 0, got / np.maximum(need, 1.0), 1.0)
-        converged[p] = c.tolist()
-        holes[p] = (1.0 - c).tolist()
-        if method == "ours":
-            iterations[p] = (cols[f"{p}.it_sum"] / np.maximum(cols[f"{p}.solved"], 1.0)).tolist()
-    return converged, holes, iterations
+    return concat(m, [sum1(m, 1.0, nodes_new["D"].valid)] + child_stats(m, method, paths, nodes_new))
 
 
 # --------------------------------------------------------------------------- shared hole filling
@@ -342,64 +308,6 @@ def _accumulate(warper, mats, inp, method, paths, nodes_new, acc):
     return {k: tuple(a + b for a, b in zip(acc[k], add[k])) for k in add}
 
 
-def push_pull_weighted(m, width: int, height: int, items):
-    """Push–pull (Gortler et al. 1996, as :func:`~specwarp.client.stages.push_pull_many`) of images
-    ``[(rgb, weight), …]`` with a fractional weight in [0, 1] at the finest level: a pixel keeps
-    ``a·rgb + (1 − a)·(the coarser levels' estimate)``, so a pixel that some of the S samples found
-    (``a`` = their share) takes the rest from its neighbourhood, as a single warp fills the samples
-    that missed it. ``a = 1``: kept as it is; ``a = 0``: a hole. Returns [Array3f (N)]."""
-    dr = _dr()
-    lv0 = [(c, dr.clip(a, 0.0, 1.0)) for c, a in items]
-    dr.eval(lv0)
-    levels = [(width, height, lv0)]
-    while levels[-1][0] > 1 or levels[-1][1] > 1:
-        w0, h0, prev = levels[-1]
-        w1, h1 = (w0 + 1) // 2, (h0 + 1) // 2
-        i = dr.arange(m.UInt32, w1 * h1)
-        y = i // w1
-        x = i - y * w1
-        js = []
-        for dy in (0, 1):
-            for dx in (0, 1):
-                xx, yy = 2 * x + dx, 2 * y + dy
-                js.append((yy * w0 + xx, (xx < w0) & (yy < h0)))
-        nxt = []
-        for c0, a0 in prev:
-            cs = dr.zeros(m.Array3f, w1 * h1)
-            ws = dr.zeros(m.Float, w1 * h1)
-            for j, inb in js:
-                a = dr.gather(m.Float, a0, j, inb)
-                cs += a * dr.gather(m.Array3f, c0, j, inb & (a > 0.0))
-                ws += a
-            nxt.append((dr.select(ws > 0.0, cs / dr.maximum(ws, 1e-20), 0.0), dr.minimum(ws, 1.0)))
-        dr.eval(nxt)
-        levels.append((w1, h1, nxt))
-    ups = [c for c, _ in levels[-1][2]]
-    for lv in range(len(levels) - 2, -1, -1):
-        w0, h0, cur = levels[lv]
-        w1, h1 = levels[lv + 1][0], levels[lv + 1][1]
-        i = dr.arange(m.UInt32, w0 * h0)
-        y = i // w0
-        x = i - y * w0
-        cx = dr.clip((m.Float(x) + 0.5) * 0.5 - 0.5, 0.0, w1 - 1.0)
-        cy = dr.clip((m.Float(y) + 0.5) * 0.5 - 0.5, 0.0, h1 - 1.0)
-        x0, y0 = m.UInt32(dr.floor(cx)), m.UInt32(dr.floor(cy))
-        fx, fy = cx - m.Float(x0), cy - m.Float(y0)
-        x1 = dr.minimum(x0 + 1, w1 - 1)
-        y1 = dr.minimum(y0 + 1, h1 - 1)
-        new_ups = []
-        for (c0, a0), c_up in zip(cur, ups):
-            need = a0 < 1.0
-            up = ((1 - fx) * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x0, need) \
-                + (fx * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x1, need) \
-                + ((1 - fx) * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x0, need) \
-                + (fx * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x1, need)
-            new_ups.append(dr.select(need, a0 * c0 + (1.0 - a0) * up, c0))
-        dr.eval(new_ups)
-        ups = new_ups
-    return ups
-
-
 def _finish_mean(warper, acc, inv):
     """The mean image from the running sums: each child's mean radiance over its complete samples,
     push–pulled with their share of the samples that need it as weight, times the children's
@@ -417,12 +325,12 @@ def _finish_mean(warper, acc, inv):
         for p in kids:
             s_c, w_ok, w_all = acc[p]
             items.append((s_c * dr.rcp(dr.maximum(w_ok, 1e-20)), dr.select(w_all > 0.0, w_ok / dr.maximum(w_all, 1e-20), 0.0)))
-        filled = push_pull_weighted(m, W, H, items)
+        filled = S.push_pull_many(m, W, H, items)
         for p, f in zip(kids, filled):
             img = img + acc[p][2] * f
     img = dr.select(found, img * rn, 0.0)
-    img = push_pull_weighted(m, W, H, [(img, n_d * inv)])[0]
+    img = S.push_pull_many(m, W, H, [(img, n_d * inv)])[0]
     return img, sum1(m, 1.0, found)
 
 
-__all__ = ["BatchResult", "warp_many", "push_pull_weighted", "FILLS"]
+__all__ = ["BatchResult", "warp_many", "FILLS"]

@@ -110,6 +110,16 @@ def sum1(m, x, active=True):
     return buf
 
 
+def concat(m, arrays):
+    """The Float arrays ``arrays`` one after the other, as one Float array (on the device)."""
+    out = dr.zeros(m.Float, sum(dr.width(a) for a in arrays))
+    o = 0
+    for a in arrays:
+        dr.scatter(out, a, dr.arange(m.UInt32, dr.width(a)) + o)
+        o += dr.width(a)
+    return out
+
+
 def total(m, x) -> float:
     """``Σ x`` as a Python float (a host read of :func:`sum1`)."""
     return float(sum1(m, x).numpy()[0])

@@ -344,13 +344,11 @@ def diffuse_flow(m, width: int, height: int, cam_new: CamParams, root: OldNode, 
 def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float = TAU_DIFFUSE, with_dir: bool = True,
                root: bool = False) -> dict:
     """Read every attribute of an old node at old-image locations ``loc`` (bilinear within a
-    surface, nearest across edges). Returns a dict of the :class:`NewNode` fields plus ``ok`` and
-    ``taps`` (the :class:`Taps` read, for further fetches at the same locations)."""
+    surface, nearest across edges). Returns a dict of the :class:`NewNode` fields plus ``ok``."""
     taps = Taps(m, width, height, old.key, loc.x, loc.y, tau, active)
     ok = active & taps.valid
     out = {
         "ok": ok,
-        "taps": taps,
         "rgb": taps.lerp(m.Array3f, old.rgb),
         "P": taps.lerp(m.Array3f, old.P),
         "inf": taps.nearest_inf(),  # = select(ok, nearest(inf), False): ok = taps.valid
@@ -384,10 +382,8 @@ def warp_root(m, width: int, height: int, cam_new: CamParams, root: OldNode, loc
     )
 
 
-def warp_diffuse_child(m, width: int, height: int, mats: MaterialArrays, event: str, parent: NewNode, old: OldNode, loc,
-                       return_taps: bool = False):
-    """Baseline ``diffuse``: a child node read through the *diffuse* flow of the root (and, with
-    ``return_taps``, the :class:`Taps` of ``old`` at ``loc`` it read through)."""
+def warp_diffuse_child(m, width: int, height: int, mats: MaterialArrays, event: str, parent: NewNode, old: OldNode, loc):
+    """Baseline ``diffuse``: a child node read through the *diffuse* flow of the root."""
     needed = parent.valid & mats.has_child(parent.material, event, parent.valid)
     f = fetch_node(m, width, height, old, loc, needed)
     ok = f["ok"]
@@ -395,7 +391,7 @@ def warp_diffuse_child(m, width: int, height: int, mats: MaterialArrays, event: 
         valid=ok, needed=needed, loc=loc, P=f["P"], inf=f["inf"], dir_in=f["dir_in"],
         rgb=dr.select(ok, f["rgb"], 0.0), material=f.get("material"), normal=f.get("normal"), inside=f.get("inside"),
     )
-    return (nd, f["taps"]) if return_taps else nd
+    return nd
 
 
 # =================================================================================== 5. specular flow
@@ -545,14 +541,14 @@ def solve_gd(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
 
 
 def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, tol_deg: float = 0.01,
-             p_alt=None, px_tol: float | None = None, start=None):
+             px_tol: float | None = None, start=None):
     """Beyond the paper: Gauss–Newton / Levenberg–Marquardt on the 3-vector residual
     ``r(p) = normalize(Ws(p) − w) − ω`` with the analytic 3×2 Jacobian ``J`` of the bilinear fetch
     (:func:`_direction_jacobian`: the residual and ``J`` from one fetch per iteration):
     ``δ = −(JᵀJ + μ·diag(JᵀJ))⁻¹ Jᵀ r``; a trial step that lowers ``|r|`` is accepted and shrinks
-    μ, otherwise μ grows. Converged lanes stop (``Δ < tol_deg``). ``p_alt``: a second start used
-    where the fetch at ``p0`` is invalid. ``e0`` is unused (kept for the signature of
-    :func:`solve_gd`). ``start``: ``(d0, jx0, jy0, ok0)`` read at ``p0`` already. ``px_tol``: where the solver did not reach ``tol_deg``, Δ is reported as
+    μ, otherwise μ grows. Converged lanes stop (``Δ < tol_deg``). ``e0`` is unused (kept for the
+    signature of :func:`solve_gd`). ``start``: ``(d0, jx0, jy0, ok0)`` already read at ``p0`` (else
+    the solver fetches it). ``px_tol``: where the solver did not reach ``tol_deg``, Δ is reported as
     1e9 (rejected) unless the residual implies a location error below ``px_tol`` pixels.
     Returns ``(p, Δ, iterations)``."""
     max_step = 0.25 * max(width, height)
@@ -567,21 +563,6 @@ def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
     else:  # the initial guess already read the direction and its Jacobian at p0
         d0, jx0, jy0, ok0 = start
         r0, ok0 = d0 - omega, active & ok0
-    if p_alt is not None:  # rare (the first start is off every surface): a symbolic ``if``
-        retry = active & ~ok0
-
-        def alt(q, a):
-            return (q,) + fetch(q, a)
-
-        def keep(q, a):
-            n_ = dr.width(q)
-            return q, dr.zeros(m.Array3f, n_), dr.zeros(m.Array3f, n_), dr.zeros(m.Array3f, n_), dr.zeros(m.Bool, n_)
-
-        pa, ra, jxa, jya, oka = dr.if_stmt(args=(p_alt, retry), cond=retry, true_fn=alt, false_fn=keep, label="GN second start")
-        use = retry & oka
-        p0 = dr.select(use, pa, p0)
-        r0, jx0, jy0 = dr.select(use, ra, r0), dr.select(use, jxa, jx0), dr.select(use, jya, jy0)
-        ok0 = ok0 | use
     err = dr.select(ok0, dr.squared_norm(r0), 1e9)
     act = m.Bool(active) & ok0 & (err > tol_chord * tol_chord) & (max_iter > 0)  # k = 0: Δ at the start
     mu = m.Float(1e-3)
@@ -750,10 +731,14 @@ def push_pull_many(m, width: int, height: int, items):
     """:func:`push_pull` of several images ``[(rgb, valid), …]`` in lockstep: one kernel per
     pyramid level for all of them (shared index arithmetic, half the launches for R and T).
 
+    ``valid`` is a Bool mask, or a Float weight in [0, 1] (clipped): a pixel then keeps
+    ``a·rgb + (1 − a)·(the coarser levels' estimate)`` (``a = 1`` kept as it is, ``a = 0`` a
+    hole; used to fill a batch of samples by the share that found each pixel).
+
     The finest level is read straight from the inputs (a masked gather of ``rgb`` where ``valid``),
     so the masked colour and the 0/1 weight of the full-size level are never written to memory;
     only the coarser levels are."""
-    lv0 = [(c, v) for c, v in items]
+    lv0 = [(c, v if isinstance(v, m.Bool) else dr.clip(v, 0.0, 1.0)) for c, v in items]
     # evaluate the inputs together first: the gathers below would otherwise evaluate a lazy input
     # one channel at a time (the whole composite three times over inside a frozen recording)
     dr.eval(lv0)
@@ -774,12 +759,12 @@ def push_pull_many(m, width: int, height: int, items):
             cs = dr.zeros(m.Array3f, w1 * h1)
             ws = dr.zeros(m.Float, w1 * h1)
             for j, inb in js:
-                if prev is None:  # the inputs: weight 1 where valid, 0 elsewhere
+                if prev is None and isinstance(lv0[k][1], m.Bool):  # weight 1 where valid, 0 elsewhere
                     ok = dr.gather(m.Bool, lv0[k][1], j, inb)
                     a = dr.select(ok, 1.0, 0.0)
                     cs += dr.gather(m.Array3f, lv0[k][0], j, ok)
                 else:
-                    c0, a0 = prev[k]
+                    c0, a0 = lv0[k] if prev is None else prev[k]
                     a = dr.gather(m.Float, a0, j, inb)
                     cs += a * dr.gather(m.Array3f, c0, j, inb & (a > 0.0))
                 ws += a
@@ -787,11 +772,14 @@ def push_pull_many(m, width: int, height: int, items):
         dr.eval(nxt)
         levels.append((w1, h1, nxt))
     # push
-    ups = [c for c, _ in levels[-1][2]] if levels[-1][2] is not None else [dr.select(v, c, 0.0) for c, v in lv0]
+    def finest(c, v):  # (colour, weight) of the finest level
+        return (dr.select(v, c, 0.0), dr.select(v, 1.0, 0.0)) if isinstance(v, m.Bool) else (c, v)
+
+    ups = [c for c, _ in levels[-1][2]] if levels[-1][2] is not None else [finest(c, v)[0] for c, v in lv0]
     for lv in range(len(levels) - 2, -1, -1):
         w0, h0, cur = levels[lv]
         if cur is None:
-            cur = [(dr.select(v, c, 0.0), dr.select(v, 1.0, 0.0)) for c, v in lv0]
+            cur = [finest(c, v) for c, v in lv0]
         w1, h1 = levels[lv + 1][0], levels[lv + 1][1]
         i = dr.arange(m.UInt32, w0 * h0)
         y = i // w0
@@ -814,7 +802,7 @@ def push_pull_many(m, width: int, height: int, items):
         if lv > 0:
             dr.eval(new_ups)
         ups = new_ups
-    return [dr.select(v, c, u) for (c, v), u in zip(items, ups)]
+    return [dr.select(v, c, u) if isinstance(v, m.Bool) else dr.select(v < 1.0, u, c) for (c, v), u in zip(lv0, ups)]
 
 
 # =================================================================================== 7. composite

@@ -21,7 +21,7 @@ from ..camera import Camera
 from ..errors import WarpError
 from ..raytree import RayTree, parent_of, preorder
 from . import stages as S
-from .kernels import KIND_DIELECTRIC, KIND_THIN, CamParams, MaterialArrays, Taps, sum1, total
+from .kernels import KIND_DIELECTRIC, KIND_THIN, CamParams, MaterialArrays, Taps, concat, sum1, total
 
 METHODS = ("ours", "diffuse", "naive", "none")
 SOLVERS = ("gn", "gd")
@@ -338,18 +338,9 @@ class Warper:
         image = np.asarray(dr.ravel(img).numpy(), dtype=np.float32).reshape(H, W, 3)
         st = np.asarray(out["stats"].numpy(), dtype=np.float64)
         clock.mark("download")
-        converged, holes, iterations = {}, {}, {}
         names = out["stat_names"] if "stat_names" in out else self._stat_names(method, prep)
-        vals = dict(zip(names, st.tolist()))
-        if method != "none":
-            converged["D"] = vals["D.valid"] / N
-            holes["D"] = 1.0 - converged["D"]
-            for p in prep.paths[1:] if method in ("ours", "diffuse") else []:
-                need, got = vals[f"{p}.need"], vals[f"{p}.got"]
-                converged[p] = got / need if need else 1.0
-                holes[p] = 1.0 - converged[p]
-                if method == "ours":
-                    iterations[p] = vals[f"{p}.it_sum"] / max(vals[f"{p}.solved"], 1.0)
+        converged, holes, iterations = (
+            {p: float(v[0]) for p, v in d.items()} for d in stat_fractions(method, prep.paths, names, st[None, :], N))
         out_nodes, flows, delta = {}, {}, {}
         if return_nodes:
             for p, nw in nodes_new.items():
@@ -510,22 +501,14 @@ class Warper:
             filled["D"] = img
         else:
             rootw = nodes_new["D"]
-            stats.append(sum1(m, 1.0, rootw.valid))
-            for p in paths[1:]:
-                nw = nodes_new[p]
-                stats += [sum1(m, 1.0, nw.needed), sum1(m, 1.0, nw.valid & nw.needed)]
-                if method == "ours":
-                    stats += [sum1(m, nw.extra["it"], nw.needed), sum1(m, 1.0, nw.needed)]
+            stats = [sum1(m, 1.0, rootw.valid)] + child_stats(m, method, paths, nodes_new)
             img, fl = S.fill_and_composite(m, W, H, mats, paths, nodes_new, mark)
             filled.update(fl)
             filled["D"] = rootw.rgb
             img = S.push_pull(m, W, H, img, rootw.valid)
             mark("hole_fill.D", img)
         img = m.Array3f(*(dr.select(dr.isfinite(img[c]), img[c], 0.0) for c in range(3)))
-        st = dr.zeros(m.Float, len(stats))
-        for i, v in enumerate(stats):
-            dr.scatter(st, v, m.UInt32(i))
-        return {"image": img, "stats": st}
+        return {"image": img, "stats": concat(m, stats)}
 
     # ------------------------------------------------------------------ host copies (edges only)
     def _host1(self, a) -> np.ndarray:
@@ -533,6 +516,38 @@ class Warper:
 
     def _host3(self, a) -> np.ndarray:
         return np.asarray(_dr().ravel(a).numpy(), dtype=np.float32).reshape(self.height, self.width, 3)
+
+
+def child_stats(m, method: str, paths, nodes_new) -> list:
+    """The statistics of the child nodes of one warp (``ours``/``diffuse``), 1-entry Float arrays in
+    the order of ``Warper._stat_names``: per child ``need``, ``got`` and, for ``ours``, ``it_sum``
+    and ``solved`` (the needed lanes: the same reduction as ``need``)."""
+    out = []
+    for p in paths[1:]:
+        nw = nodes_new[p]
+        need = sum1(m, 1.0, nw.needed)
+        out += [need, sum1(m, 1.0, nw.valid & nw.needed)]
+        if method == "ours":
+            out += [sum1(m, nw.extra["it"], nw.needed), need]
+    return out
+
+
+def stat_fractions(method: str, paths, names, st, n_pixels: int):
+    """``(converged, holes, iterations)``, each {path: NumPy array over samples}, from the statistics
+    ``st`` ((samples, len(names)) array, columns in the order of ``names``)."""
+    converged, holes, iterations = {}, {}, {}
+    if method == "none":
+        return converged, holes, iterations
+    cols = {n: st[:, j] for j, n in enumerate(names)}
+    converged["D"] = cols["D.valid"] / n_pixels
+    holes["D"] = 1.0 - converged["D"]
+    for p in paths[1:] if method in ("ours", "diffuse") else []:
+        need, got = cols[f"{p}.need"], cols[f"{p}.got"]
+        converged[p] = np.where(need > 0, got / np.maximum(need, 1.0), 1.0)
+        holes[p] = 1.0 - converged[p]
+        if method == "ours":
+            iterations[p] = cols[f"{p}.it_sum"] / np.maximum(cols[f"{p}.solved"], 1.0)
+    return converged, holes, iterations
 
 
 _WARPERS: dict = {}
