@@ -242,10 +242,11 @@ def forward_project(m, cam: CamParams, node: OldNode):
     return m.Array2f(x, y), dist, ok
 
 
-def splat(m, width: int, height: int, target, dist, ok):
+def splat(m, width: int, height: int, target, dist, ok, buf=None):
     """Depth-tested point splat: for every new pixel the old pixel nearest to the new eye among those
     landing in it, as one 64-bit ``scatter_reduce(Min)`` of ``float_bits(dist) << 32 | source``.
-    Returns the (N) UInt64 key buffer (``U64_MAX`` = nothing landed)."""
+    ``buf``: an evaluated (N) UInt64 buffer of ``U64_MAX`` to splat into, in place (else one is
+    allocated). Returns the (N) UInt64 key buffer (``U64_MAX`` = nothing landed)."""
     n = width * height
     src = dr.arange(m.UInt32, n)
     xi = m.Int32(dr.floor(dr.clip(target.x, -1.0, width + 1.0)))
@@ -254,8 +255,12 @@ def splat(m, width: int, height: int, target, dist, ok):
     pix = m.UInt32(dr.clip(yi, 0, height - 1) * width + dr.clip(xi, 0, width - 1))
     bits = m.UInt64(dr.reinterpret_array(m.UInt32, m.Float(dist)))
     key = (bits << 32) | m.UInt64(src)
-    buf = dr.full(m.UInt64, U64_MAX, n)
-    dr.scatter_reduce(dr.ReduceOp.Min, buf, key, pix, inb)
+    if buf is None:
+        buf = dr.full(m.UInt64, U64_MAX, n)
+    # ``Direct`` atomics: ``Auto`` picks ``Expand`` for this size on the CPU (a per-thread copy of
+    # the buffer to fill, splat into and fold back). Measured at 720p with 2 threads (pool, median
+    # of 7): Expand 4.8 ms, Local 4.9, Direct 4.0, Direct into the pre-filled buffer 3.7
+    dr.scatter_reduce(dr.ReduceOp.Min, buf, key, pix, inb, mode=dr.ReduceMode.Direct)
     return buf
 
 
@@ -333,8 +338,11 @@ def diffuse_flow(m, width: int, height: int, cam_new: CamParams, root: OldNode, 
     Returns ``(loc Array2f, valid Bool)``: for every new pixel the old location to read."""
     target, dist, ok = forward_project(m, cam_new, root)
     fwd_key = dr.select(ok, dr.select(root.inf, dr.inf, root.z), -1.0)
-    dr.eval(target, fwd_key)
-    buf = splat(m, width, height, target, dist, ok)
+    # the splat buffer (all ``U64_MAX``) is written by the same kernel, not by a separate
+    # single-threaded memset (1.1 ms at 720p); ``fwd_key`` is never below −1, so this is all ones
+    buf = dr.select(fwd_key < -2.0, m.UInt64(0), m.UInt64(U64_MAX))
+    dr.eval(target, fwd_key, buf)
+    buf = splat(m, width, height, target, dist, ok, buf)
     dr.eval(buf)
     buf = close_holes(m, width, height, buf)
     dr.eval(buf)
@@ -868,7 +876,11 @@ def fill_and_composite(m, width: int, height: int, mats: MaterialArrays, paths: 
         outs = push_pull_many(m, width, height, [(r, nodes[p].valid) for r, p in zip(rad, level)])
         filled.update(zip(level, outs))
         if mark is not None:
-            mark("hole_fill." + "+".join(level), *outs)
+            # the coarse levels are evaluated; the finest stays lazy, fused into its reader (the
+            # composite's branch on non-diffuse pixels, or the next level's pyramid), so it is
+            # formed only where a parent needs it (measured at 720p, pool: a 2.4 ms full-size
+            # R+T kernel less, with 2 threads)
+            mark("hole_fill." + "+".join(level))
     img = local_radiance(m, mats, "D", nodes, filled)
     if mark is not None:
         mark("composite", img)
