@@ -244,9 +244,16 @@ def forward_project(m, cam: CamParams, node: OldNode):
 
 def splat(m, width: int, height: int, target, dist, ok, buf=None):
     """Depth-tested point splat: for every new pixel the old pixel nearest to the new eye among those
-    landing in it, as one 64-bit ``scatter_reduce(Min)`` of ``float_bits(dist) << 32 | source``.
+    landing in it: the minimum of the 64-bit keys ``float_bits(dist) << 32 | source`` landing there.
     ``buf``: an evaluated (N) UInt64 buffer of ``U64_MAX`` to splat into, in place (else one is
-    allocated). Returns the (N) UInt64 key buffer (``U64_MAX`` = nothing landed)."""
+    allocated). Returns the (N) UInt64 key buffer (``U64_MAX`` = nothing landed).
+
+    The keys are unique (they hold the source index), so the minimum needs no atomic per lane: a
+    plain scatter first (some lane wins each pixel; aligned 64-bit stores do not tear), then an
+    atomic ``Min`` only from the lanes whose key is below what their pixel then holds (0.5 % of
+    the lanes at 720p). Measured at 720p, pool, 2 threads, median of 9: 3.9 ms against 5.7 ms for
+    a ``scatter_reduce(Min)`` of every lane (``Direct``; ``Auto`` picks ``Expand`` here, a copy of
+    the buffer per thread to fill and fold back: slower still)."""
     n = width * height
     src = dr.arange(m.UInt32, n)
     xi = m.Int32(dr.floor(dr.clip(target.x, -1.0, width + 1.0)))
@@ -257,10 +264,11 @@ def splat(m, width: int, height: int, target, dist, ok, buf=None):
     key = (bits << 32) | m.UInt64(src)
     if buf is None:
         buf = dr.full(m.UInt64, U64_MAX, n)
-    # ``Direct`` atomics: ``Auto`` picks ``Expand`` for this size on the CPU (a per-thread copy of
-    # the buffer to fill, splat into and fold back). Measured at 720p with 2 threads (pool, median
-    # of 7): Expand 4.8 ms, Local 4.9, Direct 4.0, Direct into the pre-filled buffer 3.7
-    dr.scatter_reduce(dr.ReduceOp.Min, buf, key, pix, inb, mode=dr.ReduceMode.Direct)
+    dr.scatter(buf, key, pix, inb)
+    dr.eval(buf)
+    lower = inb & (key < dr.gather(m.UInt64, buf, pix, inb))
+    dr.eval(lower)  # (apart, so that the atomic below writes ``buf`` in place, not a copy of it)
+    dr.scatter_reduce(dr.ReduceOp.Min, buf, key, pix, lower, mode=dr.ReduceMode.Direct)
     return buf
 
 
