@@ -47,6 +47,13 @@ TAU_DIFFUSE = 0.10
 TAU_SPECULAR = 0.15
 #: specular fetches: require four continuous taps (True) or fall back to the nearest valid tap
 STRICT_FETCH = False
+#: Levenberg–Marquardt damping at which a ``gn`` lane gives up: μ starts at 1e-3 and grows ×8 per
+#: rejected step, so 10 is the fifth rejection in a row (1e6, before: never within 10 iterations).
+#: Measured at 1280×720 (pool): with 1e6, 4–5 % of the lanes ran all 10 iterations and held 12 %
+#: of the SIMD packets there; with 10, 0.6–0.8 % and 4–6 % (mean packet iterations R 1.46 -> 1.30);
+#: converged R 96.09 -> 96.14 %, T 97.12 -> 97.07 %; chrome-sphere Δ<1° 96.0 -> 95.9 %; the PSNR
+#: table within 0.01 dB. (1.0 saved twice as much but cost chrome-sphere 0.5 %.)
+GN_MU_MAX = 10.0
 
 
 @dataclass
@@ -279,16 +286,22 @@ def close_holes(m, width: int, height: int, buf):
     yi = m.Int32(idx // width)
     xi = m.Int32(idx) - yi * width
     hole = buf == U64_MAX
-    best = m.UInt64(buf)
-    for dy in (-1, 0, 1):
-        for dx in (-1, 0, 1):
-            if dx == 0 and dy == 0:
-                continue
-            inb = hole & (xi + dx >= 0) & (xi + dx < width) & (yi + dy >= 0) & (yi + dy < height)
-            j = m.UInt32(m.Int32(idx) + dy * width + dx)
-            k = dr.gather(m.UInt64, buf, j, inb)
-            best = dr.select(inb & (k < best), k, best)
-    return best
+
+    def nearest(xi, yi):
+        best = m.UInt64(U64_MAX)
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                if dx == 0 and dy == 0:
+                    continue
+                inb = hole & (xi + dx >= 0) & (xi + dx < width) & (yi + dy >= 0) & (yi + dy < height)
+                j = m.UInt32(m.Int32(idx) + dy * width + dx)
+                k = dr.gather(m.UInt64, buf, j, inb)
+                best = dr.select(inb & (k < best), k, best)
+        return best
+
+    # a symbolic ``if``: SIMD packets without a hole (most) skip the eight gathers
+    return dr.if_stmt(args=(xi, yi), cond=hole, true_fn=nearest, false_fn=lambda xi, yi: m.UInt64(buf),
+                      label="close holes")
 
 
 def fixed_point(m, width: int, height: int, buf, target, fwd_key, iterations: int = 4, tol: float = 0.5):
@@ -612,7 +625,7 @@ def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
         err = dr.select(acc, et, err)
         mu = dr.select(acc, dr.maximum(mu * 0.2, 1e-7), mu * 8.0)
         it = dr.select(act, it + 1, it)
-        act &= moving & (it < max_iter) & (err > tol_chord * tol_chord) & (mu < 1e6)
+        act &= moving & (it < max_iter) & (err > tol_chord * tol_chord) & (mu < GN_MU_MAX)
         return p, r, jx, jy, err, mu, it, act
 
     p, r, jx, jy, err, mu, it, act = dr.while_loop((m.Array2f(p0), r0, jx0, jy0, err, mu, it, act), cond, body,
