@@ -148,6 +148,14 @@ def angle_deg(a, b):
 
 
 # ---------------------------------------------------------------------------------- image fetches
+#: :class:`Taps` builds its edge case (the weights renormalised over the nearest tap's surface) in
+#: a symbolic ``if``, which SIMD packets of continuous taps skip. Bit-identical. Measured at
+#: 1280×720 (pool, in-process A/B, min of 6–8 warps): single-thread −2.0/−2.6 ms on the R/T solves,
+#: −0.7 ms on the diffuse flow, but +5 ms on the root's read (which therefore passes
+#: ``branch=False``); with 2 threads −0.6 ms in all
+TAPS_BRANCH = True
+
+
 class Taps:
     """The four bilinear taps of an image around continuous pixel coordinates ``(x, y)``.
 
@@ -159,7 +167,7 @@ class Taps:
     ``valid``: at least one valid tap. ``cont``: the four taps were continuous.
     """
 
-    def __init__(self, m, width: int, height: int, key, x, y, tau: float, active=True):
+    def __init__(self, m, width: int, height: int, key, x, y, tau: float, active=True, branch: bool | None = None):
         x = dr.clip(x, -4.0, width + 4.0)
         y = dr.clip(y, -4.0, height + 4.0)
         xf, yf = x - 0.5, y - 0.5
@@ -185,32 +193,57 @@ class Taps:
         all_inf = dr.isinf(zmin)
         self.cont = all_ok & ((zmax - zmin <= tau * zmin) | all_inf)
         self.valid = self.ok[0] | self.ok[1] | self.ok[2] | self.ok[3]
-        # nearest valid tap: largest bilinear weight among the valid ones
-        best_w = m.Float(-1.0)
-        best = m.UInt32(0)
-        for k in range(4):
-            better = self.ok[k] & (w[k] > best_w)
-            best_w = dr.select(better, w[k], best_w)
-            best = dr.select(better, k, best)
-        # across an edge: interpolate only among the taps on the nearest tap's surface
-        # (renormalised), so that each surface extends continuously up to its rim
-        z_best = dr.select(best == 0, zs[0], dr.select(best == 1, zs[1], dr.select(best == 2, zs[2], zs[3])))
+        ok = self.ok
+        idx = self.idx
+
+        def nearest_tap(valid_only):
+            # nearest valid tap: largest bilinear weight among the valid ones (the first of equals)
+            best_w = m.Float(-1.0)
+            best = m.UInt32(0)
+            for k in range(4):
+                better = (ok[k] & (w[k] > best_w)) if valid_only else (w[k] > best_w)
+                best_w = dr.select(better, w[k], best_w)
+                best = dr.select(better, k, best)
+            z_best = dr.select(best == 0, zs[0], dr.select(best == 1, zs[1], dr.select(best == 2, zs[2], zs[3])))
+            best_idx = dr.select(best == 0, idx[0], dr.select(best == 1, idx[1], dr.select(best == 2, idx[2], idx[3])))
+            return best, z_best, best_idx
+
+        def edge():
+            # across an edge: interpolate only among the taps on the nearest tap's surface
+            # (renormalised), so that each surface extends continuously up to its rim
+            best, z_best, best_idx = nearest_tap(True)
+            ws = []
+            for k in range(4):
+                # (where the nearest tap is +inf, ``|z − inf| <= tau·inf`` holds for finite taps
+                # too: they join it. Measured: excluding them loses 1% of the diffuse flow under a
+                # pure rotation)
+                same = ok[k] & ((dr.abs(zs[k] - z_best) <= tau * z_best) | (dr.isinf(zs[k]) & dr.isinf(z_best)))
+                ws.append(dr.select(same, w[k], 0.0))
+            tot = ws[0] + ws[1] + ws[2] + ws[3]
+            one_hot = tot <= 1e-12
+            inv = dr.rcp(dr.maximum(tot, 1e-12))
+            same = [dr.select(w_ > 0.0, 1.0, 0.0) for w_ in ws]  # s_k of the renormalised weights
+            wk = [dr.select(self.cont, w[k], dr.select(one_hot, dr.select(best == k, 1.0, 0.0), ws[k] * inv)) for k in range(4)]
+            return (*wk, z_best, best_idx, *same, inv, one_hot)
+
+        def smooth():
+            # four continuous taps: the bilinear weights (the branch above gives the same there)
+            _, z_best, best_idx = nearest_tap(False)
+            one = m.Float(1.0)
+            return (*w, z_best, best_idx, one, one, one, one, one, m.Bool(False))
+
+        if TAPS_BRANCH if branch is None else branch:
+            # a symbolic ``if``: SIMD packets whose taps are all continuous skip the edge case
+            outs = dr.if_stmt(args=(), cond=~self.cont, true_fn=edge, false_fn=smooth, label="Taps edge")
+        else:
+            outs = edge()
+        self.w = list(outs[0:4])
         #: the key at the nearest valid tap (0 where no tap is valid): ``nearest(Float, key)``
         #: without a second gather
-        self.z_best = z_best
-        ws = []
-        for k in range(4):
-            # (where the nearest tap is +inf, ``|z − inf| <= tau·inf`` holds for finite taps too: they
-            # join it. Measured: excluding them loses 1% of the diffuse flow under a pure rotation)
-            same = self.ok[k] & ((dr.abs(zs[k] - z_best) <= tau * z_best) | (dr.isinf(zs[k]) & dr.isinf(z_best)))
-            ws.append(dr.select(same, w[k], 0.0))
-        tot = ws[0] + ws[1] + ws[2] + ws[3]
-        one_hot = tot <= 1e-12
-        inv = dr.rcp(dr.maximum(tot, 1e-12))
-        self._same = [dr.select(w_ > 0.0, 1.0, 0.0) for w_ in ws]  # s_k of the renormalised weights
-        self._inv, self._one_hot = inv, one_hot
-        self.w = [dr.select(self.cont, w[k], dr.select(one_hot, dr.select(best == k, 1.0, 0.0), ws[k] * inv)) for k in range(4)]
-        self.best_idx = dr.select(best == 0, self.idx[0], dr.select(best == 1, self.idx[1], dr.select(best == 2, self.idx[2], self.idx[3])))
+        self.z_best = outs[4]
+        self.best_idx = outs[5]
+        self._same = list(outs[6:10])
+        self._inv, self._one_hot = outs[10], outs[11]
 
     def lerp(self, tp, source):
         """The fetched value of ``source`` (an image of type ``tp``): bilinear or nearest."""

@@ -374,7 +374,7 @@ def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float
                root: bool = False) -> dict:
     """Read every attribute of an old node at old-image locations ``loc`` (bilinear within a
     surface, nearest across edges). Returns a dict of the :class:`NewNode` fields plus ``ok``."""
-    taps = Taps(m, width, height, old.key, loc.x, loc.y, tau, active)
+    taps = Taps(m, width, height, old.key, loc.x, loc.y, tau, active, branch=False)
     ok = active & taps.valid
     out = {
         "ok": ok,
