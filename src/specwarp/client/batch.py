@@ -166,7 +166,7 @@ def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn
         return fn(*args)
 
     def finish(i, nn):  # per-sample hole filling, composite and statistics, as a single warp
-        fin = warper._stage_finish(i, nn, {}, method, paths, mark)
+        fin = warper._stage_finish(i, nn, None, method, paths, mark)
         return fin["image"], fin["stats"]
 
     def accumulate(i, nn, a):

@@ -426,7 +426,10 @@ class Warper:
         for p in paths[1:] if method in ("ours", "diffuse") else []:
             nodes_new[p] = call(f"child.{p}", lambda i, par, root, _p=p: self._stage_child(i, _p, par, root, method, solver, mark),
                                 inp, nodes_new[parent_of(p)], nodes_new["D"])
-        filled = {}
+        # the hole-filled nodes are kept only for ``return_nodes`` (never frozen): left in a dict
+        # that outlives a recording, their lazy finest level was evaluated as one more full-size
+        # kernel per frozen warp (2.6 ms at 720p)
+        filled = None if frozen else {}
         fin = call("finish", lambda i, nn: self._stage_finish(i, nn, filled, method, paths, mark, flat=True), inp, nodes_new)
         if clock is not None and frozen:
             clock.mark("warp", fin["image"], fin["stats"])
@@ -495,13 +498,15 @@ class Warper:
             mark("gather", img, ok)
             img = S.push_pull(m, W, H, img, ok)  # finest level fused below
             stats.append(sum1(m, 1.0, ok))
-            filled["D"] = img
+            if filled is not None:
+                filled["D"] = img
         else:
             rootw = nodes_new["D"]
             stats = [sum1(m, 1.0, rootw.valid)] + child_stats(m, method, paths, nodes_new)
             img, fl = S.fill_and_composite(m, W, H, mats, paths, nodes_new, mark)
-            filled.update(fl)
-            filled["D"] = rootw.rgb
+            if filled is not None:
+                filled.update(fl)
+                filled["D"] = rootw.rgb
             img = S.push_pull(m, W, H, img, rootw.valid)  # its finest level stays lazy: fused below
         img = m.Array3f(*(dr.select(dr.isfinite(img[c]), img[c], 0.0) for c in range(3)))
         out = {"image": img, "stats": concat(m, stats)}
