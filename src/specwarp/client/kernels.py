@@ -120,6 +120,19 @@ def concat(m, arrays):
     return out
 
 
+def interleave(m, chans):
+    """The Float arrays ``chans`` (N entries each) interleaved per entry: one (len·N) Float array
+    (so that one pixel's channels share a cache line)."""
+    if len(chans) == 4:  # one kernel, with packet stores
+        return dr.ravel(m.Array4f(*chans))
+    n, k = dr.width(chans[0]), len(chans)
+    out = dr.empty(m.Float, n * k)
+    i = dr.arange(m.UInt32, n) * k
+    for c, a in enumerate(chans):
+        dr.scatter(out, m.Float(a), i + c)
+    return out
+
+
 def total(m, x) -> float:
     """``Σ x`` as a Python float (a host read of :func:`sum1`)."""
     return float(sum1(m, x).numpy()[0])
@@ -154,6 +167,13 @@ def angle_deg(a, b):
 #: −0.7 ms on the diffuse flow, but +5 ms on the root's read (which therefore passes
 #: ``branch=False``); with 2 threads −0.6 ms in all
 TAPS_BRANCH = True
+#: the specular fetches read a child node's positions with its key from one interleaved
+#: ``(x, y, z, key)`` array per node (``OldNode.pk``, built once per tree): one cache line per tap
+#: instead of four. Bit-identical. Measured at 1280×720 (pool, in-process A/B, min of 10 warps, 2
+#: threads): R 11.3 -> 10.9 ms, T 12.1 -> 11.1 ms. (The same for the diffuse fixed point's target
+#: and key, interleaved per warp, measured slower: 8.5 -> 8.9 ms; colours in the same array,
+#: 32 bytes per pixel, undid most of the gain.)
+AOS = True
 
 
 class Taps:
@@ -167,7 +187,8 @@ class Taps:
     ``valid``: at least one valid tap. ``cont``: the four taps were continuous.
     """
 
-    def __init__(self, m, width: int, height: int, key, x, y, tau: float, active=True, branch: bool | None = None):
+    def __init__(self, m, width: int, height: int, key, x, y, tau: float, active=True, branch: bool | None = None,
+                 pk=None, pk_dim: int = 3):
         x = dr.clip(x, -4.0, width + 4.0)
         y = dr.clip(y, -4.0, height + 4.0)
         xf, yf = x - 0.5, y - 0.5
@@ -177,11 +198,18 @@ class Taps:
         self.m = m
         self.fx, self.fy = fx, fy
         self.idx, self.ok, w, zs = [], [], [], []
+        self._pv = [] if pk is not None else None
         for dx, dy, wt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
             xx, yy = xi + dx, yi + dy
             inb = (xx >= 0) & (xx < width) & (yy >= 0) & (yy < height) & active
             i = m.UInt32(dr.clip(yy, 0, height - 1) * width + dr.clip(xx, 0, width - 1))
-            z = dr.gather(m.Float, key, i, inb)
+            if pk is not None:
+                i4 = i * 4
+                z = dr.gather(m.Float, pk, i4 + 3, inb)
+                vals = [dr.gather(m.Float, pk, i4 + c, inb) for c in range(pk_dim)]
+                self._pv.append(m.Array3f(*vals) if pk_dim == 3 else m.Array2f(*vals))
+            else:
+                z = dr.gather(m.Float, key, i, inb)
             ok = inb & (z >= 0.0)
             self.idx.append(i)
             self.ok.append(ok)
@@ -276,6 +304,30 @@ class Taps:
             gx.append(dr.select(self.cont, bx[k], dr.select(self._one_hot, 0.0, rx)))
             gy.append(dr.select(self.cont, by[k], dr.select(self._one_hot, 0.0, ry)))
         return gx, gy
+
+    def lerp_p(self, source, tp=None):
+        """:meth:`lerp` of ``source`` (positions, type ``tp``: Array3f) from the values read with
+        the key (``pk``: ``source`` and the key interleaved), if any."""
+        tp = tp or self.m.Array3f
+        if self._pv is None:
+            return self.lerp(tp, source)
+        out = tp(0.0)
+        for k in range(4):
+            out += self.w[k] * self._pv[k]
+        return out
+
+    def lerp_grad_p(self, source):
+        """:meth:`lerp_grad` of the positions (see :meth:`lerp_p`)."""
+        if self._pv is None:
+            return self.lerp_grad(self.m.Array3f, source)
+        gx, gy = self.weight_gradients()
+        out, dx, dy = self.m.Array3f(0.0), self.m.Array3f(0.0), self.m.Array3f(0.0)
+        for k in range(4):
+            v = self._pv[k]
+            out += self.w[k] * v
+            dx += gx[k] * v
+            dy += gy[k] * v
+        return out, dx, dy
 
     def lerp_grad(self, tp, source):
         """The fetched value of ``source`` (as :meth:`lerp`) and its derivatives with respect to

@@ -80,6 +80,8 @@ class OldNode:
     material: object = None
     normal: object = None
     inside: object = None
+    #: (4N) Float: ``P`` and ``key`` interleaved per pixel, read together by the specular fetches
+    pk: object = None
 
 
 @dataclass
@@ -427,12 +429,21 @@ def warp_diffuse_child(m, width: int, height: int, mats: MaterialArrays, event: 
 def _direction_at(m, width, height, old: OldNode, w, p, active):
     """``normalize(Ws(p) − w)`` (or the stored direction where ``Z_s = +inf``) at old-image
     location ``p``; ``ok`` only where the four taps are valid and continuous."""
-    taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, active)
+    taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, active, pk=_pk(old))
     return _direction_from_taps(m, taps, old, w, active)
 
 
+def _aos():
+    from . import kernels
+    return kernels.AOS
+
+
+def _pk(old):
+    return old.pk if _aos() else None
+
+
 def _direction_from_taps(m, taps: Taps, old: OldNode, w, active):
-    q = taps.lerp(m.Array3f, old.P)
+    q = taps.lerp_p(old.P)
     is_inf = dr.isinf(taps.z_best)  # = the key at the nearest valid tap
     d = dr.normalize(dr.select(is_inf, q, q - w))
     ok = active & (taps.cont if STRICT_FETCH else taps.valid) & (dr.squared_norm(d) > 0.0)
@@ -444,12 +455,12 @@ def _direction_jacobian(m, width, height, old: OldNode, w, p, active):
     ``∂d/∂x``, ``∂d/∂y`` with respect to the old-image location ``p``, from one fetch: ``Ws`` is the
     (renormalised) bilinear interpolant of the taps, whose derivative is exact within a cell.
     Returns ``(d, dx, dy, ok)``."""
-    taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, active)
+    taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, active, pk=_pk(old))
     return _direction_jacobian_from_taps(m, taps, old, w, active)
 
 
 def _direction_jacobian_from_taps(m, taps: Taps, old: OldNode, w, active):
-    q, qx, qy = taps.lerp_grad(m.Array3f, old.P)
+    q, qx, qy = taps.lerp_grad_p(old.P)
     is_inf = dr.isinf(taps.z_best)
     u = dr.select(is_inf, q, q - w)
     inv = dr.rsqrt(dr.maximum(dr.squared_norm(u), 1e-30))
@@ -468,7 +479,7 @@ def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str
     ``λ = 1 − Δd/(Δd + Δs)``. Returns the best of {blend, p_d, p_s}: ``(p0, Δ0, d0, ok0)`` with the
     direction ``d0`` found there; with ``jacobian``, also ``(jx0, jy0)``: the analytic derivatives
     of the direction there (:func:`_direction_jacobian`), read from the same fetches."""
-    taps = Taps(m, width, height, old.key, p_d.x, p_d.y, TAU_SPECULAR, active)
+    taps = Taps(m, width, height, old.key, p_d.x, p_d.y, TAU_SPECULAR, active, pk=_pk(old))
     zs = taps.z_best  # = nearest(Float, key), already fetched
     has_z = active & taps.valid
     zs_inf = has_z & dr.isinf(zs)
@@ -697,7 +708,7 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     conv = act & (e < eps_deg)
     dr.eval(p, e, it, conv)
     # ---- read the child at p* and scatter back to full-size images
-    taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, conv)
+    taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, conv, pk=_pk(old))
     # p* must lie on the node's own old image: a solution in the continuation of a surface beyond
     # its rim (where the fetch repeats the rim's values) is not one
     # (measured: planar mirror within 0.5 px on 98.8% of the accepted pixels instead of 98.4%;
@@ -735,7 +746,7 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     )
     res.extra = {"it": put(m.Float, it_f)}
     if old.material is not None:  # an internal node: its children need its warped geometry
-        res.P = put(m.Array3f, taps.lerp(m.Array3f, old.P))
+        res.P = put(m.Array3f, taps.lerp_p(old.P))
         res.inf = put(m.Bool, taps.nearest_inf() & conv)
         res.dir_in = put(m.Array3f, omega)
         nn = taps.lerp(m.Array3f, old.normal)

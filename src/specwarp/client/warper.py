@@ -21,7 +21,7 @@ from ..camera import Camera
 from ..errors import WarpError
 from ..raytree import RayTree, parent_of, preorder
 from . import stages as S
-from .kernels import KIND_DIELECTRIC, KIND_THIN, CamParams, MaterialArrays, Taps, concat, sum1, total
+from .kernels import KIND_DIELECTRIC, KIND_THIN, CamParams, MaterialArrays, Taps, concat, interleave, sum1, total
 
 METHODS = ("ours", "diffuse", "naive", "none")
 SOLVERS = ("gn", "gd")
@@ -273,6 +273,10 @@ class Warper:
                     leaf_spec[p] = refr
                     clock.mark("leaf_specular", leaf_spec[p])
                 nd.material = None
+        for p in paths[1:]:  # the specular fetches read P and the key together (one cache line)
+            nd = nodes[p]
+            nd.pk = interleave(m, [nd.P.x, nd.P.y, nd.P.z, nd.key])
+        dr.eval([nodes[p].pk for p in paths[1:]])
         old = {p: self._as_view(nodes[p], mats, nodes, p) for p in paths}
         comp = S.node_radiance(m, mats, paths, old, {p: nodes[p].rgb for p in paths})
         clock.mark("old_composite", comp)
