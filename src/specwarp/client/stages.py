@@ -395,7 +395,44 @@ def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float
     return out
 
 
-def warp_root(m, width: int, height: int, cam_new: CamParams, root: OldNode, loc, valid) -> NewNode:
+#: :func:`warp_root` forms the root's geometry only on non-diffuse pixels (a symbolic ``if``).
+#: Bit-identical images. Measured at 1280×720 (pool, in-process A/B, min of 10–12 warps): with 2
+#: threads 9.4 -> 8.7 and 10.2 -> 9.0 ms; single-thread 14.9 -> 16.0 ms (slower)
+ROOT_GEOMETRY_IF = True
+
+
+def warp_root(m, width: int, height: int, cam_new: CamParams, root: OldNode, loc, valid, mats: MaterialArrays | None = None) -> NewNode:
+    """The root node read through the diffuse flow; ``dir_in`` becomes the new view ray.
+
+    With ``mats``, the geometry that only the children and the Fresnel weights read (``P``,
+    ``normal``, ``dir_in``) is formed only where the material is not diffuse, in a symbolic ``if``
+    (SIMD packets of diffuse pixels skip its gathers), and is 0 elsewhere."""
+    if not (ROOT_GEOMETRY_IF and mats is not None and root.material is not None):
+        return _warp_root_all(m, width, height, cam_new, root, loc, valid)
+    taps = Taps(m, width, height, root.key, loc.x, loc.y, TAU_DIFFUSE, valid, branch=False)
+    ok = valid & taps.valid
+    inf = taps.nearest_inf()  # = select(ok, nearest(inf), False): ok = taps.valid
+    material = dr.select(ok, taps.nearest(m.UInt32, root.material), 0)
+    _, x, y = pixel_grid(m, width, height)
+
+    def geometry(x, y):
+        P = taps.lerp(m.Array3f, root.P)
+        v = dr.select(inf, cam_new.ray_dir(x, y), dr.normalize(P - cam_new.eye))
+        n = taps.lerp(m.Array3f, root.normal)
+        n = dr.select(dr.squared_norm(n) > 1e-12, dr.normalize(n), 0.0)
+        return P, v, dr.select(dr.dot(n, v) > 0.0, -n, n)
+
+    geo = ok & (mats.kind_of(material, ok) != KIND_DIFFUSE)
+    P, v, n = dr.if_stmt(args=(x, y), cond=geo, true_fn=geometry,
+                         false_fn=lambda x, y: (m.Array3f(0.0), m.Array3f(0.0), m.Array3f(0.0)), label="root geometry")
+    return NewNode(
+        valid=ok, needed=m.Bool(True) | ok, loc=loc, P=P, inf=inf, dir_in=v,
+        rgb=dr.select(ok, taps.lerp(m.Array3f, root.rgb), 0.0), material=material, normal=n,
+        inside=dr.zeros(m.Bool, width * height), delta=dr.zeros(m.Float, width * height),
+    )
+
+
+def _warp_root_all(m, width: int, height: int, cam_new: CamParams, root: OldNode, loc, valid) -> NewNode:
     """The root node read through the diffuse flow; ``dir_in`` becomes the new view ray."""
     f = fetch_node(m, width, height, root, loc, valid, with_dir=False, root=True)
     ok = f["ok"]

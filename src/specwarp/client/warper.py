@@ -447,7 +447,7 @@ class Warper:
         mark("diffuse_flow", loc, valid)
         if method == "naive":
             return S.NewNode(valid=valid, needed=m.Bool(valid) | True, loc=loc, P=None, inf=None, dir_in=None, rgb=None)
-        rootw = S.warp_root(m, W, H, inp["cam_new"], root_old, loc, valid)
+        rootw = S.warp_root(m, W, H, inp["cam_new"], root_old, loc, valid, MaterialArrays(m, arrays=inp["mats"]))
         mark("warp_nodes.D", rootw.rgb, rootw.P, rootw.dir_in, rootw.valid,
              *[a for a in (rootw.inf, rootw.normal, rootw.material, rootw.inside) if a is not None])
         return rootw
