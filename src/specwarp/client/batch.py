@@ -48,7 +48,7 @@ from ..errors import WarpError
 from ..raytree import child_path, node_depth, parent_of, preorder
 from . import stages as S
 from .kernels import CamParams, MaterialArrays, Taps, concat, sum1
-from .warper import child_stats, stat_fractions
+from .warper import child_stats, sibling_first, stat_fractions
 
 FILLS = ("each", "once")
 
@@ -188,8 +188,9 @@ def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn
             rootw = call(("root",), lambda x: warper._stage_root(x, method, mark), inp)
             nodes_new = {"D": rootw}
             for p in children:
-                nodes_new[p] = call(("child", p), lambda x, par, root, _p=p: warper._stage_child(x, _p, par, root, method, solver, mark),
-                                    inp, nodes_new[parent_of(p)], rootw)
+                sib = nodes_new.get(sibling_first(p, children))
+                nodes_new[p] = call(("child", p), lambda x, par, root, sb, _p=p: warper._stage_child(x, _p, par, root, method, solver, mark, sb),
+                                    inp, nodes_new[parent_of(p)], rootw, sib)
             if per_sample:
                 img, stats[i] = call(("finish",), finish, inp, nodes_new)
                 if mean:

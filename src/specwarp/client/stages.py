@@ -692,7 +692,7 @@ def solve_gn(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter:
 
 def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, event: str, parent: NewNode,
                   old: OldNode, solver: str = "gn", eps_deg: float = 1.0, max_iter: int = 10,
-                  px_tol: float | None = None, leaf=None) -> NewNode:
+                  px_tol: float | None = None, leaf=None, share: str | None = None, sibling: NewNode | None = None) -> NewNode:
     """Stage 5: warp child node ``old`` (event ``R``/``T``) of the warped ``parent`` (paper §3.4).
 
     At every new pixel where the parent is valid and its material has this child, compute the new
@@ -704,13 +704,29 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     ``leaf_flow``): on the same compacted lanes the leaf is first read through the parent's flow,
     and where its nearest tap's ``spec_leaf`` (Bool image) is set, that read is the result —
     ``mode "parent"``: those lanes skip the solve; ``"fallback"``: only where the solve did not
-    converge. ``px_tol`` (``gn``): see :func:`solve_gn`."""
+    converge. ``px_tol`` (``gn``): see :func:`solve_gn`.
+
+    Siblings (the R and T children of one parent) share one compaction: ``share`` (the sibling's
+    event) compacts the lanes where either is needed and keeps them, with the sibling's ``needed``,
+    in ``extra``; the sibling passes this node as ``sibling`` and reuses both (measured at 720p,
+    pool: one full-size mask kernel and one ``dr.compress`` less, 0.9 ms with 2 threads)."""
     N = width * height
-    needed = parent.valid & ~parent.inf & mats.has_child(parent.material, event, parent.valid)
-    dr.eval(needed)  # once: the compaction below and the outputs read it
-    # compact the lanes to solve; the last pixel always joins (masked off unless needed), so the
-    # lane count is never 0 and no Python branch depends on data (the warp can be frozen)
-    idx = dr.compress(needed | (dr.arange(m.UInt32, N) == N - 1))
+    if sibling is not None:
+        needed, idx = sibling.extra["sibling_needed"], sibling.extra["lanes"]
+        sel = None
+    else:
+        base = parent.valid & ~parent.inf
+        needed = base & mats.has_child(parent.material, event, parent.valid)
+        sel = needed
+        if share is not None:
+            sib_needed = base & mats.has_child(parent.material, share, parent.valid)
+            sel = needed | sib_needed
+            dr.eval(needed, sib_needed, sel)
+        else:
+            dr.eval(needed)  # once: the compaction below and the outputs read it
+        # compact the lanes to solve; the last pixel always joins (masked off unless needed), so
+        # the lane count is never 0 and no Python branch depends on data (the warp can be frozen)
+        idx = dr.compress(sel | (dr.arange(m.UInt32, N) == N - 1))
     act = dr.gather(m.Bool, needed, idx)
     w = dr.gather(m.Array3f, parent.P, idx)
     n = dr.gather(m.Array3f, parent.normal, idx)
@@ -782,6 +798,8 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
         rgb=put(m.Array3f, rgb), delta=put(m.Float, delta),
     )
     res.extra = {"it": put(m.Float, it_f)}
+    if share is not None and sibling is None:
+        res.extra.update(lanes=idx, sibling_needed=sib_needed)
     if old.material is not None:  # an internal node: its children need its warped geometry
         res.P = put(m.Array3f, taps.lerp_p(old.P))
         res.inf = put(m.Bool, taps.nearest_inf() & conv)

@@ -428,8 +428,9 @@ class Warper:
             return fin, {}, {}
         nodes_new = {"D": call("root", lambda i: self._stage_root(i, method, mark), inp)}
         for p in paths[1:] if method in ("ours", "diffuse") else []:
-            nodes_new[p] = call(f"child.{p}", lambda i, par, root, _p=p: self._stage_child(i, _p, par, root, method, solver, mark),
-                                inp, nodes_new[parent_of(p)], nodes_new["D"])
+            sib = nodes_new.get(sibling_first(p, paths))
+            nodes_new[p] = call(f"child.{p}", lambda i, par, root, sb, _p=p: self._stage_child(i, _p, par, root, method, solver, mark, sb),
+                                inp, nodes_new[parent_of(p)], nodes_new["D"], sib)
         # the hole-filled nodes are kept only for ``return_nodes`` (never frozen): left in a dict
         # that outlives a recording, their lazy finest level was evaluated as one more full-size
         # kernel per frozen warp (2.6 ms at 720p)
@@ -452,17 +453,20 @@ class Warper:
              *[a for a in (rootw.inf, rootw.normal, rootw.material, rootw.inside) if a is not None])
         return rootw
 
-    def _stage_child(self, inp, p, par, rootw, method, solver, mark) -> S.NewNode:
-        """One child node: the specular flow (``ours``) or the root's diffuse flow (``diffuse``)."""
+    def _stage_child(self, inp, p, par, rootw, method, solver, mark, sib=None) -> S.NewNode:
+        """One child node: the specular flow (``ours``) or the root's diffuse flow (``diffuse``).
+        ``sib``: the warped R sibling of a T node (its compaction is shared, see
+        ``stages.specular_flow``)."""
         m, W, H = self.m, self.width, self.height
         mats = MaterialArrays(m, arrays=inp["mats"])
         old = inp["nodes"][p]
         spec_leaf = inp.get("leaf_specular", {}).get(p)
+        share = "T" if p[-1] == "R" and sibling_first(p[:-1] + "T", inp["nodes"]) == p else None
         if method == "ours" and spec_leaf is not None and self.leaf_flow != "specular":
-            nw = self._leaf_child(inp, p, par, mats, old, spec_leaf, solver, mark)
+            nw = self._leaf_child(inp, p, par, mats, old, spec_leaf, solver, mark, share, sib)
         elif method == "ours":
             nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter,
-                                 px_tol=self.px_tol)
+                                 px_tol=self.px_tol, share=share, sibling=sib)
             mark(f"specular_flow.{p}", nw.rgb, nw.valid, nw.loc, nw.delta,
              *[a for a in (nw.P, nw.normal, nw.material, nw.inside) if a is not None])
         else:
@@ -470,7 +474,7 @@ class Warper:
             mark(f"warp_nodes.{p}", nw.rgb, nw.valid, nw.P)
         return nw
 
-    def _leaf_child(self, inp, p, par, mats, old, spec_leaf, solver, mark) -> S.NewNode:
+    def _leaf_child(self, inp, p, par, mats, old, spec_leaf, solver, mark, share=None, sib=None) -> S.NewNode:
         """A child of the root that is a leaf with leaf materials (``ours``): at the new pixels where
         the leaf, read through the parent's (the root's diffuse) flow, hit a refractive surface
         (``spec_leaf`` at the nearest tap), its radiance is view-dependent and its Z is not the depth
@@ -481,7 +485,7 @@ class Warper:
         (``stages.specular_flow(leaf=...)``)."""
         m, W, H = self.m, self.width, self.height
         res = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter,
-                              px_tol=self.px_tol, leaf=(spec_leaf, self.leaf_flow))
+                              px_tol=self.px_tol, leaf=(spec_leaf, self.leaf_flow), share=share, sibling=sib)
         mark(f"specular_flow.{p}", res.rgb, res.valid, res.loc, res.delta, res.extra["it"])
         return res
 
@@ -528,6 +532,15 @@ class Warper:
 
     def _host3(self, a) -> np.ndarray:
         return np.asarray(_dr().ravel(a).numpy(), dtype=np.float32).reshape(self.height, self.width, 3)
+
+
+def sibling_first(p: str, paths) -> str | None:
+    """For a T node whose R sibling is in the tree: that R node (warped first, it compacts the
+    lanes of both); else None."""
+    if p is None or not p.endswith("T"):
+        return None
+    r = p[:-1] + "R"
+    return r if r in paths else None
 
 
 def child_stats(m, method: str, paths, nodes_new) -> list:
