@@ -54,6 +54,10 @@ STRICT_FETCH = False
 #: converged R 96.09 -> 96.14 %, T 97.12 -> 97.07 %; chrome-sphere Δ<1° 96.0 -> 95.9 %; the PSNR
 #: table within 0.01 dB. (1.0 saved twice as much but cost chrome-sphere 0.5 %.)
 GN_MU_MAX = 10.0
+#: ``gn``'s default iteration cap (``Warper(max_iter=None)``; ``gd`` keeps the paper's 10). Measured
+#: at 1280×720 (pool): 6 instead of 10 converges R 96.21 % (96.14) and T 97.04 % (97.07);
+#: chrome-sphere Δ<1° 95.8 % (95.9); the PSNR table within 0.02 dB
+GN_MAX_ITER = 6
 
 
 @dataclass

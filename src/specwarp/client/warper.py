@@ -149,7 +149,8 @@ class Warper:
         width, height: image size; trees and target cameras must have it.
         backend: ``"llvm"``, ``"cuda"`` or None (the default choice of :mod:`specwarp.backend`).
         eps_deg: the solver's acceptance threshold ε (paper: 1°).
-        max_iter: solver iterations (paper: 10 gradient steps).
+        max_iter: the solver's iteration cap; None (default): the paper's 10 gradient steps for
+            ``gd``, ``stages.GN_MAX_ITER`` (6) for ``gn``.
         fpi_iterations: fixed-point iterations of the diffuse flow.
         frozen: record each (method, solver) once with ``dr.freeze`` and replay it (no per-frame
             Python tracing; only total timings). Warps with ``return_nodes``/``return_flows`` run
@@ -173,7 +174,7 @@ class Warper:
     """
 
     def __init__(self, width: int, height: int, backend: str | None = None, *, eps_deg: float = 1.0,
-                 max_iter: int = 10, fpi_iterations: int = 4, frozen: bool = False, leaf_flow: str = "parent",
+                 max_iter: int | None = None, fpi_iterations: int = 4, frozen: bool = False, leaf_flow: str = "parent",
                  px_tol: float | None = None):
         for name, v in (("width", width), ("height", height)):
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= int(v) <= 16384:
@@ -190,12 +191,21 @@ class Warper:
         self.backend = _backend.init(backend) if backend is not None else _backend.current()
         self.m = _backend.dr_module(self.backend)
         self.eps_deg = float(eps_deg)
-        self.max_iter = int(max_iter)
+        if max_iter is not None and (isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 0):
+            raise WarpError(f"max_iter: expected a non-negative integer or None, got {max_iter!r}")
+        self.max_iter = None if max_iter is None else int(max_iter)
         self.fpi_iterations = int(fpi_iterations)
         self.frozen = bool(frozen)
         self._frozen: dict = {}
         self._calls = 0
         self.first_call_ms: float | None = None
+
+    def iterations(self, solver: str) -> int:
+        """The iteration cap of ``solver``: ``max_iter``, or its default (``gd`` 10, ``gn``
+        ``stages.GN_MAX_ITER``)."""
+        if self.max_iter is not None:
+            return self.max_iter
+        return S.GN_MAX_ITER if solver == "gn" else 10
 
     # ------------------------------------------------------------------ upload + decode
     def prepare(self, tree: RayTree) -> Prepared:
@@ -469,7 +479,7 @@ class Warper:
         if method == "ours" and spec_leaf is not None and self.leaf_flow != "specular":
             nw = self._leaf_child(inp, p, par, mats, old, spec_leaf, solver, mark, share, sib)
         elif method == "ours":
-            nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter,
+            nw = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.iterations(solver),
                                  px_tol=self.px_tol, share=share, sibling=sib)
             mark(f"specular_flow.{p}", nw.rgb, nw.valid, nw.loc, nw.delta,
              *[a for a in (nw.P, nw.normal, nw.material, nw.inside) if a is not None])
@@ -488,7 +498,7 @@ class Warper:
         specular flow, unchanged. The read runs on the solve's compacted lanes
         (``stages.specular_flow(leaf=...)``)."""
         m, W, H = self.m, self.width, self.height
-        res = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.max_iter,
+        res = S.specular_flow(m, W, H, mats, inp["cam_old"], p[-1], par, old, solver, self.eps_deg, self.iterations(solver),
                               px_tol=self.px_tol, leaf=(spec_leaf, self.leaf_flow), share=share, sibling=sib)
         mark(f"specular_flow.{p}", res.rgb, res.valid, res.loc, res.delta, res.extra["it"])
         return res

@@ -208,8 +208,8 @@ def _iteration_cap(warper):
     for name in ("max_iterations", "max_iter", "iterations"):
         if name in params:
             return ("kwarg", name)
-    if isinstance(getattr(warper, "max_iter", None), int):
-        return ("attr", "max_iter")
+    if hasattr(warper, "max_iter") and (warper.max_iter is None or isinstance(warper.max_iter, int)):
+        return ("attr", "max_iter")  # (None: the solver's default cap)
     return None
 
 
