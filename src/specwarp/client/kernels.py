@@ -164,8 +164,9 @@ def angle_deg(a, b):
 #: :class:`Taps` builds its edge case (the weights renormalised over the nearest tap's surface) in
 #: a symbolic ``if``, which SIMD packets of continuous taps skip. Bit-identical. Measured at
 #: 1280×720 (pool, in-process A/B, min of 6–8 warps): single-thread −2.0/−2.6 ms on the R/T solves,
-#: −0.7 ms on the diffuse flow, but +5 ms on the root's read (which therefore passes
-#: ``branch=False``); with 2 threads −0.6 ms in all
+#: −0.7 ms on the diffuse flow, but +5 ms on the root's full read (``stages.fetch_node`` therefore
+#: passes ``branch=False``); with 2 threads −0.6 ms in all. On the root's read with its geometry
+#: under a branch of its own (``stages.ROOT_GEOMETRY_IF``): −1.3 ms with 2 threads
 TAPS_BRANCH = True
 #: the specular fetches read a child node's positions with its key from one interleaved
 #: ``(x, y, z, key)`` array per node (``OldNode.pk``, built once per tree): one cache line per tap

@@ -401,7 +401,8 @@ def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float
 
 #: :func:`warp_root` forms the root's geometry only on non-diffuse pixels (a symbolic ``if``).
 #: Bit-identical images. Measured at 1280×720 (pool, in-process A/B, min of 10–12 warps): with 2
-#: threads 9.4 -> 8.7 and 10.2 -> 9.0 ms; single-thread 14.9 -> 16.0 ms (slower)
+#: threads 9.4 -> 8.7 and 10.2 -> 9.0 ms; single-thread 14.9 -> 16.0 ms (slower). With it, the
+#: root's :class:`Taps` branch on edges too (``kernels.TAPS_BRANCH``): 8.1 -> 6.9 ms (2 threads)
 ROOT_GEOMETRY_IF = True
 
 
@@ -413,7 +414,7 @@ def warp_root(m, width: int, height: int, cam_new: CamParams, root: OldNode, loc
     (SIMD packets of diffuse pixels skip its gathers), and is 0 elsewhere."""
     if not (ROOT_GEOMETRY_IF and mats is not None and root.material is not None):
         return _warp_root_all(m, width, height, cam_new, root, loc, valid)
-    taps = Taps(m, width, height, root.key, loc.x, loc.y, TAU_DIFFUSE, valid, branch=False)
+    taps = Taps(m, width, height, root.key, loc.x, loc.y, TAU_DIFFUSE, valid)
     ok = valid & taps.valid
     inf = taps.nearest_inf()  # = select(ok, nearest(inf), False): ok = taps.valid
     material = dr.select(ok, taps.nearest(m.UInt32, root.material), 0)
