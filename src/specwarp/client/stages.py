@@ -950,14 +950,15 @@ def local_radiance(m, mats: MaterialArrays, p: str, nodes: dict, filled_children
                       label="composite children")
 
 
-def fill_and_composite(m, width: int, height: int, mats: MaterialArrays, paths: list[str], nodes: dict, mark=None):
+def fill_and_composite(m, width: int, height: int, mats: MaterialArrays, paths: list[str], nodes: dict, mark=None,
+                       before_composite=None):
     """Stages 6 + 7 bottom-up: for the deepest level first, every node's subtree radiance
     ``I(p) = rgb(p) + Σ_c w_c·F(c)`` is formed where the node was found, then hole-filled by
     push–pull over the node's valid pixels, ``F(p)`` (all nodes of a level in one lockstep pyramid).
     Filling the subtree radiance, not just the node's own colour, keeps the contribution of an
     internal node's children where the node itself did not converge (a glass face whose own colour
     is 0). Returns ``(composite at valid root pixels, {path: F(path)})``; the root's holes are left
-    to the caller."""
+    to the caller. ``before_composite``: called just before the composite is evaluated."""
     from ..raytree import node_depth
 
     filled: dict = {}
@@ -974,6 +975,10 @@ def fill_and_composite(m, width: int, height: int, mats: MaterialArrays, paths: 
             # R+T kernel less, with 2 threads)
             mark("hole_fill." + "+".join(level))
     img = local_radiance(m, mats, "D", nodes, filled)
+    if before_composite is not None:
+        # (full-size reductions scheduled here run in the composite's kernel, not in one of
+        # their own: measured at 720p, 2 threads, R+T fill −1.1 ms, composite +0.7 ms)
+        before_composite()
     if mark is not None:
         mark("composite", img)
     return img, filled

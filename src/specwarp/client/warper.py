@@ -524,8 +524,10 @@ class Warper:
                 filled["D"] = img
         else:
             rootw = nodes_new["D"]
-            stats = [sum1(m, 1.0, rootw.valid)] + child_stats(m, method, paths, nodes_new)
-            img, fl = S.fill_and_composite(m, W, H, mats, paths, nodes_new, mark)
+            stats = []  # scheduled just before the composite, so that they run in its kernel
+            img, fl = S.fill_and_composite(
+                m, W, H, mats, paths, nodes_new, mark,
+                before_composite=lambda: stats.extend([sum1(m, 1.0, rootw.valid)] + child_stats(m, method, paths, nodes_new)))
             if filled is not None:
                 filled.update(fl)
                 filled["D"] = rootw.rgb
