@@ -58,6 +58,8 @@ GN_MU_MAX = 10.0
 #: at 1280×720 (pool): 6 instead of 10 converges R 96.21 % (96.14) and T 97.04 % (97.07);
 #: chrome-sphere Δ<1° 95.8 % (95.9); the PSNR table within 0.02 dB
 GN_MAX_ITER = 6
+#: ``gn`` stops a lane below this Δ (degrees)
+GN_TOL_DEG = 0.01
 
 
 @dataclass
@@ -513,8 +515,15 @@ def _direction_jacobian_from_taps(m, taps: Taps, old: OldNode, w, active):
     return d, dx, dy, ok
 
 
+#: ``gn``: a lane whose diffuse or specular guess already meets the solver's tolerance skips the
+#: blend's fetch (symbolic ``if``). Measured at 1280×720 (pool: its water is a planar mirror, on
+#: which the specular guess is exact for 61 % of the R lanes), 2 threads, in-process A/B, min of 10:
+#: R 9.2 -> 8.3 ms; max image difference 0.004; the PSNR table unchanged at 0.01 dB
+SKIP_BLEND = True
+
+
 def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str, w, n, v, omega, p_d, active,
-                  jacobian: bool = False):
+                  jacobian: bool = False, done_deg: float | None = None):
     """The blended initial guess of DESIGN §4: the diffuse guess ``p_d`` and a specular guess
     (reflection: mirror ``w + Z_s·ω`` about the tangent plane (w, n) and project it into the old
     camera; refraction: project ``w + Z_s·v`` as if η = 1), blended with
@@ -555,7 +564,22 @@ def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str
     e_s = dr.select(ok_s, angle_deg(d_s, omega), big)
     lam = 1.0 - e_d / dr.maximum(e_d + e_s, 1e-12)
     p_b = lam * p_d + (1.0 - lam) * p_s
-    d_b, jxb, jyb, ok_b = fetch(p_b, active)
+    if done_deg is not None and SKIP_BLEND:
+        # a lane whose diffuse or specular guess already meets the solver's tolerance (a planar
+        # mirror: the specular guess is exact) skips the blend's fetch, as a symbolic ``if``
+        need = active & (dr.minimum(e_d, e_s) >= done_deg)
+
+        def blend(q, a):
+            return fetch(q, a)
+
+        def skip(q, a):
+            z3 = m.Array3f(0.0)
+            return z3, z3, z3, m.Bool(False) & a
+
+        d_b, jxb, jyb, ok_b = dr.if_stmt(args=(p_b, need), cond=need, true_fn=blend, false_fn=skip,
+                                         label="initial guess blend")
+    else:
+        d_b, jxb, jyb, ok_b = fetch(p_b, active)
     e_b = dr.select(ok_b, angle_deg(d_b, omega), big)
     p0, e0, d0, ok0, jx0, jy0 = p_b, e_b, d_b, ok_b, jxb, jyb
     for pc, ec, dc, okc, jxc, jyc in ((p_d, e_d, d_d, ok_d, jxd, jyd), (p_s, e_s, d_s, ok_s, jxs, jys)):
@@ -758,9 +782,10 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     elif solver == "gn":
         # the best of the three starts; the solver's first fetch re-reads it with its Jacobian
         # (measured: a lighter start — the blend alone, one fetch less — cost 0.4 dB on glass-slab)
-        p0, e0, d0, ok0, jx0, jy0 = initial_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act, jacobian=True)
+        p0, e0, d0, ok0, jx0, jy0 = initial_guess(m, width, height, cam_old, old, event, w, n, v, omega, p_d, act,
+                                                  jacobian=True, done_deg=GN_TOL_DEG)
         dr.eval(p0, e0, d0, ok0, jx0, jy0, omega, w, act)
-        p, e, it = solve_gn(m, width, height, old, w, omega, p0, e0, act, max_iter, px_tol=px_tol, start=(d0, jx0, jy0, ok0))
+        p, e, it = solve_gn(m, width, height, old, w, omega, p0, e0, act, max_iter, GN_TOL_DEG, px_tol=px_tol, start=(d0, jx0, jy0, ok0))
     else:  # validated at the boundary
         raise ValueError(solver)
     conv = act & (e < eps_deg)
