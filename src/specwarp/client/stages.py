@@ -551,7 +551,9 @@ def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str
     if jacobian:
         def fetch(q, a):
             return _direction_jacobian(m, width, height, old, w, q, a)
-        d_d, jxd, jyd, ok_d = _direction_jacobian_from_taps(m, taps, old, w, active)  # the same taps as Z_s
+        # the same taps as Z_s; the Jacobian there only where this start wins (below: rare)
+        d_d, ok_d = _direction_from_taps(m, taps, old, w, active)
+        jxd = jyd = None
     else:
         def fetch(q, a):
             d_, ok_ = _direction_at(m, width, height, old, w, q, a)
@@ -582,11 +584,26 @@ def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str
         d_b, jxb, jyb, ok_b = fetch(p_b, active)
     e_b = dr.select(ok_b, angle_deg(d_b, omega), big)
     p0, e0, d0, ok0, jx0, jy0 = p_b, e_b, d_b, ok_b, jxb, jyb
-    for pc, ec, dc, okc, jxc, jyc in ((p_d, e_d, d_d, ok_d, jxd, jyd), (p_s, e_s, d_s, ok_s, jxs, jys)):
+    d_wins = None
+    for k, (pc, ec, dc, okc, jxc, jyc) in enumerate(((p_d, e_d, d_d, ok_d, jxd, jyd), (p_s, e_s, d_s, ok_s, jxs, jys))):
         better = ec < e0
         p0, e0, d0, ok0 = dr.select(better, pc, p0), dr.select(better, ec, e0), dr.select(better, dc, d0), dr.select(better, okc, ok0)
-        if jacobian:
+        if jacobian and k == 0:
+            d_wins = better
+        elif jacobian:
             jx0, jy0 = dr.select(better, jxc, jx0), dr.select(better, jyc, jy0)
+            if d_wins is not None:
+                d_wins = d_wins & ~better
+    if jacobian and d_wins is not None:
+        # the diffuse guess won on 0.03–0.7 % of the lanes (pool, chrome-sphere, coated-floor):
+        # its Jacobian is formed from its taps only there, as a symbolic ``if`` (bit-identical;
+        # measured at 720p, 2 threads: R −0.35 ms)
+        def jac_d(jx, jy):
+            _, jx_, jy_, _ = _direction_jacobian_from_taps(m, taps, old, w, active)
+            return jx_, jy_
+
+        jx0, jy0 = dr.if_stmt(args=(jx0, jy0), cond=d_wins, true_fn=jac_d, false_fn=lambda jx, jy: (jx, jy),
+                              label="initial guess: diffuse start's Jacobian")
     if jacobian:
         return p0, e0, d0, ok0, jx0, jy0
     return p0, e0, d0, ok0
