@@ -317,6 +317,18 @@ class Taps:
             out += self.w[k] * self._pv[k]
         return out
 
+    def lerp_aos(self, arr, stride: int, offset: int):
+        """:meth:`lerp` of the three channels at ``offset`` of the interleaved array ``arr``
+        (``stride`` floats per pixel)."""
+        m = self.m
+        out = m.Array3f(0.0)
+        for k in range(4):
+            i = self.idx[k] * stride + offset
+            a = self.ok[k] & (self.w[k] > 0.0)
+            out += self.w[k] * m.Array3f(dr.gather(m.Float, arr, i, a), dr.gather(m.Float, arr, i + 1, a),
+                                         dr.gather(m.Float, arr, i + 2, a))
+        return out
+
     def lerp_grad_p(self, source):
         """:meth:`lerp_grad` of the positions (see :meth:`lerp_p`)."""
         if self._pv is None:

@@ -86,8 +86,11 @@ class OldNode:
     material: object = None
     normal: object = None
     inside: object = None
-    #: (4N) Float: ``P`` and ``key`` interleaved per pixel, read together by the specular fetches
+    #: (4N) Float: a child's ``P`` (the root's ``rgb``) and ``key`` interleaved per pixel, read
+    #: together by the fetches (``kernels.AOS``, ``ROOT_AOS``)
     pk: object = None
+    #: (8N) Float: ``P`` and ``normal`` interleaved per pixel (the root's geometry read)
+    pn: object = None
 
 
 @dataclass
@@ -406,6 +409,13 @@ def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float
 #: threads 9.4 -> 8.7 and 10.2 -> 9.0 ms; single-thread 14.9 -> 16.0 ms (slower). With it, the
 #: root's :class:`Taps` branch on edges too (``kernels.TAPS_BRANCH``): 8.1 -> 6.9 ms (2 threads)
 ROOT_GEOMETRY_IF = True
+#: the root's read takes its colours with its key from one interleaved ``(r, g, b, key)`` array
+#: (``OldNode.pk`` of the root), and its geometry from ``(x, y, z, ·, nx, ny, nz, ·)``
+#: (``OldNode.pn``), both built once per tree (+29 MB at 720p). Bit-identical. Measured at 1280×720
+#: (pool, in-process A/B, 2 threads, min of 10–12): 8.8 -> 7.0 and 8.7 -> 5.4 ms, then 6.3 -> 5.7 ms
+#: for the geometry
+ROOT_AOS = True
+ROOT_GEO_AOS = True
 
 
 def warp_root(m, width: int, height: int, cam_new: CamParams, root: OldNode, loc, valid, mats: MaterialArrays | None = None) -> NewNode:
@@ -416,16 +426,17 @@ def warp_root(m, width: int, height: int, cam_new: CamParams, root: OldNode, loc
     (SIMD packets of diffuse pixels skip its gathers), and is 0 elsewhere."""
     if not (ROOT_GEOMETRY_IF and mats is not None and root.material is not None):
         return _warp_root_all(m, width, height, cam_new, root, loc, valid)
-    taps = Taps(m, width, height, root.key, loc.x, loc.y, TAU_DIFFUSE, valid)
+    taps = Taps(m, width, height, root.key, loc.x, loc.y, TAU_DIFFUSE, valid, pk=root.pk if ROOT_AOS else None)
     ok = valid & taps.valid
     inf = taps.nearest_inf()  # = select(ok, nearest(inf), False): ok = taps.valid
     material = dr.select(ok, taps.nearest(m.UInt32, root.material), 0)
     _, x, y = pixel_grid(m, width, height)
 
     def geometry(x, y):
-        P = taps.lerp(m.Array3f, root.P)
+        geo_aos = ROOT_GEO_AOS and getattr(root, "pn", None) is not None
+        P = taps.lerp_aos(root.pn, 8, 0) if geo_aos else taps.lerp(m.Array3f, root.P)
         v = dr.select(inf, cam_new.ray_dir(x, y), dr.normalize(P - cam_new.eye))
-        n = taps.lerp(m.Array3f, root.normal)
+        n = taps.lerp_aos(root.pn, 8, 4) if geo_aos else taps.lerp(m.Array3f, root.normal)
         n = dr.select(dr.squared_norm(n) > 1e-12, dr.normalize(n), 0.0)
         return P, v, dr.select(dr.dot(n, v) > 0.0, -n, n)
 
@@ -434,7 +445,7 @@ def warp_root(m, width: int, height: int, cam_new: CamParams, root: OldNode, loc
                          false_fn=lambda x, y: (m.Array3f(0.0), m.Array3f(0.0), m.Array3f(0.0)), label="root geometry")
     return NewNode(
         valid=ok, needed=m.Bool(True) | ok, loc=loc, P=P, inf=inf, dir_in=v,
-        rgb=dr.select(ok, taps.lerp(m.Array3f, root.rgb), 0.0), material=material, normal=n,
+        rgb=dr.select(ok, taps.lerp_p(root.rgb), 0.0), material=material, normal=n,
         inside=dr.zeros(m.Bool, width * height), delta=dr.zeros(m.Float, width * height),
     )
 

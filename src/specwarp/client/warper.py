@@ -287,10 +287,17 @@ class Warper:
                         leaf_spec[p] = refr
                     clock.mark("leaf_specular", refr)
                 nd.material = None
-        for p in paths[1:]:  # the specular fetches read P and the key together (one cache line)
+        # interleaved copies for the fetches: a child's P with its key, the root's colour with its
+        # key and its P with its normal (one cache line per tap instead of several)
+        for p in paths[1:]:
             nd = nodes[p]
             nd.pk = interleave(m, [nd.P.x, nd.P.y, nd.P.z, nd.key])
-        dr.eval([nodes[p].pk for p in paths[1:]])
+        root = nodes["D"]
+        root.pk = interleave(m, [root.rgb.x, root.rgb.y, root.rgb.z, root.key])
+        if root.normal is not None:
+            zero = m.Float(0.0) * root.key
+            root.pn = interleave(m, [root.P.x, root.P.y, root.P.z, zero, root.normal.x, root.normal.y, root.normal.z, zero])
+        dr.eval([nodes[p].pk for p in paths], root.pn)
         old = {p: self._as_view(nodes[p], mats, nodes, p) for p in paths}
         comp = S.node_radiance(m, mats, paths, old, {p: nodes[p].rgb for p in paths})
         clock.mark("old_composite", comp)
