@@ -411,7 +411,7 @@ def fetch_node(m, width: int, height: int, old: OldNode, loc, active, tau: float
 ROOT_GEOMETRY_IF = True
 #: the root's read takes its colours with its key from one interleaved ``(r, g, b, key)`` array
 #: (``OldNode.pk`` of the root), and its geometry from ``(x, y, z, ·, nx, ny, nz, ·)``
-#: (``OldNode.pn``), both built once per tree (+29 MB at 720p). Bit-identical. Measured at 1280×720
+#: (``OldNode.pn``), both built once per tree (+44 MB at 720p). Bit-identical. Measured at 1280×720
 #: (pool, in-process A/B, 2 threads, min of 10–12): 8.8 -> 7.0 and 8.7 -> 5.4 ms, then 6.3 -> 5.7 ms
 #: for the geometry
 ROOT_AOS = True

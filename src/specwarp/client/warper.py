@@ -297,7 +297,7 @@ class Warper:
         if root.normal is not None:
             zero = m.Float(0.0) * root.key
             root.pn = interleave(m, [root.P.x, root.P.y, root.P.z, zero, root.normal.x, root.normal.y, root.normal.z, zero])
-        dr.eval([nodes[p].pk for p in paths], root.pn)
+        clock.mark("interleave", [nodes[p].pk for p in paths], root.pn)
         old = {p: self._as_view(nodes[p], mats, nodes, p) for p in paths}
         comp = S.node_radiance(m, mats, paths, old, {p: nodes[p].rgb for p in paths})
         clock.mark("old_composite", comp)
