@@ -9,14 +9,15 @@ import os
 
 import numpy as np
 
+from ..imageio import ImageError, to_uint8
+from ..imageio import save_image as _save_image
 from .rig import AppError
 
 
 def linear_to_srgb8(img: np.ndarray) -> np.ndarray:
-    """(H, W, 3) linear float -> (H, W, 3) uint8 sRGB (clipped to [0, 1]; NaN -> 0)."""
-    x = np.clip(np.nan_to_num(np.asarray(img, dtype=np.float32), nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
-    s = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
-    return (s * 255.0 + 0.5).astype(np.uint8)
+    """(H, W, 3) linear float -> (H, W, 3) uint8 sRGB (clipped to [0, 1]; NaN -> 0):
+    :func:`specwarp.imageio.to_uint8` at exposure 1."""
+    return to_uint8(img)
 
 
 def srgb8_to_linear(img8: np.ndarray) -> np.ndarray:
@@ -37,24 +38,16 @@ def check_output_path(name: str, path: str | os.PathLike, *, exts=(".png", ".exr
 
 
 def save_image(path: str | os.PathLike, img: np.ndarray) -> None:
-    """Write (H, W, 3) linear float RGB as ``.png`` (sRGB 8 bit) or ``.exr`` (float32, linear)."""
+    """Write (H, W, 3) linear float RGB as ``.png`` (sRGB 8 bit) or ``.exr`` (float32, linear), with
+    :func:`specwarp.imageio.save_image`; its errors come back as :class:`AppError`."""
     p = check_output_path("output", path)
-    img = np.ascontiguousarray(np.nan_to_num(np.asarray(img, dtype=np.float32)))
+    img = np.nan_to_num(np.asarray(img, dtype=np.float32))
     if img.ndim != 3 or img.shape[2] != 3:
         raise AppError(f"image: expected (H, W, 3), got {img.shape}")
     try:
-        if p.lower().endswith(".png"):
-            import imageio.v3 as iio
-
-            iio.imwrite(p, linear_to_srgb8(img))
-        else:
-            import OpenEXR
-
-            header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-            with OpenEXR.File(header, {"RGB": img}) as f:
-                f.write(p)
-    except OSError as e:
-        raise AppError(f"output: cannot write {p!r} ({e.strerror or e})") from None
+        _save_image(p, img)
+    except ImageError as e:
+        raise AppError(f"output: {e}") from None
 
 
 def side_by_side(left: np.ndarray, right: np.ndarray) -> np.ndarray:

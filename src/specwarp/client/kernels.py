@@ -165,8 +165,9 @@ def angle_deg(a, b):
 #: passes ``branch=False``); with 2 threads −0.6 ms in all. On the root's read with its geometry
 #: under a branch of its own (``stages.ROOT_GEOMETRY_IF``): −1.3 ms with 2 threads
 TAPS_BRANCH = True
-#: the specular fetches read a child node's positions with its key from one interleaved
-#: ``(x, y, z, key)`` array per node (``OldNode.pk``, built once per tree): one cache line per tap
+#: :class:`Taps` given ``pk`` reads three channels with the key from one interleaved
+#: ``(a, b, c, key)`` array (off: ``pk`` is ignored). The specular fetches use a child node's
+#: ``(x, y, z, key)`` (``OldNode.pk``, built once per tree): one cache line per tap
 #: instead of four. Bit-identical. Measured at 1280×720 (pool, in-process A/B, min of 10 warps, 2
 #: threads): R 11.3 -> 10.9 ms, T 12.1 -> 11.1 ms. (The same for the diffuse fixed point's target
 #: and key, interleaved per warp, measured slower: 8.5 -> 8.9 ms; colours in the same array,
@@ -186,7 +187,7 @@ class Taps:
     """
 
     def __init__(self, m, width: int, height: int, key, x, y, tau: float, active=True, branch: bool | None = None,
-                 pk=None, pk_dim: int = 3):
+                 pk=None):
         x = dr.clip(x, -4.0, width + 4.0)
         y = dr.clip(y, -4.0, height + 4.0)
         xf, yf = x - 0.5, y - 0.5
@@ -196,6 +197,7 @@ class Taps:
         self.m = m
         self.fx, self.fy = fx, fy
         self.idx, self.ok, w, zs = [], [], [], []
+        pk = pk if AOS else None  # ``pk``: ``(x, y, z, key)`` interleaved, read here with the key
         self._pv = [] if pk is not None else None
         for dx, dy, wt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
             xx, yy = xi + dx, yi + dy
@@ -204,8 +206,7 @@ class Taps:
             if pk is not None:
                 i4 = i * 4
                 z = dr.gather(m.Float, pk, i4 + 3, inb)
-                vals = [dr.gather(m.Float, pk, i4 + c, inb) for c in range(pk_dim)]
-                self._pv.append(m.Array3f(*vals) if pk_dim == 3 else m.Array2f(*vals))
+                self._pv.append(m.Array3f(*(dr.gather(m.Float, pk, i4 + c, inb) for c in range(3))))
             else:
                 z = dr.gather(m.Float, key, i, inb)
             ok = inb & (z >= 0.0)
@@ -303,13 +304,12 @@ class Taps:
             gy.append(dr.select(self.cont, by[k], dr.select(self._one_hot, 0.0, ry)))
         return gx, gy
 
-    def lerp_p(self, source, tp=None):
-        """:meth:`lerp` of ``source`` (positions, type ``tp``: Array3f) from the values read with
-        the key (``pk``: ``source`` and the key interleaved), if any."""
-        tp = tp or self.m.Array3f
+    def lerp_p(self, source):
+        """:meth:`lerp` of ``source`` (an Array3f image) from the values read with the key (``pk``:
+        ``source`` and the key interleaved), if any."""
         if self._pv is None:
-            return self.lerp(tp, source)
-        out = tp(0.0)
+            return self.lerp(self.m.Array3f, source)
+        out = self.m.Array3f(0.0)
         for k in range(4):
             out += self.w[k] * self._pv[k]
         return out
@@ -327,30 +327,28 @@ class Taps:
         return out
 
     def lerp_grad_p(self, source):
-        """:meth:`lerp_grad` of the positions (see :meth:`lerp_p`)."""
+        """:meth:`lerp_grad` of an Array3f image, from the values read with the key if any (see
+        :meth:`lerp_p`)."""
         if self._pv is None:
             return self.lerp_grad(self.m.Array3f, source)
-        gx, gy = self.weight_gradients()
-        out, dx, dy = self.m.Array3f(0.0), self.m.Array3f(0.0), self.m.Array3f(0.0)
-        for k in range(4):
-            v = self._pv[k]
-            out += self.w[k] * v
-            dx += gx[k] * v
-            dy += gy[k] * v
-        return out, dx, dy
+        return self._lerp_grad(self.m.Array3f, self._pv)
 
     def lerp_grad(self, tp, source):
         """The fetched value of ``source`` (as :meth:`lerp`) and its derivatives with respect to
         the fetch location ``x`` and ``y`` (one gather per tap)."""
+        # continuous taps: all four are read, since a weight that is 0 (on a texel centre) still
+        # has a derivative
+        vals = [dr.gather(tp, source, self.idx[k], self.ok[k] & ((self.w[k] > 0.0) | self.cont)) for k in range(4)]
+        return self._lerp_grad(tp, vals)
+
+    def _lerp_grad(self, tp, vals):
+        """The interpolant of the four tap values ``vals`` and its derivatives in ``x``, ``y``."""
         gx, gy = self.weight_gradients()
         out, dx, dy = dr.zeros(tp), dr.zeros(tp), dr.zeros(tp)
         for k in range(4):
-            # continuous taps: all four are read, since a weight that is 0 (on a texel centre) still
-            # has a derivative
-            v = dr.gather(tp, source, self.idx[k], self.ok[k] & ((self.w[k] > 0.0) | self.cont))
-            out += self.w[k] * v
-            dx += gx[k] * v
-            dy += gy[k] * v
+            out += self.w[k] * vals[k]
+            dx += gx[k] * vals[k]
+            dy += gy[k] * vals[k]
         return out, dx, dy
 
     def nearest_inf(self):

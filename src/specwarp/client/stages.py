@@ -433,7 +433,7 @@ def warp_root(m, width: int, height: int, cam_new: CamParams, root: OldNode, loc
     _, x, y = pixel_grid(m, width, height)
 
     def geometry(x, y):
-        geo_aos = ROOT_GEO_AOS and getattr(root, "pn", None) is not None
+        geo_aos = ROOT_GEO_AOS and root.pn is not None
         P = taps.lerp_aos(root.pn, 8, 0) if geo_aos else taps.lerp(m.Array3f, root.P)
         v = dr.select(inf, cam_new.ray_dir(x, y), dr.normalize(P - cam_new.eye))
         n = taps.lerp_aos(root.pn, 8, 4) if geo_aos else taps.lerp(m.Array3f, root.normal)
@@ -484,17 +484,8 @@ def warp_diffuse_child(m, width: int, height: int, mats: MaterialArrays, event: 
 def _direction_at(m, width, height, old: OldNode, w, p, active):
     """``normalize(Ws(p) − w)`` (or the stored direction where ``Z_s = +inf``) at old-image
     location ``p``; ``ok`` only where the four taps are valid and continuous."""
-    taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, active, pk=_pk(old))
+    taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, active, pk=old.pk)
     return _direction_from_taps(m, taps, old, w, active)
-
-
-def _aos():
-    from . import kernels
-    return kernels.AOS
-
-
-def _pk(old):
-    return old.pk if _aos() else None
 
 
 def _direction_from_taps(m, taps: Taps, old: OldNode, w, active):
@@ -510,7 +501,7 @@ def _direction_jacobian(m, width, height, old: OldNode, w, p, active):
     ``∂d/∂x``, ``∂d/∂y`` with respect to the old-image location ``p``, from one fetch: ``Ws`` is the
     (renormalised) bilinear interpolant of the taps, whose derivative is exact within a cell.
     Returns ``(d, dx, dy, ok)``."""
-    taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, active, pk=_pk(old))
+    taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, active, pk=old.pk)
     return _direction_jacobian_from_taps(m, taps, old, w, active)
 
 
@@ -541,7 +532,7 @@ def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str
     ``λ = 1 − Δd/(Δd + Δs)``. Returns the best of {blend, p_d, p_s}: ``(p0, Δ0, d0, ok0)`` with the
     direction ``d0`` found there; with ``jacobian``, also ``(jx0, jy0)``: the analytic derivatives
     of the direction there (:func:`_direction_jacobian`), read from the same fetches."""
-    taps = Taps(m, width, height, old.key, p_d.x, p_d.y, TAU_SPECULAR, active, pk=_pk(old))
+    taps = Taps(m, width, height, old.key, p_d.x, p_d.y, TAU_SPECULAR, active, pk=old.pk)
     zs = taps.z_best  # = nearest(Float, key), already fetched
     has_z = active & taps.valid
     zs_inf = has_z & dr.isinf(zs)
@@ -562,15 +553,12 @@ def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str
     if jacobian:
         def fetch(q, a):
             return _direction_jacobian(m, width, height, old, w, q, a)
-        # the same taps as Z_s; the Jacobian there only where this start wins (below: rare)
-        d_d, ok_d = _direction_from_taps(m, taps, old, w, active)
-        jxd = jyd = None
     else:
         def fetch(q, a):
             d_, ok_ = _direction_at(m, width, height, old, w, q, a)
             return d_, None, None, ok_
-        d_d, ok_d = _direction_from_taps(m, taps, old, w, active)
-        jxd = jyd = None
+    # the diffuse guess reads the same taps as Z_s (its Jacobian only where it wins, below)
+    d_d, ok_d = _direction_from_taps(m, taps, old, w, active)
     d_s, jxs, jys, ok_s = fetch(p_s, active & s_ok)
     big = 180.0
     e_d = dr.select(ok_d, angle_deg(d_d, omega), big)
@@ -582,42 +570,35 @@ def initial_guess(m, width, height, cam_old: CamParams, old: OldNode, event: str
         # mirror: the specular guess is exact) skips the blend's fetch, as a symbolic ``if``
         need = active & (dr.minimum(e_d, e_s) >= done_deg)
 
-        def blend(q, a):
-            return fetch(q, a)
-
         def skip(q, a):
             z3 = m.Array3f(0.0)
             return z3, z3, z3, m.Bool(False) & a
 
-        d_b, jxb, jyb, ok_b = dr.if_stmt(args=(p_b, need), cond=need, true_fn=blend, false_fn=skip,
+        d_b, jxb, jyb, ok_b = dr.if_stmt(args=(p_b, need), cond=need, true_fn=fetch, false_fn=skip,
                                          label="initial guess blend")
     else:
         d_b, jxb, jyb, ok_b = fetch(p_b, active)
     e_b = dr.select(ok_b, angle_deg(d_b, omega), big)
-    p0, e0, d0, ok0, jx0, jy0 = p_b, e_b, d_b, ok_b, jxb, jyb
-    d_wins = None
-    for k, (pc, ec, dc, okc, jxc, jyc) in enumerate(((p_d, e_d, d_d, ok_d, jxd, jyd), (p_s, e_s, d_s, ok_s, jxs, jys))):
+    p0, e0, d0, ok0 = p_b, e_b, d_b, ok_b
+    wins = []
+    for pc, ec, dc, okc in ((p_d, e_d, d_d, ok_d), (p_s, e_s, d_s, ok_s)):
         better = ec < e0
         p0, e0, d0, ok0 = dr.select(better, pc, p0), dr.select(better, ec, e0), dr.select(better, dc, d0), dr.select(better, okc, ok0)
-        if jacobian and k == 0:
-            d_wins = better
-        elif jacobian:
-            jx0, jy0 = dr.select(better, jxc, jx0), dr.select(better, jyc, jy0)
-            if d_wins is not None:
-                d_wins = d_wins & ~better
-    if jacobian and d_wins is not None:
-        # the diffuse guess won on 0.03–0.7 % of the lanes (pool, chrome-sphere, coated-floor):
-        # its Jacobian is formed from its taps only there, as a symbolic ``if`` (bit-identical;
-        # measured at 720p, 2 threads: R −0.35 ms)
-        def jac_d(jx, jy):
-            _, jx_, jy_, _ = _direction_jacobian_from_taps(m, taps, old, w, active)
-            return jx_, jy_
+        wins.append(better)
+    if not jacobian:
+        return p0, e0, d0, ok0
+    jx0, jy0 = dr.select(wins[1], jxs, jxb), dr.select(wins[1], jys, jyb)
 
-        jx0, jy0 = dr.if_stmt(args=(jx0, jy0), cond=d_wins, true_fn=jac_d, false_fn=lambda jx, jy: (jx, jy),
-                              label="initial guess: diffuse start's Jacobian")
-    if jacobian:
-        return p0, e0, d0, ok0, jx0, jy0
-    return p0, e0, d0, ok0
+    # the diffuse guess won on 0.03–0.7 % of the lanes (pool, chrome-sphere, coated-floor): its
+    # Jacobian is formed from its taps only there, as a symbolic ``if`` (bit-identical; measured at
+    # 720p, 2 threads: R −0.35 ms)
+    def jac_d(jx, jy):
+        _, jx_, jy_, _ = _direction_jacobian_from_taps(m, taps, old, w, active)
+        return jx_, jy_
+
+    jx0, jy0 = dr.if_stmt(args=(jx0, jy0), cond=wins[0] & ~wins[1], true_fn=jac_d, false_fn=lambda jx, jy: (jx, jy),
+                          label="initial guess: diffuse start's Jacobian")
+    return p0, e0, d0, ok0, jx0, jy0
 
 
 def solve_gd(m, width, height, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, h: float = 0.75, tol_deg: float = 0.01):
@@ -770,7 +751,6 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     N = width * height
     if sibling is not None:
         needed, idx = sibling.extra["sibling_needed"], sibling.extra["lanes"]
-        sel = None
     else:
         base = parent.valid & ~parent.inf
         needed = base & mats.has_child(parent.material, event, parent.valid)
@@ -819,7 +799,7 @@ def specular_flow(m, width, height, mats: MaterialArrays, cam_old: CamParams, ev
     conv = act & (e < eps_deg)
     dr.eval(p, e, it, conv)
     # ---- read the child at p* and scatter back to full-size images
-    taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, conv, pk=_pk(old))
+    taps = Taps(m, width, height, old.key, p.x, p.y, TAU_SPECULAR, conv, pk=old.pk)
     # p* must lie on the node's own old image: a solution in the continuation of a surface beyond
     # its rim (where the fetch repeats the rim's values) is not one
     # (measured: planar mirror within 0.5 px on 98.8% of the accepted pixels instead of 98.4%;
