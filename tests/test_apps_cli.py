@@ -127,7 +127,7 @@ def test_cli_runs(pool_tree, args, outputs):
 
 def test_focus_at_reads_the_view_depth_of_the_pixel(plane_tree):
     """The plane z = 0 seen from (0, 0, 4) looking down −Z: view depth 4 at every pixel."""
-    from specwarp.apps.cli import _focus_from_pixel
+    from specwarp.cli.apps import _focus_from_pixel
     from specwarp.raytree import RayTree
 
     tree = RayTree.load(plane_tree[1])

@@ -5,7 +5,7 @@ motion blur and their combinations, built on the warping client (:mod:`specwarp.
 * :mod:`specwarp.apps.views`: the applications as functions of a ``Warper``.
 * :mod:`specwarp.apps.groundtruth`: the renderer's ground truth of the same rigs.
 * :mod:`specwarp.apps.images`: side-by-side, anaglyph and quilt images, PNG/EXR output.
-* :mod:`specwarp.apps.cli`: ``specwarp stereo | multiview | dof | motion-blur``.
+* :mod:`specwarp.cli.apps`: ``specwarp stereo | multiview | dof | motion-blur``.
 """
 from .rig import (
     AppError,

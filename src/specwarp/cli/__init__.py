@@ -22,13 +22,13 @@ from . import options
 
 COMMAND_MODULES = [
     "specwarp.cli.doctor",
-    "specwarp.server.cli",
-    "specwarp.client.cli",
-    "specwarp.wire.cli",
-    "specwarp.apps.cli",
-    "specwarp.evaluation.cli",
-    "specwarp.streaming.cli",
-    "specwarp.viewer.cli",
+    "specwarp.cli.render",
+    "specwarp.cli.warp",
+    "specwarp.cli.wire",
+    "specwarp.cli.apps",
+    "specwarp.cli.evaluate",
+    "specwarp.cli.stream",
+    "specwarp.cli.view",
 ]
 
 #: (command, one-line help) in the order the modules above register them: what ``specwarp --help``

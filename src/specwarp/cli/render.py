@@ -52,7 +52,7 @@ def register(sub) -> None:
 
 
 def run_scenes(args) -> int:
-    from . import scenes
+    from specwarp.server import scenes
 
     d = scenes.describe_builtins()
     x = scenes.describe_xml_scenes()
@@ -100,12 +100,12 @@ def run_render(args) -> int:
 
         check_memory("render", args.width, args.height, args.depth, field="--width/--height")
 
-    from . import load_scene, render
+    from specwarp.server import load_scene, render
 
     from rich.console import Console
     from rich.progress import BarColumn, TextColumn, TimeElapsedColumn
 
-    from ..progress import Progress
+    from specwarp.progress import Progress
 
     console = Console(stderr=True)
     with warnings.catch_warnings(record=True) as caught:

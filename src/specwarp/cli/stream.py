@@ -9,15 +9,15 @@ import sys
 
 
 def _net(args) -> "object":
-    from .netsim import NetworkConditions
+    from specwarp.streaming.netsim import NetworkConditions
 
     return NetworkConditions.parse(getattr(args, "simulate_network", None))
 
 
 def register(sub) -> None:
-    from ..cli import add_command
-    from ..guardband import DEFAULT_GUARD_BAND
-    from ..cli import options as opt
+    from specwarp.cli import add_command
+    from specwarp.guardband import DEFAULT_GUARD_BAND
+    from specwarp.cli import options as opt
 
     YEAR = 365 * 86400.0
 
@@ -130,15 +130,15 @@ def _setup_logging(quiet: bool = False) -> None:
 
 
 def run_serve(args) -> int:
-    from ..memory import check as check_memory, overscan
-    from .server import ServerConfig, check_port_free, run_server
+    from specwarp.memory import check as check_memory, overscan
+    from specwarp.streaming.server import ServerConfig, check_port_free, run_server
 
     # one render at a time per process; with --workers N alone, N local Ray actors render at once
     n_local = args.workers if (args.workers and not args.ray) else 1
     check_memory(("render",) * n_local, *overscan(args.width, args.height, args.guard_band), args.depth,
                  field=f"--width/--height{f' (+ --guard-band {args.guard_band:g})' if args.guard_band else ''}")
     if args.stats:
-        from ..atomic import check_writable
+        from specwarp.atomic import check_writable
 
         check_writable(args.stats, "--stats")
 
@@ -176,11 +176,11 @@ def run_serve(args) -> int:
 def run_client_cmd(args) -> int:
     from rich.console import Console
 
-    from .client import ClientConfig, run_client
+    from specwarp.streaming.client import ClientConfig, run_client
 
     _setup_logging(True)
     if args.record:
-        from ..atomic import check_folder
+        from specwarp.atomic import check_folder
 
         check_folder(args.record, "--record")
     cfg = ClientConfig(url=args.url, trajectory=args.trajectory, display_fps=args.display_fps, method=args.method,
@@ -210,17 +210,17 @@ def run_client_cmd(args) -> int:
 
 
 def run_proxy(args) -> int:
-    from .netsim import NetworkConditions
-    from .proxy import Relay
+    from specwarp.streaming.netsim import NetworkConditions
+    from specwarp.streaming.proxy import Relay
 
     host, _, port = args.listen.rpartition(":")
     try:
         port_i = int(port)
     except ValueError:
-        from .netsim import NetworkSpecError
+        from specwarp.streaming.netsim import NetworkSpecError
         raise NetworkSpecError(f"listen: expected HOST:PORT, got {args.listen!r}") from None
     cond = NetworkConditions(latency=args.latency, jitter=args.jitter, drop=args.drop, seed=args.seed)
-    from .server import check_port_free
+    from specwarp.streaming.server import check_port_free
 
     check_port_free(host or "127.0.0.1", port_i, "--listen")
     _setup_logging()
@@ -246,18 +246,18 @@ def run_proxy(args) -> int:
 
 def run_simulate(args) -> int:
     from rich.console import Console
-    from ..progress import Progress
+    from specwarp.progress import Progress
 
-    from .netsim import NetworkConditions, NetworkSpecError
-    from .simulate import SimConfig, markdown_table, run_simulation
+    from specwarp.streaming.netsim import NetworkConditions, NetworkSpecError
+    from specwarp.streaming.simulate import SimConfig, markdown_table, run_simulation
 
     cond = NetworkConditions(latency=args.latency, jitter=args.jitter, drop=args.drop, seed=args.seed)
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
-    from ..memory import check as check_memory, overscan
+    from specwarp.memory import check as check_memory, overscan
 
     ticks = int(round(args.duration * args.display_fps))
     # kept for the GIF: per tick the ground truth and one image per method, float32 RGB
-    from ..atomic import check_folder
+    from specwarp.atomic import check_folder
 
     check_folder(args.out, "--out")
     check_memory(("render", "warp"), *overscan(args.width, args.height, args.guard_band), args.depth,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import os
-from ..atomic import atomic_open
+from specwarp.atomic import atomic_open
 
 DEFAULT_EVAL_MOTIONS = "sideways-turn,sideways,orbit,turn,forward,head"
 
@@ -131,8 +131,8 @@ def _print_md_table(md: str, title: str | None = None) -> None:
 
 def _check_memory(args, guard_band: float = 0.0) -> None:
     """Before any work: the results folder can be created and the job fits in memory."""
-    from ..atomic import check_folder
-    from ..memory import check, overscan
+    from specwarp.atomic import check_folder
+    from specwarp.memory import check, overscan
 
     if args.out:
         check_folder(args.out, "--out")
@@ -141,9 +141,9 @@ def _check_memory(args, guard_band: float = 0.0) -> None:
 
 
 def run_demo(args) -> int:
-    from .demo import metrics_table, run_demo as _run
+    from specwarp.evaluation.demo import metrics_table, run_demo as _run
 
-    from ..guardband import DEFAULT_GUARD_BAND
+    from specwarp.guardband import DEFAULT_GUARD_BAND
 
     gb = DEFAULT_GUARD_BAND if args.guard_band is None else args.guard_band
     _check_memory(args, gb)
@@ -160,8 +160,8 @@ def run_demo(args) -> int:
 
 
 def run_eval(args) -> int:
-    from .evaluate import parse_motions, parse_pair, run_eval as _run
-    from .runner import parse_methods, summary_table
+    from specwarp.evaluation.evaluate import parse_motions, parse_pair, run_eval as _run
+    from specwarp.evaluation.runner import parse_methods, summary_table
 
     motions, methods = parse_motions(args.motions), parse_methods(args.methods)
     sweep, convergence = parse_pair(args.sweep, "sweep"), parse_pair(args.convergence, "convergence")
@@ -170,7 +170,7 @@ def run_eval(args) -> int:
     if args.scenes:
         scenes = [s.strip() for s in args.scenes.split(",") if s.strip()]
     else:
-        from ..server import builtin_scenes
+        from specwarp.server import builtin_scenes
 
         scenes = list(builtin_scenes())
     doc = _run(scenes=scenes, motions=motions, methods=methods,
@@ -188,7 +188,7 @@ def run_eval(args) -> int:
 
 
 def run_bench(args) -> int:
-    from .bench import run_bench as _run, table_markdown
+    from specwarp.evaluation.bench import run_bench as _run, table_markdown
 
     _check_memory(args)
 

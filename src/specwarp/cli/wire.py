@@ -6,8 +6,8 @@ import os
 import sys
 import time
 
-from ..errors import WireError
-from ..atomic import check_writable, write_bytes
+from specwarp.errors import WireError
+from specwarp.atomic import check_writable, write_bytes
 
 MAX_FILE = 4 << 30
 
@@ -53,8 +53,8 @@ def _print_report(args, rep: dict, title: str, extra: dict | None = None) -> Non
 
 
 def run_encode(args) -> int:
-    from ..raytree import RayTree
-    from . import encode, inspect
+    from specwarp.raytree import RayTree
+    from specwarp.wire import encode, inspect
 
     out = args.output or os.path.splitext(args.tree)[0] + ".swt"
     check_writable(out, "-o/--output")
@@ -74,7 +74,7 @@ def run_encode(args) -> int:
 
 
 def run_decode(args) -> int:
-    from . import decode
+    from specwarp.wire import decode
 
     out = args.output or os.path.splitext(args.frame)[0] + ".exr"
     check_writable(out, "-o/--output")
@@ -92,7 +92,7 @@ def run_decode(args) -> int:
 
 
 def run_inspect(args) -> int:
-    from . import decode, inspect
+    from specwarp.wire import decode, inspect
 
     data = _read(args.frame)
     info = inspect(data, max_pixels=args.max_pixels)

@@ -11,7 +11,7 @@ import math
 import os
 import sys
 import time
-from ..atomic import atomic_open
+from specwarp.atomic import atomic_open
 
 
 QUILT_MAX_SIDE = 16384
@@ -29,7 +29,7 @@ exposure (combine freely):
 
 
 def _add_exposure(p, *, lens_required: bool = False, motion_required: bool = False) -> None:
-    from ..cli import options as opt
+    from specwarp.cli import options as opt
 
     p.add_argument("tree", help="ray tree (.exr, from `specwarp render`)")
     g = p.add_argument_group("warp")
@@ -52,8 +52,8 @@ def _add_exposure(p, *, lens_required: bool = False, motion_required: bool = Fal
 
 
 def register(sub) -> None:
-    from ..cli import add_command
-    from ..cli import options as opt
+    from specwarp.cli import add_command
+    from specwarp.cli import options as opt
 
     p = add_command(sub, "stereo", help="both eyes of a stereo pair from one ray tree",
                     description="Warp one ray tree to the two eyes of a stereo rig (paper Fig. 10).\n\n"
@@ -100,7 +100,7 @@ def _focus_from_pixel(tree, x: float, y: float) -> float:
     """View depth (along the optical axis) of the tree's root hit at pixel (x, y)."""
     import numpy as np
 
-    from .rig import AppError
+    from specwarp.apps.rig import AppError
 
     cam = tree.camera
     if not (0 <= x < cam.width and 0 <= y < cam.height):
@@ -115,8 +115,8 @@ def _focus_from_pixel(tree, x: float, y: float) -> float:
 
 
 def _exposure(args, tree):
-    from ..camera import Camera
-    from .rig import AppError, Exposure
+    from specwarp.camera import Camera
+    from specwarp.apps.rig import AppError, Exposure
 
     aperture = 0.0 if args.aperture is None else args.aperture
     focus = args.focus_distance
@@ -138,8 +138,8 @@ def _exposure(args, tree):
 
 
 def _load(args):
-    from ..raytree import RayTree
-    from .rig import AppError
+    from specwarp.raytree import RayTree
+    from specwarp.apps.rig import AppError
 
     if not os.path.isfile(args.tree):
         raise AppError(f"tree: no such file {args.tree!r}")
@@ -149,7 +149,7 @@ def _load(args):
 def _warper(tree, warps: int = 1):
     """The client for the tree's size; with several warps the ``dr.freeze`` replay
     (``Warper(frozen=True)``: recorded on the first warp, no tracing on the others)."""
-    from ..client import Warper
+    from specwarp.client import Warper
 
     return Warper(tree.camera.width, tree.camera.height, frozen=warps > 1)
 
@@ -233,7 +233,7 @@ def _exposure_info(ex, n_images: int, seconds: float, method: str, solver: str, 
 
 def _run_rig(args, tree, offsets, convergence, label: str):
     """Prepare once, then one exposure per eye offset, with a progress bar over all warps."""
-    from .views import check_method, eye_exposures
+    from specwarp.apps.views import check_method, eye_exposures
 
     check_method(args.method, args.solver)
     ex = _exposure(args, tree)
@@ -248,7 +248,7 @@ def _run_rig(args, tree, offsets, convergence, label: str):
 
 
 def _check_outputs(*pairs) -> None:
-    from .images import check_output_path
+    from specwarp.apps.images import check_output_path
 
     for name, path in pairs:
         if path is not None:
@@ -257,9 +257,9 @@ def _check_outputs(*pairs) -> None:
 
 # --------------------------------------------------------------------------- commands
 def run_stereo(args) -> int:
-    from .images import anaglyph, save_image, side_by_side
-    from .rig import AppError, eye_offsets
-    from .views import check_rig_extent
+    from specwarp.apps.images import anaglyph, save_image, side_by_side
+    from specwarp.apps.rig import AppError, eye_offsets
+    from specwarp.apps.views import check_rig_extent
 
     if args.output is None and args.side_by_side is None and args.anaglyph is None:
         raise AppError("output: give -o LEFT RIGHT, --side-by-side or --anaglyph")
@@ -286,9 +286,9 @@ def run_stereo(args) -> int:
 
 
 def run_multiview(args) -> int:
-    from .images import quilt, quilt_grid, save_image
-    from .rig import AppError, check_count, multiview_offsets
-    from .views import check_rig_extent
+    from specwarp.apps.images import quilt, quilt_grid, save_image
+    from specwarp.apps.rig import AppError, check_count, multiview_offsets
+    from specwarp.apps.views import check_rig_extent
 
     offs = multiview_offsets(args.views, args.baseline)
     if args.quilt is not None:
@@ -321,8 +321,8 @@ def run_multiview(args) -> int:
 
 
 def _run_single(args, command: str) -> int:
-    from .images import save_image
-    from .views import check_rig_extent
+    from specwarp.apps.images import save_image
+    from specwarp.apps.views import check_rig_extent
 
     _check_outputs(("output", args.output))
     tree = _load(args)
@@ -336,7 +336,7 @@ def _run_single(args, command: str) -> int:
 
 
 def run_dof(args) -> int:
-    from .rig import check_positive
+    from specwarp.apps.rig import check_positive
 
     check_positive("aperture", args.aperture)
     return _run_single(args, "dof")
@@ -347,6 +347,6 @@ def run_motion_blur(args) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    from ..cli import main
+    from specwarp.cli import main
 
     sys.exit(main(["stereo", *sys.argv[1:]]))

@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import json
 import os
-from ..atomic import atomic_open
+from specwarp.atomic import atomic_open
 
 
 def register(sub) -> None:
-    from ..cli import add_command
-    from ..cli import options as opt
+    from specwarp.cli import add_command
+    from specwarp.cli import options as opt
 
     p = add_command(sub, "warp", help="warp an RGBZ ray tree (.exr) to a new camera",
                     description="Warp every node of a ray tree with its own flow (diffuse, reflected, refracted), "
@@ -61,13 +61,13 @@ def flow_to_rgb(flow, max_px: float | None = None):
 def run(args) -> int:
     import numpy as np
 
-    from ..camera import Camera
-    from ..errors import WarpError
-    from ..imageio import save_image
-    from ..raytree import RayTree
-    from .warper import Warper
+    from specwarp.camera import Camera
+    from specwarp.errors import WarpError
+    from specwarp.imageio import save_image
+    from specwarp.raytree import RayTree
+    from specwarp.client.warper import Warper
 
-    from ..atomic import check_folder, check_writable
+    from specwarp.atomic import check_folder, check_writable
 
     for opt_name, path in (("-o/--output", args.output), ("--flow", args.flow), ("--stats", args.stats),
                            ("--tree-out", args.tree_out)):
@@ -92,7 +92,7 @@ def run(args) -> int:
     warm = warper.warp(prep, cam, method=args.method, solver=args.solver) if args.stats else first
     save_image(args.output, first.image)
     if args.tree_out:
-        from .treeout import warped_tree
+        from specwarp.client.treeout import warped_tree
 
         warped_tree(first, cam, tree.materials, {"source_tree": os.path.basename(args.tree), **{
             k: v for k, v in tree.meta.items() if k in ("scene", "depth")}}, source=tree).save(args.tree_out)

@@ -7,8 +7,8 @@ import sys
 
 
 def register(sub) -> None:
-    from ..cli import add_command
-    from ..cli import options as opt
+    from specwarp.cli import add_command
+    from specwarp.cli import options as opt
 
     p = add_command(sub, "view", help="interactive viewer in the browser: drag the camera, see the warp at once (viser)",
                     description="Serve a web page (viser) that shows the ray tree warped to the browser's camera; "
@@ -38,7 +38,7 @@ def register(sub) -> None:
 
 
 def run_view(args) -> int:
-    from .app import ViewerConfig, ViewerError, run_viewer
+    from specwarp.viewer.app import ViewerConfig, ViewerError, run_viewer
 
     try:
         import viser  # noqa: F401
