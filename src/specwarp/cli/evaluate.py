@@ -14,14 +14,25 @@ DEFAULT_EVAL_MOTIONS = "sideways-turn,sideways,orbit,turn,forward,head"
 
 
 def register(sub) -> None:
-    from specwarp.cli import add_command
+    _register_demo(sub)
+    _register_eval(sub)
+    _register_bench(sub)
+
+
+def _side():
+    """``type=`` of --width/--height: SSIM's 7x7 window and FLIP need MIN_SIZE pixels a side;
+    MAX_SIDE is every command's limit."""
     from specwarp.cli import options as opt
     from specwarp.evaluation.metrics import MIN_SIZE
 
-    # SSIM's 7x7 window and FLIP need MIN_SIZE pixels a side; MAX_SIDE is every command's limit
-    side = opt.integer(MIN_SIZE, opt.MAX_SIDE)
+    return opt.integer(MIN_SIZE, opt.MAX_SIDE)
 
-    # ------------------------------------------------------------------ demo
+
+def _register_demo(sub) -> None:
+    from specwarp.cli import add_command
+    from specwarp.cli import options as opt
+
+    side = _side()
     p = add_command(
         sub, "demo",
         help="the first thing to run: warp one ray tree of the pool along a head motion, naive vs ours vs ground truth",
@@ -44,7 +55,12 @@ def register(sub) -> None:
                         "(default 0.1; 0 = off)")
     p.set_defaults(func=run_demo)
 
-    # ------------------------------------------------------------------ eval
+
+def _register_eval(sub) -> None:
+    from specwarp.cli import add_command
+    from specwarp.cli import options as opt
+
+    side = _side()
     p = add_command(
         sub, "eval",
         help="scenes x motions x methods against ground truth: PSNR/SSIM/FLIP whole + specular, figures",
@@ -80,7 +96,12 @@ def register(sub) -> None:
                    help="run the cases as Ray tasks on an existing cluster: 'auto' or the head's HOST:PORT")
     p.set_defaults(func=run_eval)
 
-    # ------------------------------------------------------------------ bench
+
+def _register_bench(sub) -> None:
+    from specwarp.cli import add_command
+    from specwarp.cli import options as opt
+
+    side = _side()
     p = add_command(
         sub, "bench",
         help="per-stage warp time (paper Table 1) vs naive warp, re-rendering and a memory-bandwidth floor",

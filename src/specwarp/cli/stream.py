@@ -14,14 +14,39 @@ def _net(args) -> "object":
     return NetworkConditions.parse(getattr(args, "simulate_network", None))
 
 
+YEAR = 365 * 86400.0  # the longest --duration / --idle-timeout
+
+
 def register(sub) -> None:
-    from specwarp.cli import add_command
+    _register_serve(sub)
+    _register_client(sub)
+    _register_proxy(sub)
+    _register_simulate(sub)
+
+
+def _add_guard_band(p) -> None:
+    from specwarp.cli import options as opt
     from specwarp.guardband import DEFAULT_GUARD_BAND
+
+    p.add_argument("--guard-band", type=opt.real(ge=0, le=0.5), default=DEFAULT_GUARD_BAND, metavar="FRACTION",
+                   help="render the trees with this overscan margin on each side, as a fraction of the width/height "
+                        f"(the client crops the displayed view; default {DEFAULT_GUARD_BAND:g}, 0 = off)")
+
+
+def _add_link(p, *, latency: str, latency_help: str, jitter_help: str) -> None:
+    """``--latency --jitter --drop --seed``: the emulated link of ``netem-proxy`` and ``simulate``."""
     from specwarp.cli import options as opt
 
-    YEAR = 365 * 86400.0
+    p.add_argument("--latency", type=opt.seconds(ge=0, le=60, unit="ms"), default=latency, help=latency_help)
+    p.add_argument("--jitter", type=opt.seconds(ge=0, le=60, unit="ms"), default="0ms", help=jitter_help)
+    p.add_argument("--drop", type=opt.fraction, default="0%", help="loss probability, e.g. 5%% (0 = none, the default)")
+    p.add_argument("--seed", type=opt.seed, default=0, help="seed of the loss/jitter stream (default 0)")
 
-    # ------------------------------------------------------------------ serve
+
+def _register_serve(sub) -> None:
+    from specwarp.cli import add_command
+    from specwarp.cli import options as opt
+
     p = add_command(sub, "serve", help="stream ray trees rendered at each client's newest pose (WebSocket)",
                     description="Render SCENE as RGBZ ray trees at the newest pose each connected client sent "
                                 "and stream them (protocol: docs/streaming.md). Binds to 127.0.0.1 unless --host; "
@@ -33,9 +58,7 @@ def register(sub) -> None:
     p.add_argument("--width", type=opt.pixels, default=640)
     p.add_argument("--height", type=opt.pixels, default=360)
     p.add_argument("--depth", type=opt.integer(1, 4), default=1, help="ray-tree depth 1..4 (default 1: D, R, T)")
-    p.add_argument("--guard-band", type=opt.real(ge=0, le=0.5), default=DEFAULT_GUARD_BAND, metavar="FRACTION",
-                   help="render the trees with this overscan margin on each side, as a fraction of the width/height "
-                        f"(the client crops the displayed view; default {DEFAULT_GUARD_BAND:g}, 0 = off)")
+    _add_guard_band(p)
     p.add_argument("--token", default=None, help="shared secret clients must send (required beyond loopback)")
     p.add_argument("--max-clients", type=opt.integer(1, 1024), default=32, help="connections at once, 1..1024 (default 32)")
     p.add_argument("--idle-timeout", type=opt.seconds(gt=0, le=YEAR), default=30.0, help="close a connection silent this long (s)")
@@ -60,7 +83,11 @@ def register(sub) -> None:
                    help="Dr.Jit threads per render actor (default 1)")
     p.set_defaults(func=run_serve)
 
-    # ------------------------------------------------------------------ client
+
+def _register_client(sub) -> None:
+    from specwarp.cli import add_command
+    from specwarp.cli import options as opt
+
     p = add_command(sub, "client", help="receive ray trees and warp the newest one to the current pose at display rate",
                     description="Connect to a `specwarp serve` server, send a pose stream, warp the newest received "
                                 "ray tree to the current pose at every display tick.")
@@ -83,28 +110,32 @@ def register(sub) -> None:
                    help="in-process link emulation on both directions, e.g. latency=120ms,jitter=30ms,drop=5%%")
     p.set_defaults(func=run_client_cmd)
 
-    # ------------------------------------------------------------------ netem-proxy
+
+def _register_proxy(sub) -> None:
+    from specwarp.cli import add_command
+    from specwarp.cli import options as opt
+
     p = add_command(sub, "netem-proxy", help="loopback WebSocket relay adding latency, jitter and loss",
                     description="Relay WebSocket messages between clients and a server, delaying each direction by "
                                 "latency ± jitter and dropping poses/frames with probability drop (seeded).")
     p.add_argument("--listen", type=opt.host_port, default="127.0.0.1:8766", help="HOST:PORT to listen on (loopback only)")
     p.add_argument("--to", type=opt.ws_url, required=True, help="upstream server, ws://HOST:PORT")
-    p.add_argument("--latency", type=opt.seconds(ge=0, le=60, unit="ms"), default="0ms", help="one-way delay, e.g. 120ms (0 = none, the default)")
-    p.add_argument("--jitter", type=opt.seconds(ge=0, le=60, unit="ms"), default="0ms", help="uniform ± jitter, e.g. 30ms (0 = none, the default)")
-    p.add_argument("--drop", type=opt.fraction, default="0%", help="loss probability, e.g. 5%% (0 = none, the default)")
-    p.add_argument("--seed", type=opt.seed, default=0, help="seed of the loss/jitter stream (default 0)")
+    _add_link(p, latency="0ms", latency_help="one-way delay, e.g. 120ms (0 = none, the default)",
+              jitter_help="uniform ± jitter, e.g. 30ms (0 = none, the default)")
     p.add_argument("--duration", type=opt.seconds(gt=0, le=YEAR), default=None, help="stop after this many seconds (default: until Ctrl-C)")
     p.set_defaults(func=run_proxy)
 
-    # ------------------------------------------------------------------ simulate
+
+def _register_simulate(sub) -> None:
+    from specwarp.cli import add_command
+    from specwarp.cli import options as opt
+
     p = add_command(sub, "simulate", help="the streaming pipeline in one process on a simulated clock (none/naive/ours vs ground truth)",
                     description="Deterministic simulation of remote rendering: poses up, trees down with latency, "
                                 "display-rate warping. Writes side_by_side.gif, quality_over_time.png, quality.csv/.md.")
     p.add_argument("scene", type=opt.scene, help="built-in scene name or Mitsuba XML file")
-    p.add_argument("--latency", type=opt.seconds(ge=0, le=60, unit="ms"), default="100ms", help="one-way delay of each direction (default 100ms; 0 = none)")
-    p.add_argument("--jitter", type=opt.seconds(ge=0, le=60, unit="ms"), default="0ms", help="uniform ± jitter (0 = none, the default)")
-    p.add_argument("--drop", type=opt.fraction, default="0%", help="loss probability, e.g. 5%% (0 = none, the default)")
-    p.add_argument("--seed", type=opt.seed, default=0, help="seed of the loss/jitter stream (default 0)")
+    _add_link(p, latency="100ms", latency_help="one-way delay of each direction (default 100ms; 0 = none)",
+              jitter_help="uniform ± jitter (0 = none, the default)")
     p.add_argument("--server-fps", type=opt.real(gt=0, le=240), default=10.0, help="server frame rate, (0, 240] (default 10)")
     p.add_argument("--display-fps", type=opt.real(gt=0, le=240), default=30.0, help="display rate, (0, 240] (default 30)")
     p.add_argument("--render-ms", type=opt.real(ge=0, le=60000), default=0.0, help="simulated server render time (0 = instant, the default)")
@@ -116,9 +147,7 @@ def register(sub) -> None:
     p.add_argument("--magnitude", type=opt.real(ge=0, le=180), default=5.0, help="generated motions: degrees, 0..180 (0 = hold still; default 5)")
     p.add_argument("--period", type=opt.seconds(gt=0, le=3600), default=4.0, help="generated motions: period in seconds (default 4)")
     p.add_argument("--methods", default="none,naive,ours")
-    p.add_argument("--guard-band", type=opt.real(ge=0, le=0.5), default=DEFAULT_GUARD_BAND, metavar="FRACTION",
-                   help="render the trees with this overscan margin on each side, as a fraction of the width/height "
-                        f"(the client crops the displayed view; default {DEFAULT_GUARD_BAND:g}, 0 = off)")
+    _add_guard_band(p)
     p.add_argument("--out", default="simulate-out")
     p.set_defaults(func=run_simulate)
 
