@@ -16,7 +16,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 import specwarp  # noqa: E402,F401
 from specwarp.wire import fuzz  # noqa: E402
-from test_wire_fuzz import fuzz_frames  # noqa: E402
+from wire_trees import fuzz_frames  # noqa: E402
 
 
 def main() -> int:

@@ -20,7 +20,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 def main() -> int:
     import specwarp  # noqa: F401
     from specwarp import backend
-    from test_client_scenes import DEPTH, SCENES, moved, psnr
+    from client_scenes import DEPTH, SCENES, moved, psnr
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--size", default="320x180")

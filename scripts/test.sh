@@ -10,4 +10,5 @@ PY=${PYTHON:-python3}
 # the viewer's browser test drives Debian's Chromium through playwright (playwright's own browser
 # download cannot work offline)
 command -v chromium >/dev/null || (apt-get update -q && apt-get install -y -q chromium) || echo "chromium: not installed; the viewer's browser test will skip" >&2
-exec .venv/bin/python -m pytest -q "$@"
+# --durations=20: the CI log lists the twenty slowest tests (setup, call and teardown each)
+exec .venv/bin/python -m pytest -q --durations=20 "$@"

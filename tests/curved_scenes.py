@@ -1,7 +1,7 @@
 """Curved specular test scenes built in code (issue 12): a gold torus mesh (an OBJ with smooth
 vertex normals written at load time) in a textured room, gold and glass spheres under a uniform
 sky; the motions of the error budget; the 2×2 box-filtered PSNR. Used by
-``tests/test_client_fidelity.py`` and ``benchmarks/error_budget.py``. Noise-free lighting: point
+``tests/client/test_fidelity.py`` and ``benchmarks/error_budget.py``. Noise-free lighting: point
 and directional lights plus an analytic ambient term (the environment does not light surfaces).
 """
 from __future__ import annotations

@@ -115,3 +115,14 @@ def check_roundtrip(t: RayTree, data: bytes, cam_rtol: float = 0.0):
         assert (c.width, c.height, c.fov_y_deg, c.near, c.far, c.principal_point) == (d.width, d.height, d.fov_y_deg, d.near, d.far, d.principal_point)
         assert np.abs(c.world_to_cam - d.world_to_cam).max() <= cam_rtol * max(1.0, np.abs(c.world_to_cam).max())
     return u, info
+
+
+def fuzz_frames():
+    """A few small frames covering every compression, mapping, depth 1-3 and camera precision."""
+    return [
+        wire.encode(random_tree(h=12, w=20, depth=1, seed=1), compress="zstd"),
+        wire.encode(random_tree(h=9, w=13, depth=2, seed=2), depth_map="half", compress=None),
+        wire.encode(random_tree(h=7, w=11, depth=1, seed=3), depth_map="linear", compress="zlib"),
+        wire.encode(random_tree(h=8, w=8, depth=3, seed=4, drop=0.3), depth_map="inverse", compress="lzma", camera_precision=16),
+        wire.encode(random_tree(h=9, w=10, depth=2, seed=5, leaf_materials=True), compress="zstd"),  # leaf materials
+    ]

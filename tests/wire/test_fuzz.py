@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from specwarp import Material, MaterialTable, wire
 from specwarp.wire import fuzz
 
-from wire_trees import MATERIALS, check_roundtrip, random_tree
+from wire_trees import MATERIALS, check_roundtrip, fuzz_frames, random_tree
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -36,17 +36,6 @@ def test_property_roundtrip(h, w, depth, drop, seed, n_mat, depth_map, compress,
     assert not leaf_mat or all(p in t.material for p in t.paths)
     check_roundtrip(t, wire.encode(t, depth_map=depth_map, compress=compress, camera_precision=cam_bits),
                     cam_rtol=0.0 if cam_bits == 64 else 2e-7)
-
-
-def fuzz_frames():
-    """A few small frames covering every compression, mapping, depth 1-3 and camera precision."""
-    return [
-        wire.encode(random_tree(h=12, w=20, depth=1, seed=1), compress="zstd"),
-        wire.encode(random_tree(h=9, w=13, depth=2, seed=2), depth_map="half", compress=None),
-        wire.encode(random_tree(h=7, w=11, depth=1, seed=3), depth_map="linear", compress="zlib"),
-        wire.encode(random_tree(h=8, w=8, depth=3, seed=4, drop=0.3), depth_map="inverse", compress="lzma", camera_precision=16),
-        wire.encode(random_tree(h=9, w=10, depth=2, seed=5, leaf_materials=True), compress="zstd"),  # leaf materials
-    ]
 
 
 @pytest.mark.timeout(120)

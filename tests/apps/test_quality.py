@@ -85,7 +85,7 @@ def test_batched_exposure_equals_the_mean_of_single_warps(apps_setup):
     """The batched exposure (``Warper.warp_many``, one prepare) and the unbatched one
     (``batch=False``: S warps of the prepared tree, the sum kept in Dr.Jit) give the mean of
     independent ``Warper.warp(tree, camera)`` calls (tolerance 1e-5, float32 summation order);
-    more in tests/test_client_batch.py."""
+    more in tests/client/test_batch.py."""
     from specwarp.apps.rig import Exposure
     from specwarp.apps.views import expose, scene_depth
 

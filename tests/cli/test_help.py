@@ -6,7 +6,7 @@ import pytest
 
 from specwarp.cli import build_parser
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 README_COMMANDS = sorted(set(re.findall(r"(?:^|/)specwarp ([a-z-]+)", (ROOT / "README.md").read_text(), re.M)))
 
 

@@ -140,7 +140,7 @@ def test_docs_python_example_runs(pool_tree, monkeypatch):
     import os
     import re
 
-    doc = open(os.path.join(os.path.dirname(__file__), "..", "docs", "apps.md")).read()
+    doc = open(os.path.join(os.path.dirname(__file__), "..", "..", "docs", "apps.md")).read()
     code = re.search(r"```python\n(.*?)```", doc, re.S).group(1)
     monkeypatch.chdir(pool_tree)
     ns: dict = {}

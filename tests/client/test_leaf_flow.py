@@ -4,7 +4,7 @@ a glass ball through the root's diffuse flow instead of its own (wrong) specular
 solver's iteration cap ``max_iter = 0`` (Δ at the starting guess).
 
 Ground truth: the server's render of the new view; 320×180 (glass-sphere, showcase) or 160×90, a
-sideways move of 3% of ``Scene.scale`` plus a 2° turn (as tests/test_client_scenes.py).
+sideways move of 3% of ``Scene.scale`` plus a 2° turn (as tests/client/test_scenes.py).
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import specwarp  # noqa: F401
 from specwarp import RayTree
 from specwarp.errors import WarpError
 
-from test_client_scenes import moved, psnr
+from client_scenes import moved, psnr
 
 #: the tolerance of "ours >= naive" on glass-sphere and showcase (depth 1): measured margins are
 #: +0.04 dB (glass-sphere, specular pixels) and +0.12 dB (showcase), see docs/client.md

@@ -133,7 +133,7 @@ def test_fast_paths_give_the_same_warps(backend_name):
 
     from specwarp.client import Warper
     from specwarp.server import load_scene, render
-    from test_client_scenes import DEPTH, moved
+    from client_scenes import DEPTH, moved
 
     mods = {n: importlib.import_module(f"specwarp.client.{n}") for n, _ in FAST}
     saved = {(n, f): getattr(mods[n], f) for n, f in FAST}
