@@ -12,7 +12,6 @@ from . import _llvm
 
 _llvm.configure()
 
-from .camera import Camera  # noqa: E402
 from .errors import (  # noqa: E402
     BackendError,
     CameraError,
@@ -22,8 +21,20 @@ from .errors import (  # noqa: E402
     WarpError,
     WireError,
 )
-from .materials import Material, MaterialTable  # noqa: E402
-from .raytree import Node, RayTree  # noqa: E402
+
+#: the data types, imported on first use (``from specwarp import Camera``) so that ``import
+#: specwarp`` -- and ``specwarp --help`` -- loads no NumPy
+_LAZY = {"Camera": "camera", "Material": "materials", "MaterialTable": "materials", "Node": "raytree",
+         "RayTree": "raytree"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __version__ = "0.1.0"
 

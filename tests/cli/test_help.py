@@ -57,3 +57,35 @@ def test_help_imports_no_drjit():
     r = subprocess.run([sys.executable, "-c", code, "warp", "--help"], capture_output=True, text=True, timeout=120,
                        env=subprocess_env())
     assert r.returncode == 0 and "--solver" in r.stdout and "--backend" in r.stdout, r.stdout[-2000:]
+
+
+def test_every_command_help_imports_no_drjit():
+    """``specwarp COMMAND --help`` builds the full parser (every command module registers) but runs
+    no command: drjit, mitsuba and the renderer / client packages stay unimported, for all commands
+    (one fresh interpreter; modules only accumulate, so one check at the end covers every call)."""
+    import subprocess
+    import sys
+
+    from conftest import subprocess_env
+
+    from specwarp.cli import COMMANDS
+
+    code = ("import contextlib, io, json, sys\nfrom specwarp.cli import main\nrcs, outs = {}, {}\n"
+            "for c in sys.argv[1:]:\n"
+            "    buf = io.StringIO()\n"
+            "    with contextlib.redirect_stdout(buf):\n"
+            "        rcs[c] = main([c, '--help'])\n"
+            "    outs[c] = buf.getvalue()\n"
+            "heavy = ('drjit', 'mitsuba', 'specwarp.client', 'specwarp.server.renderer', 'specwarp.streaming.server')\n"
+            "print(json.dumps({'rc': rcs, 'out': outs, 'loaded': sorted(m for m in heavy if m in sys.modules)}))")
+    names = [n for n, _ in COMMANDS]
+    r = subprocess.run([sys.executable, "-c", code, *names], capture_output=True, text=True, timeout=300,
+                       env=subprocess_env())
+    assert r.returncode == 0, r.stderr[-2000:]
+    import json
+
+    doc = json.loads(r.stdout.strip().splitlines()[-1])
+    assert doc["loaded"] == [], doc["loaded"]
+    assert doc["rc"] == {n: 0 for n in names}
+    for n in names:
+        assert f"usage: specwarp {n}" in doc["out"][n] and "--backend" in doc["out"][n], doc["out"][n][:500]

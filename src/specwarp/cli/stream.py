@@ -1,7 +1,6 @@
 """Commands of the streaming area: ``serve``, ``client``, ``netem-proxy``, ``simulate``."""
 from __future__ import annotations
 
-import asyncio
 import json
 import logging
 import signal
@@ -159,6 +158,8 @@ def _setup_logging(quiet: bool = False) -> None:
 
 
 def run_serve(args) -> int:
+    import asyncio
+
     from specwarp.memory import check as check_memory, overscan
     from specwarp.streaming.server import ServerConfig, check_port_free, run_server
 
@@ -239,6 +240,8 @@ def run_client_cmd(args) -> int:
 
 
 def run_proxy(args) -> int:
+    import asyncio
+
     from specwarp.streaming.netsim import NetworkConditions
     from specwarp.streaming.proxy import Relay
 
