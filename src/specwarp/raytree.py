@@ -286,7 +286,7 @@ class RayTree:
                 magic = fh.read(4)
         except OSError as e:
             raise RayTreeError(f"{path}: cannot read ({e.strerror})") from None
-        if magic == b"SWRT":  # specwarp.wire.codec.MAGIC
+        if magic == b"SWRT":  # specwarp.wire.format.MAGIC
             raise RayTreeError(f"{path}: this is a wire frame, not a ray tree EXR; convert it first with "
                                f"`specwarp decode {path} -o tree.exr`")
         if magic != b"\x76\x2f\x31\x01":

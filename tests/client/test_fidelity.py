@@ -99,7 +99,7 @@ def test_server_sent_normals_roundtrip_and_gain(curved):
     reconstructed badly from depth: measured +4.2 dB at 10% sideways, 160×90)."""
     from specwarp import wire
     from specwarp.server import render
-    from specwarp.wire.codec import CHILDREN
+    from specwarp.materials import CHILDREN
 
     warper, cases = curved
     sc, cam, old, prep = cases["glass-sphere"]

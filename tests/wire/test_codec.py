@@ -12,7 +12,8 @@ import pytest
 from specwarp import RayTree, wire
 from specwarp.wire import depth as dm
 from specwarp.wire import fuzz
-from specwarp.wire.codec import _PLANE, _PREAMBLE
+from specwarp.wire.format import PLANE as _PLANE
+from specwarp.wire.format import PREAMBLE as _PREAMBLE
 
 from wire_trees import MATERIALS, check_roundtrip, random_tree, smooth_tree
 

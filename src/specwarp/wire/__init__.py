@@ -5,13 +5,18 @@
 >>> tree2 = decode(data, max_pixels=1920 * 1080)  # doctest: +SKIP  (validated RayTree)
 >>> inspect(data).size_report()              # doctest: +SKIP  (sizes vs the paper's formula)
 
-Layout, depth mappings, limits and measurements: ``docs/wire.md``; the codec is
-:mod:`specwarp.wire.codec`, the depth mappings :mod:`specwarp.wire.depth`.
+Layout, depth mappings, limits and measurements: ``docs/wire.md``. The codec's modules:
+:mod:`~specwarp.wire.format` (ids, limits, byte layouts, :class:`FrameInfo`), :mod:`~specwarp.wire.bits`
+(bit packing, filters, octahedral normals), :mod:`~specwarp.wire.compression`,
+:mod:`~specwarp.wire.header` (parse + validate; :func:`inspect`), :mod:`~specwarp.wire.encoder`,
+:mod:`~specwarp.wire.decoder`; the depth mappings :mod:`specwarp.wire.depth`.
 """
 from __future__ import annotations
 
 from . import depth
-from .codec import (
+from .decoder import decode
+from .encoder import choose_tone_scale, composite_bound, encode
+from .format import (
     COMPRESSIONS,
     DEFAULT_MAX_BYTES,
     DEFAULT_MAX_NODES,
@@ -22,14 +27,9 @@ from .codec import (
     VERSION,
     FrameInfo,
     PlaneInfo,
-    choose_tone_scale,
-    composite_bound,
-    decode,
-    encode,
-    frame_length,
-    inspect,
     paper_formula_bits,
 )
+from .header import frame_length, inspect
 from .depth import MAPPINGS as DEPTH_MAPPINGS
 from .errors import (
     BadCamera,

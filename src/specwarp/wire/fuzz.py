@@ -12,10 +12,11 @@ import zlib
 
 import numpy as np
 
-from . import codec
-
-_PRE = codec._PREAMBLE
-_PLANE = codec._PLANE
+from .decoder import decode
+from .format import C_LZMA, C_ZLIB, C_ZSTD, HARD_MAX_BYTES, HARD_MAX_PIXELS, MAGIC
+from .format import PLANE as _PLANE
+from .format import PREAMBLE as _PRE
+from .header import inspect
 _EXTREMES_F64 = [float("nan"), float("inf"), -float("inf"), 0.0, -1.0, 1e300, -1e300, 5e-324]
 _EXTREMES_U32 = [0, 1, 0xFFFFFFFF, 0x7FFFFFFF, 0x10000, 0x10001, 65535]
 
@@ -28,7 +29,7 @@ STRATEGIES = (
 def plane_table(frame: bytes) -> list[tuple[int, int, int]] | None:
     """[(descriptor offset in frame, payload offset, stored_len)] parsed leniently, or None."""
     try:
-        info = codec.inspect(frame, max_pixels=codec.HARD_MAX_PIXELS, max_bytes=codec.HARD_MAX_BYTES, max_nodes=255)
+        info = inspect(frame, max_pixels=HARD_MAX_PIXELS, max_bytes=HARD_MAX_BYTES, max_nodes=255)
     except Exception:
         return None
     hdr_end = info.header_bytes
@@ -89,7 +90,7 @@ def mutate(frame: bytes, rng: np.random.Generator, strategy: str | None = None) 
         return s, bytes(b) + rng.bytes(int(rng.integers(1, 64)))
     if s == "garbage":
         g = rng.bytes(int(rng.integers(0, 2048)))
-        return s, (codec.MAGIC + g if rng.random() < 0.5 else g)
+        return s, (MAGIC + g if rng.random() < 0.5 else g)
     if s == "header_bytes":
         for _ in range(int(rng.integers(1, 9))):
             i = int(rng.integers(_PRE.size, hdr_end))
@@ -128,15 +129,15 @@ def mutate(frame: bytes, rng: np.random.Generator, strategy: str | None = None) 
         if kind == 0:  # zstd without a content size
             import zstandard
 
-            payload, comp = zstandard.ZstdCompressor(level=1, write_content_size=False).compress(big), codec.C_ZSTD
+            payload, comp = zstandard.ZstdCompressor(level=1, write_content_size=False).compress(big), C_ZSTD
         elif kind == 1:  # zstd claiming the right size but holding more
             import zstandard
 
-            payload, comp = zstandard.ZstdCompressor(level=1).compress(big), codec.C_ZSTD
+            payload, comp = zstandard.ZstdCompressor(level=1).compress(big), C_ZSTD
         elif kind == 2:
-            payload, comp = zlib.compress(big, 9), codec.C_ZLIB
+            payload, comp = zlib.compress(big, 9), C_ZLIB
         else:
-            payload, comp = lzma.compress(big, preset=0), codec.C_LZMA
+            payload, comp = lzma.compress(big, preset=0), C_LZMA
         b[dpos + 4] = comp
         return s, _set_stored(b, planes, i, payload)
     if s == "splice" and planes and len(planes) > 1:  # another plane's payload in place of one
@@ -163,7 +164,7 @@ def run(frames: list[bytes], n: int, seed: int = 0, decode_kw: dict | None = Non
         strategies[s] += 1
         t0 = time.perf_counter()
         try:
-            t = codec.decode(g, **(decode_kw or {}))
+            t = decode(g, **(decode_kw or {}))
             t.validate()
             for node in t.nodes.values():
                 if not (np.isfinite(node.rgb).all() and not np.isnan(node.z).any()):
