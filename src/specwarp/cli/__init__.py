@@ -7,6 +7,10 @@ inside their functions. ``specwarp``, ``--help`` and ``--version`` alone build o
 parser from :data:`COMMANDS` (no command module imported, no drjit: ~0.3 s); a new command goes in
 that table too (``tests/test_cli_help.py`` compares it with the full parser's help).
 
+This package is the only code that knows argparse: a command's ``func`` turns the parsed options
+into a call of its area's functions with keyword arguments or a config dataclass (``ServerConfig``,
+``ClientConfig``, ``SimConfig``, ``ViewerConfig``, ``Exposure``); no area takes a ``Namespace``.
+
 Numeric options parse through the ``type=`` functions of :mod:`specwarp.cli.options` (ranges,
 finite numbers, units like ``100ms`` and ``5%``; one error line naming the option, exit code 2);
 ``tests/test_cli_options.py`` walks every command's options and fails on a plain ``type=float``.

@@ -85,10 +85,48 @@ def _check_out(path: str | None, exts: tuple[str, ...], option: str) -> None:
     check_writable(path, option)  # a real probe in the folder (root, read-only mounts, ENOTDIR)
 
 
-def run_render(args) -> int:
+def _camera(args, scene):
+    """The view: --camera (resized by --width/--height) or the scene's default camera."""
     from specwarp.camera import Camera
     from specwarp.cli import options as opt
-    from specwarp.errors import CameraError, SceneError
+    from specwarp.errors import CameraError
+
+    if args.camera:
+        cam = Camera.load(args.camera)
+        if args.width or args.height:
+            cam = cam.with_size(args.width or cam.width, args.height or cam.height)
+        if max(cam.width, cam.height) > opt.MAX_SIDE:  # the one size rule, also for camera files
+            raise CameraError(f"--camera: {cam.width}x{cam.height} in {args.camera} exceeds {opt.MAX_SIDE} px a side")
+    else:
+        nw, nh = scene.native_size or (640, 360)  # an XML sensor's film size, else 640x360
+        cam = scene.default_camera(args.width or nw, args.height or nh)
+    return cam
+
+
+def _write(args, res, cam) -> list[str]:
+    """Write the outputs asked for; the paths written."""
+    from specwarp.errors import CameraError
+
+    written = []
+    if args.output:
+        res.tree.save(args.output)
+        written.append(args.output)
+    if args.composite:
+        from specwarp.imageio import save_image
+
+        save_image(args.composite, res.composite)
+        written.append(args.composite)
+    if args.save_camera:
+        try:
+            cam.save(args.save_camera)
+        except OSError as e:
+            raise CameraError(f"--save-camera: cannot write {args.save_camera} ({e.strerror})") from None
+        written.append(args.save_camera)
+    return written
+
+
+def run_render(args) -> int:
+    from specwarp.errors import SceneError
 
     if not (args.output or args.composite or args.save_camera):
         raise SceneError("output: give at least one of -o TREE.exr, --composite GT.png|GT.exr, --save-camera CAM.json")
@@ -113,15 +151,7 @@ def run_render(args) -> int:
         scene = load_scene(args.scene)
     for w in caught:
         console.print(f"[yellow]warning:[/] {w.message}")
-    if args.camera:
-        cam = Camera.load(args.camera)
-        if args.width or args.height:
-            cam = cam.with_size(args.width or cam.width, args.height or cam.height)
-        if max(cam.width, cam.height) > opt.MAX_SIDE:  # the one size rule, also for camera files
-            raise CameraError(f"--camera: {cam.width}x{cam.height} in {args.camera} exceeds {opt.MAX_SIDE} px a side")
-    else:
-        nw, nh = scene.native_size or (640, 360)  # an XML sensor's film size, else 640x360
-        cam = scene.default_camera(args.width or nw, args.height or nh)
+    cam = _camera(args, scene)
 
     with Progress(TextColumn("[bold]render[/] {task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} nodes"),
                   TimeElapsedColumn(), console=console, transient=args.json, disable=args.json) as prog:
@@ -131,21 +161,7 @@ def run_render(args) -> int:
             prog.update(task, completed=done, total=total)
 
         res = render(scene, cam, depth=args.depth, spp=args.spp, gi=args.gi, seed=args.seed, progress=progress)
-    written = []
-    if args.output:
-        res.tree.save(args.output)
-        written.append(args.output)
-    if args.composite:
-        from specwarp.imageio import save_image
-
-        save_image(args.composite, res.composite)
-        written.append(args.composite)
-    if args.save_camera:
-        try:
-            cam.save(args.save_camera)
-        except OSError as e:
-            raise CameraError(f"--save-camera: cannot write {args.save_camera} ({e.strerror})") from None
-        written.append(args.save_camera)
+    written = _write(args, res, cam)
     summary = {
         "scene": scene.name,
         "width": cam.width,
