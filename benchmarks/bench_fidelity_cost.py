@@ -1,6 +1,5 @@
-"""Cost of issue 12's fidelity rules on the warp (in-process A/B, interleaved): the client as
-before them (``stages.FALLBACK_DEG``, ``AGREE_PX``, ``ROOT_COMPOSITE_READ`` off: bit-identical to
-it) against the default, on the same tree, warm, synchronised, median of N frozen (``dr.freeze``)
+"""Cost of issue 12's leaf fallback and rigid-subtree rule on the warp (in-process A/B,
+interleaved): ``Warper(fallback_deg=0.5, agree_px=0)`` against the default, on the same tree, warm, synchronised, median of N frozen (``dr.freeze``)
 and N instrumented warps per round, rounds interleaved A/B/A/B.
 
     PYTHONPATH=src python benchmarks/bench_fidelity_cost.py [--scene pool] [--size 1280x720] [--runs 10] [--rounds 3]
@@ -32,7 +31,6 @@ def main() -> int:
     import drjit as dr
 
     from specwarp.client import Warper
-    from specwarp.client import stages as S
     from specwarp.evaluation import motions
     from specwarp.server import load_scene, render
 
@@ -40,14 +38,12 @@ def main() -> int:
     cam = sc.default_camera(w, h)
     tree = render(sc, cam, depth=1).tree
     cam2 = motions.make("sideways-turn", sc, width=w, height=h)[-1]
-    default = (S.FALLBACK_DEG, S.AGREE_PX, S.ROOT_COMPOSITE_READ)
-    configs = {"before": (0.5, 0.0, False), "after": default}
+    configs = {"before": {"fallback_deg": 0.5, "agree_px": 0.0}, "after": {}}
     state = {}
 
     def setup(name):
-        S.FALLBACK_DEG, S.AGREE_PX, S.ROOT_COMPOSITE_READ = configs[name]
         if name not in state:
-            wf, wi = Warper(w, h, frozen=True), Warper(w, h, frozen=False)
+            wf, wi = Warper(w, h, frozen=True, **configs[name]), Warper(w, h, frozen=False, **configs[name])
             state[name] = (wf, wf.prepare(tree), wi, wi.prepare(tree))
         return state[name]
 
@@ -71,7 +67,6 @@ def main() -> int:
             res[name]["frozen"] += timed(wf, pf)
             res[name]["instrumented"] += timed(wi, pi)
             res[name]["stages"].append(wi.warp(pi, cam2).timings)
-    S.FALLBACK_DEG, S.AGREE_PX, S.ROOT_COMPOSITE_READ = default
     out = {"cpu": platform.processor() or platform.machine(), "load": os.getloadavg(), "size": [w, h], "scene": a.scene}
     print(f"{a.scene} {w}x{h}, {a.rounds} interleaved rounds x {a.runs} warps, load {out['load'][0]:.1f}")
     print("| config | frozen median ms | instrumented median ms |")

@@ -22,7 +22,7 @@ import numpy as np
 
 import specwarp
 from specwarp import backend, wire
-from specwarp.wire import study
+from specwarp.client import reference as study
 
 
 def render_cached(out: str, name: str, w: int, h: int, depth: int):
@@ -197,7 +197,7 @@ def sec_depth(a, res):
             rows.append(r)
         print(f"  depth study: {name} done", flush=True)
     res["depth_" + a.study_size] = res["depth"] = {"size": a.study_size,
-                    "normals": "client Warper.prepare (Dr.Jit)" if Warper else "reference (specwarp.wire.study, docs/conventions.md §4.2)",
+                    "normals": "client Warper.prepare (Dr.Jit)" if Warper else "reference (specwarp.client.reference, docs/conventions.md §4.2)",
                     "warp": "client Warper.warp, method=ours, solver=gn" if Warper else "client not available", "rows": rows}
     print(f"\n### Depth mappings at {a.study_size}: D-node normals vs the renderer's exact normals "
           f"(normals: {res['depth']['normals']}; 'raw' = unsmoothed cross products, NumPy); warp to a moved camera "

@@ -14,7 +14,7 @@ Oracles (all from :func:`specwarp.server.render` of the old or the new view, noi
                 view has the node): the whole specular flow, its solver and its hole filling.
 * ``all``       flow + geometry + fresnel + nodes: what is left is the root's hole filling.
 
-The oracle columns run with the rigid-subtree rule off (``stages.AGREE_PX = 0``, column
+The oracle columns run with the rigid-subtree rule off (``Warper(agree_px=0)``, column
 ``ours-keep``: ours without it), since that rule replaces the recomposed nodes by the naive
 warp's value where they move with the root and would hide what each stage costs.
 
@@ -62,39 +62,39 @@ def exact_flow(old, new, cam_old, cam_new):
     return np.stack([np.nan_to_num(x), np.nan_to_num(y)], -1).astype(np.float32), ok
 
 
-def oracle_warper_class():
+def oracle_stages_class():
     import drjit as dr
 
-    from specwarp.client import Warper
-    from specwarp.client import stages as S
-    from specwarp.client.kernels import MaterialArrays
+    from specwarp.client.diffuse_flow import diffuse_flow, warp_root
+    from specwarp.client.pipeline import Stages
+    from specwarp.client.types import NewNode
 
-    class OracleWarper(Warper):
-        """``Warper`` whose stages can be replaced by the renderer's (``self.oracle``: a dict of
+    class OracleStages(Stages):
+        """The client's stages, each replaceable by the renderer's (``self.oracle``: a dict of
         Dr.Jit arrays set per warp; instrumented path only)."""
 
         oracle: dict = {}
 
-        def _stage_root(self, inp, method, mark):
-            m, W, H, o = self.m, self.width, self.height, self.oracle
+        def root(self, ctx, opts, inp, method):
+            m, o = ctx.m, self.oracle
             if "flow" in o:
                 loc, valid = o["flow"]
             else:
-                loc, valid = S.diffuse_flow(m, W, H, inp["cam_new"], inp["nodes"]["D"], self.fpi_iterations)
+                loc, valid = diffuse_flow(ctx, inp.cam_new, inp.nodes["D"], opts.fpi_iterations)
             if method == "naive":
-                return S.NewNode(valid=valid, needed=m.Bool(valid) | True, loc=loc, P=None, inf=None, dir_in=None, rgb=None)
-            rootw = S.warp_root(m, W, H, inp["cam_new"], inp["nodes"]["D"], loc, valid, MaterialArrays(m, arrays=inp["mats"]))
+                return NewNode(valid=valid, needed=m.Bool(valid) | True, loc=loc, P=None, inf=None, dir_in=None, rgb=None)
+            rootw = warp_root(ctx, inp.cam_new, inp.nodes["D"], loc, valid, inp.materials(ctx))
             if "geometry" in o:
                 P, n, ok = o["geometry"]["D"]
                 ok = ok & rootw.valid & ~rootw.inf
                 rootw.P = dr.select(ok, P, rootw.P)
-                v = dr.normalize(rootw.P - inp["cam_new"].eye)
+                v = dr.normalize(rootw.P - inp.cam_new.eye)
                 rootw.dir_in = dr.select(ok, v, rootw.dir_in)
                 rootw.normal = dr.select(ok, n, rootw.normal)
             return rootw
 
-        def _stage_child(self, inp, p, par, rootw, method, solver, mark, sib=None):
-            nw = super()._stage_child(inp, p, par, rootw, method, solver, mark, sib)
+        def child(self, ctx, opts, inp, p, parent, rootw, method, solver, sibling=None, parent_delta=False):
+            nw = super().child(ctx, opts, inp, p, parent, rootw, method, solver, sibling, parent_delta)
             o = self.oracle
             if "nodes" in o and p in o["nodes"]:
                 rgb, ok = o["nodes"][p]
@@ -106,10 +106,10 @@ def oracle_warper_class():
                 nw.P = dr.select(ok, P, nw.P)
                 nw.normal = dr.select(ok, n, nw.normal)
             if "fresnel" in o and p in o["fresnel"]:
-                nw.extra["weight"] = o["fresnel"][p]
+                nw.weight = o["fresnel"][p]
             return nw
 
-    return OracleWarper
+    return OracleStages
 
 
 def upload_oracles(m, names, old, new, cam_old, cam_new):
@@ -158,17 +158,20 @@ def object_masks(new):
 
 
 # ------------------------------------------------------------------ main
-def run(scene_names, motions, oracles, size, depth_of, solver="gn", verbose=True):
+def run(scene_names, motions, oracles, size, depth_of, solver="gn", verbose=True, before=None):
     import specwarp  # noqa: F401
     from specwarp import backend
 
     backend.init()
-    from specwarp.client import stages as S
+    from specwarp.client import Warper
     from specwarp.server import render
 
     w, h = size
-    OW = oracle_warper_class()
-    warper = OW(w, h)
+    stages = oracle_stages_class()()
+    warper = Warper(w, h, frozen=False, stages=stages, **(before or {}))
+    # the oracle rows run with the rigid-subtree rule off (``Warper(agree_px=0)``): it replaces
+    # the recomposed nodes by the naive warp's value, and so would hide them
+    plain = Warper(w, h, frozen=False, stages=stages, **{**(before or {}), "agree_px": 0.0})
     m = warper.m
     rows = []
     for name in scene_names:
@@ -189,31 +192,27 @@ def run(scene_names, motions, oracles, size, depth_of, solver="gn", verbose=True
                     f = box2(img)
                     res[label] = {k: psnr(ref, f, mk) for k, mk in masks.items()}
 
-                warper.oracle = {}
+                stages.oracle = {}
                 t0 = time.perf_counter()
                 score("naive", warper.warp(prep, cam2, method="naive").image)
                 score("ours", warper.warp(prep, cam2, method="ours", solver=solver).image)
-                # the oracle rows run with the rigid-subtree rule off (``stages.AGREE_PX``): it
-                # replaces the recomposed nodes by the naive warp's value, and so would hide them
-                keep = S.AGREE_PX
-                S.AGREE_PX = 0.0
-                if keep > 0:
-                    score("ours-keep", warper.warp(prep, cam2, method="ours", solver=solver).image)
+                # (the oracle rows: ``plain``, the rigid-subtree rule off)
+                if warper.options.agree_px > 0:
+                    score("ours-keep", plain.warp(prep, cam2, method="ours", solver=solver).image)
                 for o in oracles:
                     names = ("flow", "geometry", "fresnel", "nodes") if o == "all" else (o,)
                     if o == "normals":
                         if prep_n is None:
                             internal = {p: old.normals[p] for p in old.tree.paths if old.tree.children(p)}
-                            prep_n = warper.prepare(old.tree, normals=internal)
-                        warper.oracle = {}
-                        score("+normals", warper.warp(prep_n, cam2, method="ours", solver=solver).image)
+                            prep_n = plain.prepare(old.tree, normals=internal)
+                        stages.oracle = {}
+                        score("+normals", plain.warp(prep_n, cam2, method="ours", solver=solver).image)
                         continue
-                    warper.oracle = upload_oracles(m, names, old, new, cam, cam2)
-                    score("+" + o, warper.warp(prep, cam2, method="ours", solver=solver).image)
+                    stages.oracle = upload_oracles(m, names, old, new, cam, cam2)
+                    score("+" + o, plain.warp(prep, cam2, method="ours", solver=solver).image)
                     if o == "flow":
-                        score("naive+flow", warper.warp(prep, cam2, method="naive").image)
-                warper.oracle = {}
-                S.AGREE_PX = keep
+                        score("naive+flow", plain.warp(prep, cam2, method="naive").image)
+                stages.oracle = {}
                 row = {"scene": name, "depth": depth, "motion": motion, "psnr": res, "seconds": time.perf_counter() - t0}
                 rows.append(row)
                 if verbose:
@@ -249,7 +248,7 @@ def main() -> int:
     ap.add_argument("--depths", default="1", help="tree depths, e.g. 1,2 (glass-sphere also at 2 by default)")
     ap.add_argument("--solver", default="gn")
     ap.add_argument("--before", action="store_true",
-                    help="the client as before issue 12's fidelity changes (stages.FALLBACK_DEG, AGREE_PX, ROOT_COMPOSITE_READ off: bit-identical to it)")
+                    help="the client without issue 12's leaf fallback and rigid-subtree rule (Warper(fallback_deg=0.5, agree_px=0); the root's composite read of issue 12 stays)")
     ap.add_argument("--json")
     ap.add_argument("--markdown")
     a = ap.parse_args()
@@ -261,15 +260,12 @@ def main() -> int:
             print(f"error: --oracles: unknown oracle {o!r} (expected {', '.join(ORACLES)})", file=sys.stderr)
             return 2
 
-    if a.before:
-        from specwarp.client import stages as S
-
-        S.FALLBACK_DEG, S.AGREE_PX, S.ROOT_COMPOSITE_READ = 0.5, 0.0, False
+    before = {"fallback_deg": 0.5, "agree_px": 0.0} if a.before else None
 
     def depth_of(name):
         return sorted(set(depths) | ({2} if name == "glass-sphere" else set()))
 
-    rows = run(a.scenes.split(","), a.motions.split(","), oracles, (w, h), depth_of, a.solver)
+    rows = run(a.scenes.split(","), a.motions.split(","), oracles, (w, h), depth_of, a.solver, before=before)
     md = markdown(rows, oracles)
     print(md)
     if a.json:

@@ -31,7 +31,8 @@ def main(argv=None) -> int:
     from specwarp.apps.views import scene_depth
     from specwarp.client import Warper
     from specwarp.client import batch as B
-    from specwarp.client.kernels import CamParams, MaterialArrays
+    from specwarp.client.kernels import CamParams
+    from specwarp.client.pipeline import StageInputs
     from specwarp.raytree import RayTree, parent_of
 
     backend.init(args.backend)
@@ -48,30 +49,27 @@ def main(argv=None) -> int:
     w = Warper(W, H)
     prep = w.prepare(tree)
     m = w.m
-    inp = {"cam_old": prep.cam, "nodes": prep.nodes, "mats": prep.mats.as_dict(), "old_composite": prep.old_composite,
-           "leaf_specular": prep.leaf_specular, "cam_new": CamParams.upload(m, cam)}
+    inp = StageInputs(cam_new=CamParams.upload(m, cam), cam_old=prep.cam, nodes=prep.nodes, mats=prep.mats.as_dict(),
+                      old_composite=prep.old_composite, leaf_specular=prep.leaf_specular)
     paths = prep.paths
-
-    def mark(name, *a):
-        if a:
-            dr.eval(*a)
+    ctx, opts, st = w.ctx, w.options, w.stages  # (no clock: each stage's outputs evaluated, untimed)
 
     def stages():
-        r = w._stage_root(inp, "ours", mark)
+        r = st.root(ctx, opts, inp, "ours")
         nn = {"D": r}
         for p in paths[1:]:
-            nn[p] = w._stage_child(inp, p, nn[parent_of(p)], r, "ours", "gn", mark)
+            nn[p] = st.child(ctx, opts, inp, p, nn[parent_of(p)], r, "ours", "gn")
         return nn
 
     nn = stages()
-    mats = MaterialArrays(m, arrays=inp["mats"])
-    acc = B._accumulate(w, mats, inp, "ours", paths, nn, None)
+    mats = inp.materials(ctx)
+    acc = B._accumulate(ctx, opts, mats, inp, "ours", paths, nn, None)
     dr.eval(acc)
     fns = {
         "root + child stages": stages,
-        "single warp's finish": lambda: dr.eval(w._stage_finish(inp, nn, {}, "ours", paths, mark)["image"]),
-        "fill='once' accumulation": lambda: dr.eval(B._accumulate(w, mats, inp, "ours", paths, nn, acc)),
-        "statistics": lambda: dr.eval(B._stats(w, "ours", paths, nn)),
+        "single warp's finish": lambda: dr.eval(st.finish(ctx, opts, inp, nn, {}, "ours", paths)["image"]),
+        "fill='once' accumulation": lambda: dr.eval(B._accumulate(ctx, opts, mats, inp, "ours", paths, nn, acc)),
+        "statistics": lambda: dr.eval(B._stats(ctx, "ours", paths, nn)),
     }
     for f in fns.values():
         f()

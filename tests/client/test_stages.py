@@ -158,22 +158,24 @@ def test_stage_units_and_fresnel(backend_name):
 
     from specwarp import backend
     from specwarp.client import kernels as K
-    from specwarp.client import stages as S
+    from specwarp.client.context import Context
+    from specwarp.client.diffuse_flow import splat
+    from specwarp.client.holes import push_pull
     from specwarp.materials import child_weights
 
     m = backend.dr_module()
     # splat: two sources into pixel 0 of a 2x1 image, the nearer (dist 1) wins
     target = m.Array2f([0.5, 0.7, 1.5], [0.5, 0.5, 0.5])
-    buf = S.splat(m, 3, 1, target, m.Float([3.0, 1.0, 2.0]), m.Bool([True, True, True]))
+    buf = splat(Context(m, 3, 1), target, m.Float([3.0, 1.0, 2.0]), m.Bool([True, True, True]))
     assert [int(v) & 0xFFFFFFFF for v in buf.numpy()] == [1, 2, 0xFFFFFFFF]
     # push-pull
     rgb = dr.unravel(m.Array3f, m.Float(np.arange(48, dtype=np.float32) / 48))
     valid = m.Bool(np.arange(16) % 3 == 0)
-    out = np.asarray(dr.ravel(S.push_pull(m, 4, 4, rgb, valid)).numpy()).reshape(16, 3)
+    out = np.asarray(dr.ravel(push_pull(Context(m, 4, 4), rgb, valid)).numpy()).reshape(16, 3)
     src = (np.arange(48) / 48).reshape(16, 3)
     assert np.isfinite(out).all() and np.allclose(out[::3], src[::3], atol=1e-6)
     assert out.min() >= src[::3].min() - 1e-6 and out.max() <= src[::3].max() + 1e-6
-    none = np.asarray(dr.ravel(S.push_pull(m, 4, 4, rgb, m.Bool(np.zeros(16, bool)))).numpy())
+    none = np.asarray(dr.ravel(push_pull(Context(m, 4, 4), rgb, m.Bool(np.zeros(16, bool)))).numpy())
     assert np.isfinite(none).all()
     # Fresnel
     table = MaterialTable((Material(), Material("dielectric", eta=1.5), Material("conductor", cond_eta=(0.2, 0.9, 1.1), cond_k=(3.0, 2.5, 2.2)),
@@ -260,4 +262,5 @@ def test_frozen_replay_equals_instrumented(mirror, method):
             ra, rb = a.warp(pa, c, method=method, solver=solver), b.warp(pb, c, method=method, solver=solver)
             assert np.abs(ra.image - rb.image).max() < 1e-5
             assert ra.converged == pytest.approx(rb.converged) and ra.iterations == pytest.approx(rb.iterations)
-    assert all(f.n_recordings <= 2 for f in b._frozen.values()), {k: f.n_recordings for k, f in b._frozen.items()}
+    rec = b.ctx.recordings
+    assert all(f.n_recordings <= 2 for f in rec.values()), {k: f.n_recordings for k, f in rec.items()}

@@ -324,7 +324,7 @@ def test_depth_mapping_normals_on_a_ground_plane():
     the decoded depth (NumPy reference of docs/conventions.md §4.2) against the exact normal: float depth gives
     ~1e-5°, the default log mapping ~0.01°; linear spends its codes on the far range (~0.8°, over
     ten times log's), half floats have 4.9e-4 relative precision everywhere."""
-    from specwarp.wire import study
+    from specwarp.client import reference as study
 
     t = smooth_tree(90, 160)
     D = t.nodes["D"]

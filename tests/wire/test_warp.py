@@ -14,7 +14,7 @@ import pytest
 import specwarp  # noqa: F401
 from specwarp import wire
 from specwarp.server import builtin_scenes
-from specwarp.wire import study
+from specwarp.client import reference as study
 
 W, H = 320, 180
 

@@ -2,13 +2,16 @@
 
 Public API: :class:`Warper` (one per image size and backend), :meth:`Warper.prepare` ->
 :class:`Prepared` (a decoded tree, reusable for many cameras), :meth:`Warper.warp` ->
-:class:`WarpResult`, and the module-level :func:`warp`. The stages are in
-:mod:`specwarp.client.stages`; the Dr.Jit building blocks in :mod:`specwarp.client.kernels`.
+:class:`WarpResult`, :meth:`Warper.warp_many` -> :class:`BatchResult`, and the module-level
+:func:`warp`. One module per paper stage (``decode``, ``normals``, ``diffuse_flow``,
+``specular_flow`` + ``specular_solve``, ``holes``, ``composite``), each with its NumPy twin in
+``reference``; the schedule in ``pipeline`` (single) and ``batch``; the data types in ``types``;
+the Dr.Jit building blocks in ``kernels`` and ``taps``.
 """
 from __future__ import annotations
 
 from ..errors import WarpError
-from .batch import BatchResult
-from .warper import METHODS, SOLVERS, Prepared, Warper, WarpResult, warp
+from .types import BatchResult, Prepared, WarpResult
+from .warper import METHODS, SOLVERS, Warper, warp
 
 __all__ = ["Warper", "Prepared", "WarpResult", "BatchResult", "warp", "WarpError", "METHODS", "SOLVERS"]

@@ -9,7 +9,7 @@ once (``Warper.prepare``) and runs the S warps as one batch:
   come back in one copy at the end.
 * **No per-sample tracing** with ``Warper(frozen=True)``: each per-sample stage (root, each child,
   finish) is recorded once by ``dr.freeze`` and replayed for every other sample and every later
-  batch (split like ``Warper._core``, so that no recording holds both a ``dr.compress`` and a
+  batch (split like the single warp, :mod:`specwarp.client.pipeline`, so that no recording holds both a ``dr.compress`` and a
   ``scatter_reduce``; the recordings are the batch's own, keyed like the warp's).
 * ``fill="each"`` (default): every sample is hole-filled and composited exactly as
   ``Warper.warp``, so the mean equals the mean of S single warps (to float32 summation order).
@@ -19,7 +19,7 @@ once (``Warper.prepare``) and runs the S warps as one batch:
   radiance ``w_c·I_c`` where that subtree is complete (the child and every needed descendant
   converged), the weight ``w̄_c`` (mean of the RGB weight) of those samples and of all that needed
   it. After the last sample, the children's mean radiance is push–pulled once (one lockstep
-  pyramid; :func:`~specwarp.client.stages.push_pull_many` with fractional weights, the weight of a pixel being the share of the samples that
+  pyramid; :func:`~specwarp.client.holes.push_pull_many` with fractional weights, the weight of a pixel being the share of the samples that
   needed the child and found it), scaled by the mean weight, added to the mean root colour, and
   the result push–pulled once with the share of the S samples that found the root as weight. Where
   every sample is complete this is exactly the mean of the single warps; elsewhere it is not: the
@@ -40,70 +40,29 @@ old composite.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import replace
 
+import drjit as dr
 import numpy as np
 
 from ..errors import WarpError
-from ..raytree import child_path, node_depth, parent_of, preorder
-from . import stages as S
-from .kernels import CamParams, MaterialArrays, Taps, concat, sum1
-from .warper import child_stats, sibling_first, stat_fractions
-
-FILLS = ("each", "once")
-
-
-def _dr():
-    import drjit as dr
-
-    return dr
+from ..raytree import child_path, node_depth, preorder
+from .composite import local_radiance, naive_read, rigid_share
+from .context import Context
+from .holes import push_pull_many
+from .kernels import CamParams, MaterialArrays, concat, sum1
+from .options import FILLS, METHODS, SOLVERS, WarpOptions
+from .pipeline import Stages, StageInputs, check_camera, node_stats, stat_fractions, tree_shape, warp_nodes
+from .taps import TAU_DIFFUSE, Taps
+from .types import BatchResult, Prepared
 
 
-@dataclass
-class BatchResult:
-    """The result of :meth:`Warper.warp_many <specwarp.client.Warper.warp_many>`.
-
-    Attributes:
-        image: (H, W, 3) float32 NumPy, the mean of the S warps (``mean=True``; holes filled, never
-            NaN), else None. image_dr: the same as a Dr.Jit Array3f.
-        images: ``mean=False``: the S warped images (each as ``Warper.warp``), NumPy and Dr.Jit
-            (``images_dr``); empty with ``mean=True``.
-        converged: {path: [fraction per sample]} (as ``WarpResult.converged``).
-        holes: {path: [fraction per sample]}. iterations: {path: [mean solver iterations per sample]}.
-        coverage: fraction of the pixels where at least one sample found the root.
-        sample_ms: wall milliseconds of each sample (synchronised after each). timings: {stage: ms}
-            of the batch (``samples``, ``fill``, ``download``, ``total``).
-        method, solver, fill: what ran. frozen: the stages were ``dr.freeze`` replays.
-    """
-
-    image: np.ndarray | None
-    image_dr: object
-    images: list = field(default_factory=list)
-    images_dr: list = field(default_factory=list)
-    converged: dict = field(default_factory=dict)
-    holes: dict = field(default_factory=dict)
-    iterations: dict = field(default_factory=dict)
-    coverage: float = 1.0
-    sample_ms: list = field(default_factory=list)
-    timings: dict = field(default_factory=dict)
-    method: str = "ours"
-    solver: str = "gn"
-    fill: str = "each"
-    frozen: bool = False
-
-    def mean_converged(self) -> dict:
-        """{path: mean converged fraction over the samples}."""
-        return {k: float(np.mean(v)) for k, v in self.converged.items()}
-
-
-def check_args(warper, prepared, cameras, method: str, solver: str, fill: str) -> list:
+def check_args(ctx: Context, prepared, cameras, method: str, solver: str, fill: str) -> list:
     """Validate ``warp_many``'s arguments (``WarpError`` naming the field); returns the cameras."""
-    from .warper import METHODS, SOLVERS, Prepared, _check_camera
-
     if not isinstance(prepared, Prepared):
         raise WarpError(f"prepared: expected the result of Warper.prepare(tree), got {type(prepared).__name__}")
-    if (prepared.width, prepared.height) != (warper.width, warper.height):
-        raise WarpError(f"prepared: expected a tree prepared at {warper.width}x{warper.height}, got {prepared.width}x{prepared.height}")
+    if (prepared.width, prepared.height) != (ctx.width, ctx.height):
+        raise WarpError(f"prepared: expected a tree prepared at {ctx.width}x{ctx.height}, got {prepared.width}x{prepared.height}")
     if method not in METHODS:
         raise WarpError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
     if solver not in SOLVERS:
@@ -116,83 +75,73 @@ def check_args(warper, prepared, cameras, method: str, solver: str, fill: str) -
     if not cameras:
         raise WarpError("cameras: expected at least one camera, got none")
     for i, c in enumerate(cameras):
-        _check_camera(c, warper.width, warper.height, f"cameras[{i}]")
+        check_camera(c, ctx.width, ctx.height, f"cameras[{i}]")
     return cameras
 
 
-def _shape_key(warper, prepared) -> tuple:
-    """What a recording depends on besides the method (as ``Warper._core``)."""
-    paths = preorder(prepared.nodes)
-    return tuple(paths) + tuple(p for p in paths if prepared.nodes[p].material is not None) \
-        + tuple("leaf:" + p for p in prepared.leaf_specular) + (warper.leaf_flow,)
-
-
-def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn", mean: bool = True, *,
-              fill: str = "each", on_sample=None) -> BatchResult:
+def warp_many(ctx: Context, opts: WarpOptions, stages: Stages, prepared: Prepared, cameras, method: str = "ours",
+              solver: str = "gn", mean: bool = True, *, fill: str = "each", frozen: bool = False,
+              on_sample=None) -> BatchResult:
     """Warp ``prepared`` to every camera of ``cameras`` (see the module doc).
 
     Args:
-        warper: the :class:`~specwarp.client.Warper` that prepared the tree.
-        prepared: ``warper.prepare(tree)``.
+        ctx, opts, stages: the warper's context (its recordings), options and stage functions.
+        prepared: ``Warper.prepare(tree)``.
         cameras: S >= 1 cameras of the warper's size.
         method, solver: as ``Warper.warp``.
         mean: return the mean image, else the S images (each as ``Warper.warp``; ``fill`` unused).
         fill: ``"each"`` (default) or ``"once"`` (see the module doc).
+        frozen: replay each per-sample stage from a ``dr.freeze`` recording.
         on_sample: optional callable run after each sample (progress bars).
     Raises:
         WarpError: an empty camera list, a camera of another size or not rigid, a bad option.
     """
-    dr, m = _dr(), warper.m
-    cameras = check_args(warper, prepared, cameras, method, solver, fill)
-    W, H, N = warper.width, warper.height, warper.width * warper.height
-    n_s = len(cameras)
+    cameras = check_args(ctx, prepared, cameras, method, solver, fill)
+    ctx = ctx.timed(None)  # the stages' marks evaluate each stage's outputs (no sync, no timing)
     t_start = time.perf_counter()
-    timings: dict[str, float] = {}
-    paths = preorder(prepared.nodes)
-    children = list(paths[1:]) if method in ("ours", "diffuse") else []
     per_sample = fill == "each" or not mean
-    inp0 = {"cam_old": prepared.cam, "nodes": prepared.nodes, "mats": prepared.mats.as_dict(),
-            "old_composite": prepared.old_composite, "leaf_specular": prepared.leaf_specular}
-    frozen = bool(getattr(warper, "frozen", False))
-    shape = _shape_key(warper, prepared)
+    acc, images_dr, stats, sample_ms = _samples(ctx, opts, stages, prepared, cameras, method, solver, mean,
+                                               per_sample, fill, frozen, on_sample)
+    timings = {"samples": sum(sample_ms)}
+    res = _download(ctx, prepared, method, mean, per_sample, acc, images_dr, stats, len(cameras), timings)
+    timings["total"] = (time.perf_counter() - t_start) * 1e3
+    return BatchResult(**res, sample_ms=sample_ms, timings=timings, method=method, solver=solver,
+                       fill="each" if per_sample else fill, frozen=frozen)
 
-    def mark(name, *arrays):  # the stages' marks: evaluate each stage's outputs (no sync, no timing)
-        if arrays:
-            dr.eval(*arrays)
+
+def _samples(ctx, opts, stages, prepared, cameras, method, solver, mean, per_sample, fill, frozen, on_sample):
+    """Run the S samples: ``(acc, images_dr, stats, sample_ms)`` (the running mean or sums, the
+    S images for ``mean=False``, the named statistics of each sample, its milliseconds)."""
+    m = ctx.m
+    paths = preorder(prepared.nodes)
+    inp0 = StageInputs(cam_new=prepared.cam, cam_old=prepared.cam, nodes=prepared.nodes, mats=prepared.mats.as_dict(),
+                       old_composite=prepared.old_composite, leaf_specular=prepared.leaf_specular)
+    shape = tree_shape(opts, inp0)
 
     def call(key, fn, *args):
         if frozen:
-            return warper._frozen_fn(("batch",) + key + (method, solver, shape), fn)(*args)
+            return ctx.frozen(("batch", key, method, solver, shape), fn)(*args)
         return fn(*args)
 
     def finish(i, nn):  # per-sample hole filling, composite and statistics, as a single warp
-        fin = warper._stage_finish(i, nn, None, method, paths, mark)
+        fin = stages.finish(ctx, opts, i, nn, None, method, paths)
         return fin["image"], fin["stats"]
 
     def accumulate(i, nn, a):
-        return _accumulate(warper, MaterialArrays(m, arrays=i["mats"]), i, method, paths, nn, a), \
-            _stats(warper, method, paths, nn)
+        return _accumulate(ctx, opts, i.materials(ctx), i, method, paths, nn, a), _stats(ctx, method, paths, nn)
 
-    acc = None
-    images_dr = [None] * n_s
-    stats = [None] * n_s
-    sample_ms = [0.0] * n_s
+    acc, n_s = None, len(cameras)
+    images_dr, stats, sample_ms = [None] * n_s, [None] * n_s, [0.0] * n_s
     dr.sync_thread()
     for i, cam in enumerate(cameras):
         ts = time.perf_counter()
         if method == "none":
-            images_dr[i] = m.Array3f(prepared.old_composite)
-            stats[i] = dr.zeros(m.Float, 1)
+            images_dr[i], stats[i] = m.Array3f(prepared.old_composite), {}
         else:
-            inp = dict(inp0, cam_new=CamParams.upload(m, cam))
-            rootw = call(("root",), lambda x: warper._stage_root(x, method, mark), inp)
-            nodes_new = {"D": rootw}
-            for p in children:
-                sib = nodes_new.get(sibling_first(p, children))
-                nodes_new[p] = call(("child", p), lambda x, par, root, sb, _p=p: warper._stage_child(x, _p, par, root, method, solver, mark, sb),
-                                    inp, nodes_new[parent_of(p)], rootw, sib)
+            inp = replace(inp0, cam_new=CamParams.upload(m, cam))
+            nodes_new = warp_nodes(ctx, opts, stages, inp, method, solver, call)
             if per_sample:
-                img, stats[i] = call(("finish",), finish, inp, nodes_new)
+                img, stats[i] = call("finish", finish, inp, nodes_new)
                 if mean:
                     acc = img if acc is None else acc + img
                 else:
@@ -205,10 +154,18 @@ def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn
         sample_ms[i] = (time.perf_counter() - ts) * 1e3
         if on_sample is not None:
             on_sample()
-    timings["samples"] = sum(sample_ms)
+    return acc, images_dr, stats, sample_ms
+
+
+def _finite(m, img):
+    return m.Array3f(*(dr.select(dr.isfinite(img[c]), img[c], 0.0) for c in range(3)))
+
+
+def _download(ctx, prepared, method, mean, per_sample, acc, images_dr, stats, n_s, timings) -> dict:
+    """The mean (or the S images) and the statistics, in one host copy each: BatchResult's fields."""
+    m, W, H, N = ctx.m, ctx.width, ctx.height, ctx.n
     t = time.perf_counter()
-    coverage = None
-    image = image_dr = None
+    coverage = image = image_dr = None
     images, out_dr = [], []
     inv = dr.opaque(m.Float, 1.0 / n_s)  # S as data: one kernel for every S
     if mean:
@@ -217,8 +174,8 @@ def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn
         elif per_sample:
             image_dr = acc * inv
         else:
-            image_dr, coverage = _finish_mean(warper, acc, inv)
-        image_dr = m.Array3f(*(dr.select(dr.isfinite(image_dr[c]), image_dr[c], 0.0) for c in range(3)))
+            image_dr, coverage = _finish_mean(ctx, acc, inv)
+        image_dr = _finite(m, image_dr)
         dr.eval(image_dr)
         dr.sync_thread()
         timings["fill"] = (time.perf_counter() - t) * 1e3
@@ -226,86 +183,85 @@ def warp_many(warper, prepared, cameras, method: str = "ours", solver: str = "gn
         image = np.asarray(dr.ravel(image_dr).numpy(), dtype=np.float32).reshape(H, W, 3)
     else:
         for img in images_dr:
-            img = m.Array3f(*(dr.select(dr.isfinite(img[c]), img[c], 0.0) for c in range(3)))
+            img = _finite(m, img)
             out_dr.append(img)
             images.append(np.asarray(dr.ravel(img).numpy(), dtype=np.float32).reshape(H, W, 3))
-    st = np.asarray(concat(m, stats).numpy(), dtype=np.float64).reshape(n_s, -1)
+    names = list(stats[0])
+    cols = {}
+    if names:
+        st = np.asarray(concat(m, [s[k] for s in stats for k in names]).numpy(), dtype=np.float64).reshape(n_s, -1)
+        cols = {k: st[:, j] for j, k in enumerate(names)}
     timings["download"] = (time.perf_counter() - t) * 1e3
     converged, holes, iterations = ({p: v.tolist() for p, v in d.items()} for d in stat_fractions(
-        method, prepared.paths, warper._stat_names(method, prepared), st, N))
+        method, prepared.paths, cols, N))
     if coverage is not None:
         coverage = float(coverage.numpy()[0]) / N
     elif "D" in converged:
         coverage = float(np.max(converged["D"]))  # a lower bound: per-sample paths count no union
     else:
         coverage = 1.0
-    timings["total"] = (time.perf_counter() - t_start) * 1e3
-    return BatchResult(image=image, image_dr=image_dr, images=images, images_dr=out_dr, converged=converged, holes=holes,
-                       iterations=iterations, coverage=coverage, sample_ms=sample_ms, timings=timings, method=method,
-                       solver=solver, fill="each" if per_sample else fill, frozen=frozen)
+    return dict(image=image, image_dr=image_dr, images=images, images_dr=out_dr, converged=converged, holes=holes,
+                iterations=iterations, coverage=coverage)
 
 
 # --------------------------------------------------------------------------- statistics
-def _stats(warper, method, paths, nodes_new):
-    """The statistics of one sample as one Float array (the order of ``Warper._stat_names``)."""
-    m = warper.m
+def _stats(ctx: Context, method, paths, nodes_new) -> dict:
+    """The named statistics of one sample (as a single warp's, :func:`~specwarp.client.pipeline.node_stats`)."""
     if method == "naive":  # (fill="once": the root's flow; a single warp also counts the gather's validity)
-        return sum1(m, 1.0, nodes_new["D"].valid)
-    return concat(m, [sum1(m, 1.0, nodes_new["D"].valid)] + child_stats(m, method, paths, nodes_new))
+        return {"D.valid": sum1(ctx.m, 1.0, nodes_new["D"].valid)}
+    return node_stats(ctx.m, method, paths, nodes_new)
 
 
 # --------------------------------------------------------------------------- shared hole filling
-def _subtree(m, mats, p, nodes_new):
+def _subtree(ctx: Context, mats, p, nodes_new):
     """``(I, ok)``: node ``p``'s subtree radiance at the new pixels without hole filling, and where it
     is complete (``p`` found, and every needed descendant complete)."""
-    dr = _dr()
     nd = nodes_new[p]
     kids = [cp for cp in (child_path(p, e) for e in "RT") if cp in nodes_new]
-    ok = m.Bool(nd.valid)
+    ok = ctx.m.Bool(nd.valid)
     sub = {}
     for cp in kids:
-        i_c, ok_c = _subtree(m, mats, cp, nodes_new)
+        i_c, ok_c = _subtree(ctx, mats, cp, nodes_new)
         sub[cp] = i_c
         ok &= ok_c | ~nodes_new[cp].needed
     base = dr.select(nd.valid, nd.rgb, 0.0)
-    return (S.local_radiance(m, mats, p, nodes_new, sub, base=base) if kids else base), ok
+    return (local_radiance(ctx, mats, p, nodes_new, sub, base=base) if kids else base), ok
 
 
-def _root_weights(m, mats, rootw):
+def _root_weights(mats, rootw):
     """Fresnel weights ``{"R": w_R, "T": w_T}`` of the root's material at the new view (as
-    :func:`~specwarp.client.stages.local_radiance`)."""
-    dr = _dr()
+    :func:`~specwarp.client.composite.local_radiance`)."""
     cos_i = dr.abs(dr.dot(rootw.dir_in, rootw.normal))
     cos_i = dr.select(rootw.inside, -cos_i, cos_i)
     w_r, w_t = mats.weights(rootw.material, cos_i, rootw.valid)
     return {"R": w_r, "T": w_t}
 
 
-def _accumulate(warper, mats, inp, method, paths, nodes_new, acc):
+def _accumulate(ctx: Context, opts: WarpOptions, mats: MaterialArrays, inp: StageInputs, method, paths, nodes_new, acc):
     """Add one sample to the running sums of ``fill="once"`` (see the module doc). ``acc``: None
     for the first sample."""
-    dr, m, W, H = _dr(), warper.m, warper.width, warper.height
+    m = ctx.m
     rootw = nodes_new["D"]
     if method == "naive":
-        taps = Taps(m, W, H, inp["nodes"]["D"].key, rootw.loc.x, rootw.loc.y, S.TAU_DIFFUSE, rootw.valid)
+        taps = Taps(ctx, inp.nodes["D"].key, rootw.loc.x, rootw.loc.y, TAU_DIFFUSE, rootw.valid)
         ok = rootw.valid & taps.valid
-        add = {"D": (dr.select(ok, taps.lerp(m.Array3f, inp["old_composite"]), 0.0), dr.select(ok, 1.0, 0.0))}
+        add = {"D": (dr.select(ok, taps.lerp(m.Array3f, inp.old_composite), 0.0), dr.select(ok, 1.0, 0.0))}
     else:
         base = rootw.rgb
         # ``ours``: the naive warp's share where the subtree moves rigidly with the root (as a single
-        # warp: ``stages.keep_naive_where_rigid``); the children's sums are weighted by the rest
-        a = S.rigid_share(m, W, H, paths, nodes_new) if method == "ours" else None
+        # warp: ``composite.keep_naive_where_rigid``); the children's sums are weighted by the rest
+        a = rigid_share(ctx, paths, nodes_new, opts.agree_mode) if method == "ours" else None
         if a is not None:
-            base = dr.select(a > 0.0, a * S.naive_read(m, W, H, rootw, inp["nodes"]["D"], inp["old_composite"], a > 0.0)
+            base = dr.select(a > 0.0, a * naive_read(ctx, rootw, inp.nodes["D"], inp.old_composite, a > 0.0)
                              + (1.0 - a) * base, base)
         add = {"D": (dr.select(rootw.valid, base, 0.0), dr.select(rootw.valid, 1.0, 0.0))}
         kids = [p for p in paths if node_depth(p) == 1]
-        wts = _root_weights(m, mats, rootw) if kids and rootw.material is not None else {}
+        wts = _root_weights(mats, rootw) if kids and rootw.material is not None else {}
         for p in kids:
             if p[-1] not in wts:
                 continue
             nw = nodes_new[p]
-            i_c, ok_c = _subtree(m, mats, p, nodes_new)
+            i_c, ok_c = _subtree(ctx, mats, p, nodes_new)
             w = wts[p[-1]]
             if a is not None:
                 w = (1.0 - a) * w
@@ -318,13 +274,13 @@ def _accumulate(warper, mats, inp, method, paths, nodes_new, acc):
     return {k: tuple(a + b for a, b in zip(acc[k], add[k])) for k in add}
 
 
-def _finish_mean(warper, acc, inv):
+def _finish_mean(ctx: Context, acc, inv):
     """The mean image from the running sums: each child's mean radiance over its complete samples,
     push–pulled with their share of the samples that need it as weight, times the children's
     summed weights, plus the root's colours, over the samples that found the root; then one
     weighted push–pull of that (weight: the share of the S samples that found the root). Returns
     ``(Array3f, number of pixels some sample found (Float, 1 entry))``."""
-    dr, m, W, H = _dr(), warper.m, warper.width, warper.height
+    m = ctx.m
     s_d, n_d = acc["D"]
     found = n_d > 0.0
     rn = dr.rcp(dr.maximum(n_d, 1e-20))
@@ -335,11 +291,11 @@ def _finish_mean(warper, acc, inv):
         for p in kids:
             s_c, w_ok, w_all = acc[p]
             items.append((s_c * dr.rcp(dr.maximum(w_ok, 1e-20)), dr.select(w_all > 0.0, w_ok / dr.maximum(w_all, 1e-20), 0.0)))
-        filled = S.push_pull_many(m, W, H, items)
+        filled = push_pull_many(ctx, items)
         for p, f in zip(kids, filled):
             img = img + acc[p][2] * f
     img = dr.select(found, img * rn, 0.0)
-    img = S.push_pull_many(m, W, H, [(img, n_d * inv)])[0]
+    img = push_pull_many(ctx, [(img, n_d * inv)])[0]
     return img, sum1(m, 1.0, found)
 
 

@@ -1,4 +1,4 @@
-"""Screen-space normals in a block layout: each SIMD lane owns 8 horizontally adjacent pixels
+"""Stage 2 (paper §3.3, docs/conventions.md §4): screen-space normals of a node, in a block layout: each SIMD lane owns 8 horizontally adjacent pixels
 (one *block*), so that every neighbour read of the 7×7 filter is a contiguous 32-byte packet load
 (``dr.gather`` of an 8-wide packet) instead of a vector gather per pixel, tap and channel.
 
@@ -29,7 +29,9 @@ from __future__ import annotations
 
 import drjit as dr
 
-from .kernels import gaussian_kernel
+from .kernels import gaussian_kernel, pixel_grid
+from .types import OldNode
+from .context import Context
 
 #: pixels per lane (the packet width)
 BLOCK = 8
@@ -252,17 +254,17 @@ def _block_masks(m, B: _Blocks, used, reach_v: int, reach_h: int):
     return nv, nh
 
 
-#: :func:`block_normals` replays a ``dr.freeze`` recording (one per size, radius and input kinds):
-#: the two kernels are ≈ 5 000 traced operations, whose tracing took longer than the kernels
-FREEZE = True
+#: :func:`block_normals`' ``dr.freeze`` recordings (one per size, radius and input kinds): the two
+#: kernels are ≈ 5 000 traced operations, whose tracing took longer than the kernels
 _FROZEN: dict = {}
 
 
-def block_normals(m, width: int, height: int, P, valid, inf, material, dir_in, used=None, radius: int = 3,
+def block_normals(ctx: Context, P, valid, inf, material, dir_in, used=None, radius: int = 3,
                   sigma: float = 1.5):
     """The filtered normals of a node (``stages.raw_normals`` + ``stages.blur_normals``) in the
     block layout; ``used``: see the module doc (None: every pixel). Returns Array3f."""
-    if not FREEZE or dr.flag(dr.JitFlag.FreezingScope):  # (inside a recording: part of it)
+    m, width, height = ctx.m, ctx.width, ctx.height
+    if dr.flag(dr.JitFlag.FreezingScope):  # (inside a recording: part of it)
         return _block_normals(m, width, height, P, valid, inf, material, dir_in, used, radius, sigma)
     key = (m.__name__, width, height, radius, sigma, material is None, used is None)
     fn = _FROZEN.get(key)
@@ -289,26 +291,87 @@ def _block_normals(m, width, height, P, valid, inf, material, dir_in, used, radi
     return _column_blur(m, B, P, hb, rn, matok, dir_in, taps, act_v)
 
 
-def upload_rgb(m, flat, n: int):
-    """An uploaded interleaved ``(r, g, b)`` image (``flat``: 3·n Float) as an Array3f with
-    non-finite values set to 0. Where ``n`` is a multiple of 8, each lane reads the 24 floats of
-    8 pixels as three packets and writes each channel as one packet (instead of three stride-3
-    gathers per pixel); bit-identical."""
-    if n % BLOCK or not PACKET_UPLOAD:
-        rgb = dr.unravel(m.Array3f, flat)
-        return m.Array3f(*(dr.select(dr.isfinite(rgb[c]), rgb[c], 0.0) for c in range(3)))
-    L = n // BLOCK
-    lane = dr.arange(m.UInt32, L)
-    v = []
-    for k in range(3):
-        a = dr.gather(m.ArrayXf, flat, lane * 3 + k, shape=(BLOCK, L))
-        v += [a[i] for i in range(BLOCK)]
-    ch = []
-    for c in range(3):
-        vals = [v[3 * i + c] for i in range(BLOCK)]
-        ch.append(dr.ravel(m.ArrayXf(*(dr.select(dr.isfinite(x), x, 0.0) for x in vals))))
-    return m.Array3f(*ch)
+# =================================================================================== the reference
+def raw_normals(ctx: Context, P, valid, inf, material, dir_in):
+    """Screen-space normals ``(W(l+(0,1)) − W(l)) × (W(l+(1,0)) − W(l))`` (paper §3.3), using on
+    each axis the valid, same-material neighbour with the smaller depth jump (forward or backward
+    difference), oriented to face against ``dir_in``. Returns ``(n, ok)``; ``n = 0`` where no
+    neighbour pair exists."""
+    m, width, height = ctx.m, ctx.width, ctx.height
+    idx, _, _ = pixel_grid(m, width, height)
+    yi = idx // width
+    xi = idx - yi * width
+    good = valid & ~inf
+    mat = material if material is not None else m.UInt32(0)
+
+    def side(di: int, inb):
+        j = m.UInt32(m.Int32(idx) + di)
+        ok = inb & good & dr.gather(m.Bool, good, j, inb & good)
+        ok &= dr.gather(m.UInt32, mat, j, ok) == mat if material is not None else ok
+        q = dr.gather(m.Array3f, P, j, ok)
+        return q, ok
+
+    def tangent(step: int, lo_ok, hi_ok):
+        qf, okf = side(step, hi_ok)
+        qb, okb = side(-step, lo_ok)
+        tf, tb = qf - P, P - qb
+        use_f = okf & (~okb | (dr.squared_norm(tf) <= dr.squared_norm(tb)))
+        return dr.select(use_f, tf, tb), okf | okb
+
+    tx, okx = tangent(1, xi > 0, xi + 1 < width)
+    ty, oky = tangent(width, yi > 0, yi + 1 < height)
+    n = dr.cross(ty, tx)
+    ok = okx & oky & (dr.squared_norm(n) > 0.0)
+    n = dr.select(ok, dr.normalize(n), 0.0)
+    n = dr.select(dr.dot(n, dir_in) > 0.0, -n, n)
+    return n, ok
 
 
-#: :func:`upload_rgb` in the block layout (off: ``dr.unravel``, the reference)
-PACKET_UPLOAD = True
+def blur_normals(ctx: Context, n, ok, P, material, dir_in, radius: int = 3, sigma: float = 1.5, plane_tol: float = 0.15):
+    """Separable ``(2r+1)²`` Gaussian of the raw normals (paper §3.3; 7×7 by default) that skips
+    invalid neighbours and depth discontinuities: a neighbour counts only when it has a raw normal,
+    the same material, and lies within ``plane_tol`` (sine of the angle) of the centre's tangent
+    plane. Falls back to ``-dir_in`` where nothing counts. Returns unit normals facing ``-dir_in``."""
+    m, width, height = ctx.m, ctx.width, ctx.height
+    idx, _, _ = pixel_grid(m, width, height)
+    yi = idx // width
+    xi = idx - yi * width
+    taps = gaussian_kernel(radius, sigma)
+    n_c = n
+    out = n
+    for axis in (0, 1):
+        acc = dr.zeros(m.Array3f, width * height)
+        for k, wk in zip(range(-radius, radius + 1), taps):
+            if axis == 0:
+                inb = (m.Int32(xi) + k >= 0) & (m.Int32(xi) + k < width)
+                j = m.UInt32(m.Int32(idx) + k)
+            else:
+                inb = (m.Int32(yi) + k >= 0) & (m.Int32(yi) + k < height)
+                j = m.UInt32(m.Int32(idx) + k * width)
+            use = inb & ok & dr.gather(m.Bool, ok, j, inb & ok)
+            if material is not None:
+                use &= dr.gather(m.UInt32, material, j, use) == material
+            if k != 0:
+                dp = dr.gather(m.Array3f, P, j, use) - P
+                use &= dr.abs(dr.dot(dp, n_c)) <= plane_tol * dr.norm(dp)
+            acc += dr.select(use, wk * dr.gather(m.Array3f, out, j, use), 0.0)
+        out = acc
+        dr.eval(out)
+    good = dr.squared_norm(out) > 1e-12
+    out = dr.select(good, dr.normalize(out), -dir_in)
+    return dr.select(dr.dot(out, dir_in) > 0.0, -out, out)
+
+
+def reconstruct_normals(ctx: Context, node: OldNode, radius: int = 3, sigma: float = 1.5, used=None):
+    """Stage 2: screen-space normals of ``node`` (raw cross products, then the filtered blur):
+    :func:`block_normals` where the width is a multiple of 8 (bit-identical), else the reference
+    :func:`raw_normals` + :func:`blur_normals`. ``used``: the pixels whose own normal is read (see
+    the module doc; the normals of their 3×3 neighbourhoods are exact, elsewhere they may be
+    ``-dir_in``); None: all."""
+    width, height = ctx.width, ctx.height
+    if supported(width, height):
+        return block_normals(ctx, node.P, node.valid, node.inf, node.material, node.dir_in, used,
+                             radius, sigma)
+    n, ok = raw_normals(ctx, node.P, node.valid, node.inf, node.material, node.dir_in)
+    dr.eval(n, ok)
+    return blur_normals(ctx, n, ok, node.P, node.material, node.dir_in, radius, sigma)

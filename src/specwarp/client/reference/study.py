@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..camera import Camera
+from ...camera import Camera
 
 
 def positions(camera: Camera, z: np.ndarray) -> np.ndarray:

@@ -1,0 +1,144 @@
+"""Stage 7 (paper §3.5, docs/conventions.md §3): the composite ``I = D + w_R·R + w_T·T``
+(recursively) with Fresnel weights at the new view, the hole filling of every node's subtree
+radiance (bottom-up) and the rigid-subtree rule (keep the naive warp's value where the subtree
+moves with the surface).
+"""
+from __future__ import annotations
+
+import drjit as dr
+
+from ..raytree import child_path, node_depth
+from .holes import push_pull_many
+from .kernels import KIND_DIFFUSE, MaterialArrays
+from .options import AGREE_MODE
+from .taps import TAU_DIFFUSE, Taps
+from .types import NewNode, OldNode
+from .context import Context
+
+
+def _radiance(ctx: Context, mats: MaterialArrays, p: str, nodes: dict, filled: dict):
+    kids = {cp: _radiance(ctx, mats, cp, nodes, filled) for cp in (child_path(p, e) for e in "RT") if cp in nodes}
+    return local_radiance(ctx, mats, p, nodes, kids, base=filled[p])
+
+
+def node_radiance(ctx: Context, mats: MaterialArrays, paths: list[str], nodes: dict, filled: dict):
+    """Stage 7: ``I(node) = rgb(node) + Σ_c w_c·I(c)`` from the leaves up (docs/conventions.md §3), with Fresnel
+    weights of the node's material at ``cos θ = −dir_in·n`` (negative when the ray travels inside
+    the medium). ``filled``: hole-filled rgb per path. Returns the root radiance (Array3f).
+
+    (A module-level recursion, not a recursive closure: a closure that refers to itself is a
+    reference cycle that would keep every array of the frame alive until the next GC pass.)"""
+    return _radiance(ctx, mats, "D", nodes, filled)
+
+
+def local_radiance(ctx: Context, mats: MaterialArrays, p: str, nodes: dict, filled_children: dict, base=None):
+    """``I(p) = base + Σ_c w_c·F(c)`` at one node, from its children's *hole-filled subtree
+    radiance* ``F(c)`` (``filled_children``); ``base`` defaults to the node's own ``rgb``. Used
+    bottom-up by :func:`fill_and_composite` and recursively by :func:`node_radiance`."""
+    m = ctx.m
+    node = nodes[p]
+    c = node.rgb if base is None else base
+    kids = [(e, child_path(p, e)) for e in "RT" if child_path(p, e) in filled_children]
+    if not kids or node.material is None:
+        return c
+    def add_children(c):
+        cos_i = dr.abs(dr.dot(node.dir_in, node.normal))
+        cos_i = dr.select(node.inside, -cos_i, cos_i)
+        w_r, w_t = mats.weights(node.material, cos_i, node.valid)
+        for e, cp in kids:
+            # (``NewNode.weight``: given weights, the error budget's Fresnel oracle)
+            wgt = nodes[cp].weight if nodes[cp].weight is not None else (w_r if e == "R" else w_t)
+            c = c + dr.select(nodes[cp].needed, wgt * filled_children[cp], 0.0)
+        return c
+
+    # a symbolic ``if``: SIMD packets of diffuse surfaces only (no child needed anywhere in them)
+    # skip the Fresnel weights and the children's reads (in a frozen warp, also their last push)
+    has_kids = node.valid & (mats.kind_of(node.material, node.valid) != KIND_DIFFUSE)
+    return dr.if_stmt(args=(m.Array3f(c),), cond=has_kids, true_fn=add_children, false_fn=lambda c: c,
+                      label="composite children")
+
+
+def rigid_share(ctx: Context, paths, nodes: dict, agree_mode: str = AGREE_MODE):
+    """The share ``a`` in [0, 1] of the naive warp's value at each new pixel (see
+    :func:`keep_naive_where_rigid`): the smallest ``NewNode.rigid`` of the needed child nodes
+    (:func:`specwarp.client.specular_flow.specular_flow`, ``agree_mode`` as there:
+    ``clip(2 − parallax/agree_px, 0, 1)``); 0 where the root was not found or no child is needed.
+    None where the rule is off (``agree_px`` 0: no ``rigid``) or the tree has no children."""
+    m, width, height = ctx.m, ctx.width, ctx.height
+    rootw = nodes["D"]
+    kids = [p for p in paths if p != "D"]
+    if not kids or any(nodes[p].rigid is None for p in kids):
+        return None
+    a = m.Float(1.0)
+    anyk = dr.zeros(m.Bool, width * height)
+    for p in kids:
+        nw = nodes[p]
+        # (each node against its parent: the product over a path is its rigidity against the root)
+        r = nw.rigid if agree_mode == "parallax" else dr.select(nw.valid, nw.rigid, 0.0)
+        a = dr.minimum(a, dr.select(nw.needed, r, 1.0))
+        anyk |= nw.needed
+    return dr.select(rootw.valid & anyk, a, 0.0)
+
+
+def naive_read(ctx: Context, rootw: NewNode, old_root: OldNode, old_composite, active):
+    """The naive warp's value at the new pixels (the old composite read through the root's flow):
+    the root read's own (``NewNode.naive`` of ``diffuse_flow.warp_root``), else one more fetch."""
+    m = ctx.m
+    if rootw.naive is not None:
+        return rootw.naive
+    taps = Taps(ctx, old_root.key, rootw.loc.x, rootw.loc.y, TAU_DIFFUSE, active)
+    return dr.select(active & taps.valid, taps.lerp(m.Array3f, old_composite), 0.0)
+
+
+def keep_naive_where_rigid(ctx: Context, paths, nodes: dict, old_root: OldNode, old_composite, img,
+                           agree_mode: str = AGREE_MODE):
+    """Where the subtree moves rigidly with the root, keep the naive warp's value (never worse
+    than naive by construction under a pure rotation, where the diffuse flow is exact for every
+    node: recomposing the nodes would only add their separate resampling and Fresnel weights
+    recomputed from interpolated normals): ``a·naive + (1 − a)·img`` with ``a`` of
+    :func:`rigid_share`, ``naive`` of :func:`naive_read` (a symbolic ``if`` on ``a > 0``)."""
+    m = ctx.m
+    a = rigid_share(ctx, paths, nodes, agree_mode)
+    if a is None:
+        return img
+    rootw = nodes["D"]
+    use = a > 0.0
+
+    def blend(img, a):
+        nv = naive_read(ctx, rootw, old_root, old_composite, use)
+        return a * nv + (1.0 - a) * img
+
+    return dr.if_stmt(args=(m.Array3f(img), a), cond=use, true_fn=blend, false_fn=lambda img, a: img,
+                      label="keep naive where rigid")
+
+
+def fill_and_composite(ctx: Context, mats: MaterialArrays, paths: list[str], nodes: dict, mark=None,
+                       before_composite=None):
+    """Stages 6 + 7 bottom-up: for the deepest level first, every node's subtree radiance
+    ``I(p) = rgb(p) + Σ_c w_c·F(c)`` is formed where the node was found, then hole-filled by
+    push–pull over the node's valid pixels, ``F(p)`` (all nodes of a level in one lockstep pyramid).
+    Filling the subtree radiance, not just the node's own colour, keeps the contribution of an
+    internal node's children where the node itself did not converge (a glass face whose own colour
+    is 0). Returns ``(composite at valid root pixels, {path: F(path)})``; the root's holes are left
+    to the caller. ``before_composite``: called just before the composite is evaluated."""
+    filled: dict = {}
+    depth = max((node_depth(p) for p in paths), default=0)
+    for lv in range(depth, 0, -1):
+        level = [p for p in paths if node_depth(p) == lv]
+        rad = [local_radiance(ctx, mats, p, nodes, filled) for p in level]
+        outs = push_pull_many(ctx, [(r, nodes[p].valid) for r, p in zip(rad, level)])
+        filled.update(zip(level, outs))
+        if mark is not None:
+            # the coarse levels are evaluated; the finest stays lazy, fused into its reader (the
+            # composite's branch on non-diffuse pixels, or the next level's pyramid), so it is
+            # formed only where a parent needs it (measured at 720p, pool: a 2.4 ms full-size
+            # R+T kernel less, with 2 threads)
+            mark("hole_fill." + "+".join(level))
+    img = local_radiance(ctx, mats, "D", nodes, filled)
+    if before_composite is not None:
+        # (full-size reductions scheduled here run in the composite's kernel, not in one of
+        # their own: measured at 720p, 2 threads, R+T fill −1.1 ms, composite +0.7 ms)
+        before_composite()
+    if mark is not None:
+        mark("composite", img)
+    return img, filled

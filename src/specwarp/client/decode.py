@@ -1,0 +1,248 @@
+"""The decode (paper §3.3, docs/conventions.md §4): stage 1, root positions
+``Wd = eye + Z·dir(pixel)``; stage 3, specular positions ``Ws = W_parent + Z_s·reflect/refract(v, n, η)``;
+a whole tree's decode (:func:`decode_tree`: positions, normals, specular positions, the old
+composite, the interleaved copies the fetches read); the upload of a node's colours. Stage 2, the
+normals, is :mod:`specwarp.client.normals`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import drjit as dr
+
+from ..raytree import parent_of
+from .composite import node_radiance
+from .context import Context
+from .kernels import (KIND_DIELECTRIC, KIND_DIFFUSE, KIND_THIN, CamParams, MaterialArrays, concat, interleave,
+                      pixel_grid, reflect, refract, sum1, total)
+from .normals import BLOCK, reconstruct_normals
+from .types import Array3f, Bool, Float, NewNode, OldNode, UInt32
+
+
+def decode_positions(ctx: Context, cam, z, valid):
+    """Root positions (paper §3.3, "Diffuse position"): ``Wd = eye + Z·dir(pixel centre)``.
+
+    Args:
+        z: (N) Float ray length from the eye, +inf = environment. valid: (N) Bool.
+    Returns:
+        ``(P, dir, inf)``: Array3f position (or unit direction where ``inf``), Array3f unit ray
+        direction, Bool.
+    """
+    m, width, height = ctx.m, ctx.width, ctx.height
+    _, x, y = pixel_grid(m, width, height)
+    d = cam.ray_dir(x, y)
+    inf = valid & dr.isinf(z)
+    zz = dr.select(valid & ~inf, z, 0.0)
+    P = dr.select(inf, d, cam.eye + zz * d)
+    return P, d, inf
+
+
+def specular_direction(ctx: Context, mats: MaterialArrays, event: str, v, n, mat, inside, active=True):
+    """The child ray of ``event`` at a hit: reflect, or refract with ``η`` from the material table
+    on the correct side (``inside``: the ray travels in the medium, relative IOR ``η``; else ``1/η``);
+    a thin dielectric transmits undeviated. Returns ``(direction, ok, child_inside)``."""
+    m = ctx.m
+    if event == "R":
+        return reflect(v, n), m.Bool(active), inside
+    kind = mats.kind_of(mat, active)
+    eta = dr.select(active, mats.eta_of(mat, active), 1.0)
+    eta_rel = dr.select(inside, eta, dr.rcp(eta))
+    t, ok = refract(v, n, eta_rel)
+    thin = kind == KIND_THIN
+    t = dr.select(thin, v, t)
+    ok = active & (ok | thin)
+    child_inside = dr.select(kind == KIND_DIELECTRIC, ~inside, inside)
+    return t, ok, child_inside
+
+
+def specular_positions(ctx: Context, mats: MaterialArrays, event: str, parent: OldNode, z, valid):
+    """Stage 3 (paper Eq. 1): ``Ws = W_parent + Z_s·ŝ`` with ``ŝ`` the reflected or refracted
+    parent ray. Returns ``(P, dir, inf, inside, ok)``; ``P`` is the direction where ``Z_s = +inf``."""
+    d, ok, inside = specular_direction(ctx, mats, event, parent.dir_in, parent.normal, parent.material, parent.inside, parent.valid)
+    ok &= valid & parent.valid & ~parent.inf
+    inf = ok & dr.isinf(z)
+    zz = dr.select(ok & ~inf, z, 0.0)
+    P = dr.select(inf, d, parent.P + zz * d)
+    return P, d, inf, inside, ok
+
+
+def upload_rgb(m, flat, n: int):
+    """An uploaded interleaved ``(r, g, b)`` image (``flat``: 3·n Float) as an Array3f with
+    non-finite values set to 0. Where ``n`` is a multiple of 8, each lane reads the 24 floats of
+    8 pixels as three packets and writes each channel as one packet (instead of three stride-3
+    gathers per pixel); bit-identical."""
+    if n % BLOCK:
+        rgb = dr.unravel(m.Array3f, flat)
+        return m.Array3f(*(dr.select(dr.isfinite(rgb[c]), rgb[c], 0.0) for c in range(3)))
+    L = n // BLOCK
+    lane = dr.arange(m.UInt32, L)
+    v = []
+    for k in range(3):
+        a = dr.gather(m.ArrayXf, flat, lane * 3 + k, shape=(BLOCK, L))
+        v += [a[i] for i in range(BLOCK)]
+    ch = []
+    for c in range(3):
+        vals = [v[3 * i + c] for i in range(BLOCK)]
+        ch.append(dr.ravel(m.ArrayXf(*(dr.select(dr.isfinite(x), x, 0.0) for x in vals))))
+    return m.Array3f(*ch)
+
+
+# =================================================================================== the whole tree
+@dataclass
+class Decoded:
+    """What :func:`decode_tree` returns.
+
+    Attributes:
+        nodes: {path: OldNode} in pre-order. comp: the old composite (Array3f).
+        comp_k: (4N) Float, the old composite and the root's key interleaved (the naive warp's read).
+        leaf_refr: {leaf path: Bool}: where a child of the root that is a leaf hit a refractive
+            surface (``leaf_flow`` not ``specular``). leaf_mat: {leaf path: UInt32} its materials.
+        counts: {leaf path: Float (1)}: the pixel count of ``leaf_refr``.
+    """
+
+    nodes: dict[str, OldNode]
+    comp: Array3f
+    comp_k: Float
+    leaf_refr: dict[str, Bool] = field(default_factory=dict)
+    leaf_mat: dict[str, UInt32] = field(default_factory=dict)
+    counts: dict[str, Float] = field(default_factory=dict)
+
+
+def _root_node(ctx: Context, cam: CamParams, up) -> OldNode:
+    """Stage 1 on the uploaded root ``(rgb, z, valid, material)``; non-positive depths are invalid."""
+    m = ctx.m
+    rgb, z, valid, mat = up
+    z = dr.select(valid & ~(z > 0.0), 0.0, z)
+    valid = valid & (z > 0.0) & ~dr.isnan(z)
+    P, d, inf = decode_positions(ctx, cam, z, valid)
+    root = OldNode(valid=valid, key=dr.select(valid, z, -1.0), z=z, inf=inf, P=P, dir_in=d,
+                   rgb=dr.select(valid, rgb, 0.0), material=mat, inside=dr.zeros(m.Bool, ctx.n))
+    ctx.mark("decode_positions", P, inf, root.key)
+    return root
+
+
+def _child_node(ctx: Context, mats: MaterialArrays, event: str, parent: OldNode, up) -> OldNode:
+    """Stage 3 on an uploaded child ``(rgb, z, valid, material)`` of the decoded ``parent``."""
+    rgb, z, valid, mat = up
+    valid = valid & (z > 0.0) & ~dr.isnan(z)
+    P, d, inf, inside, ok = specular_positions(ctx, mats, event, parent, z, valid)
+    valid = valid & ok
+    return OldNode(valid=valid, key=dr.select(valid, z, -1.0), z=z, inf=inf, P=P, dir_in=d,
+                   rgb=dr.select(valid, rgb, 0.0), material=mat, inside=inside)
+
+
+def _normals(ctx: Context, nd: OldNode, used, given=None):
+    """Stage 2 of an internal node where it is read (``used``: the non-diffuse pixels, for their
+    specular children and Fresnel weights; the bilinear taps around them are exact too); ``given``
+    (Array3f): the renderer's normals, used where they are non-zero."""
+    rec = reconstruct_normals(ctx, nd, used=used)
+    return rec if given is None else _with_given(nd, rec, given)
+
+
+def _with_given(nd: OldNode, rec, given):
+    n_ok = dr.squared_norm(given) > 0.5
+    n_up = dr.normalize(given)
+    n_up = dr.select(dr.dot(n_up, nd.dir_in) > 0.0, -n_up, n_up)
+    return dr.select(n_ok, n_up, rec)
+
+
+def decode_tree(ctx: Context, up: dict, cam: CamParams, mats: MaterialArrays, paths: list[str], internal: list[str],
+                leaf_flow: str = "parent", normals: dict | None = None) -> Decoded:
+    """Stages 1–3 of an uploaded tree (``up``: {path: (rgb Array3f, z Float, valid Bool, material
+    UInt32 or None)}): root positions, normals of the ``internal`` nodes (``normals``: given ones,
+    {path: Array3f}), specular positions, the leaves' refractive masks and pixel counts, the
+    interleaved copies the fetches read, and the old composite. Everything after the normals is per
+    pixel and evaluated as one kernel (each reads the parent's position, normal, direction and
+    material once)."""
+    m = ctx.m
+    nodes: dict[str, OldNode] = {"D": _root_node(ctx, cam, up["D"])}
+    leaf_refr, leaf_mat, counts = {}, {}, {}
+    for p in paths:
+        if p != "D":
+            nodes[p] = _child_node(ctx, mats, p[-1], nodes[parent_of(p)], up[p])
+        nd = nodes[p]
+        if p in internal:
+            used = nd.valid & (mats.kind_of(nd.material, nd.valid) != KIND_DIFFUSE)
+            if p != "D":
+                dr.eval(nd.P, nd.valid, nd.inf, nd.material, nd.dir_in, used)
+                ctx.mark("specular_positions")
+            nd.normal = _normals(ctx, nd, used, (normals or {}).get(p))
+            ctx.mark("normals", nd.normal)
+        elif nd.material is not None:
+            # a leaf: its material spawns nothing in this tree, but says where its hit is specular
+            if p in ("R", "T") and leaf_flow != "specular":  # a child of the root (see ``Warper``'s leaf_flow)
+                kind = mats.kind_of(nd.material, nd.valid)
+                leaf_refr[p] = nd.valid & ~nd.inf & ((kind == KIND_DIELECTRIC) | (kind == KIND_THIN))
+                leaf_mat[p] = nd.material
+                counts[p] = sum1(m, 1.0, leaf_refr[p])
+            nd.material = None
+    comp, comp_k = _interleave(ctx, mats, paths, nodes)
+    root = nodes["D"]
+    outs = [comp, comp_k, root.pn, list(leaf_refr.values()), list(counts.values()), root.spec_old]
+    for nd in nodes.values():
+        outs += [nd.valid, nd.key, nd.z, nd.inf, nd.P, nd.dir_in, nd.rgb, nd.inside, nd.pk]
+        outs += [a for a in (nd.material, nd.normal) if a is not None]
+    ctx.mark("specular_positions", *outs)
+    return Decoded(nodes=nodes, comp=comp, comp_k=comp_k, leaf_refr=leaf_refr, leaf_mat=leaf_mat, counts=counts)
+
+
+def _interleave(ctx: Context, mats: MaterialArrays, paths, nodes):
+    """The old composite, and the interleaved copies for the fetches: a child's P with its key, the
+    root's old composite with its key (its colour read carries the naive warp's value; its own
+    colour is that minus ``spec_old``, read on non-diffuse pixels only) and its P with its normal
+    (one cache line per tap instead of several). Returns ``(comp, comp_k)``."""
+    m = ctx.m
+    for p in paths[1:]:
+        nd = nodes[p]
+        nd.pk = interleave(m, [nd.P.x, nd.P.y, nd.P.z, nd.key])
+    root = nodes["D"]
+    old = {p: as_view(ctx, nodes, mats, p) for p in paths}
+    comp = node_radiance(ctx, mats, paths, old, {p: nodes[p].rgb for p in paths})
+    comp_k = interleave(m, [comp.x, comp.y, comp.z, root.key])
+    root.pk, root.spec_old = comp_k, comp - root.rgb
+    if root.normal is not None:
+        zero = m.Float(0.0) * root.key
+        root.pn = interleave(m, [root.P.x, root.P.y, root.P.z, zero, root.normal.x, root.normal.y, root.normal.z, zero])
+    return comp, comp_k
+
+
+def as_view(ctx: Context, nodes: dict, mats: MaterialArrays, p: str) -> NewNode:
+    """An old node seen from its own (old) view, for the old-view composite."""
+    nd = nodes[p]
+    par = parent_of(p)
+    if par is None:
+        needed = ctx.m.Bool(nd.valid) | True
+    else:
+        pn = nodes[par]
+        needed = pn.valid & mats.has_child(pn.material, p[-1], pn.valid)
+    return NewNode(valid=nd.valid, needed=needed, loc=None, P=nd.P, inf=nd.inf, dir_in=nd.dir_in, rgb=nd.rgb,
+                   material=nd.material, normal=nd.normal, inside=nd.inside)
+
+
+def leaf_specular(ctx: Context, mats: MaterialArrays, dec: Decoded, window_deg: float) -> dict:
+    """{leaf path: Bool}: the leaves' refractive pixels (``Decoded.leaf_refr``) that the warp reads
+    through the parent's flow, after one host read of their counts: a leaf without any is left out
+    (the warp then skips that read), and a T leaf's pixels whose exit ray (refracted at the far
+    side, normals reconstructed from the leaf's positions) is within ``window_deg`` of the primary
+    ray look through a window (parallel faces: a slab, which does not focus; its image lies beyond)
+    and keep the specular flow; otherwise (a ball: a lens imaging the room near its front, or total
+    internal reflection) the root's diffuse flow."""
+    m = ctx.m
+    if not dec.counts:
+        return {}
+    nodes = dec.nodes
+    n_refr = dict(zip(dec.counts, concat(m, list(dec.counts.values())).numpy().tolist()))
+    out = {}
+    for p, refr in dec.leaf_refr.items():
+        if p == "T" and n_refr[p] > 0.0:
+            nd = replace(nodes[p], valid=refr, material=dec.leaf_mat[p])
+            nrm = reconstruct_normals(ctx, nd, used=refr)
+            e, ok, _ = specular_direction(ctx, mats, "T", nd.dir_in, nrm, nd.material, nd.inside, refr)
+            window = ok & nd.inside & (dr.dot(e, nodes["D"].dir_in) > math.cos(math.radians(window_deg)))
+            refr = refr & ~window
+            n_refr[p] = total(m, dr.select(refr, 1.0, 0.0))
+        if n_refr[p] > 0.0:
+            out[p] = refr
+    ctx.mark("leaf_specular", *out.values())
+    return out

@@ -1,0 +1,94 @@
+"""Stage 6 (paper §3.5): hierarchical push–pull hole filling (Gortler et al. 1996) of several
+images in lockstep.
+"""
+from __future__ import annotations
+
+import drjit as dr
+from .context import Context
+
+
+def push_pull(ctx: Context, rgb, valid):
+    """Stage 6: hierarchical push–pull hole filling (Gortler et al. 1996). Pull: 2×2 weighted means
+    of the valid pixels, weights clamped to 1; push: each level's holes take the bilinear upsampling
+    of the coarser level, ``c = w·c_fine + (1 − w)·c_coarse``. Valid pixels are kept as they are;
+    an image without valid pixels comes back black. Returns Array3f (N)."""
+    return push_pull_many(ctx, [(rgb, valid)])[0]
+
+
+def push_pull_many(ctx: Context, items):
+    """:func:`push_pull` of several images ``[(rgb, valid), …]`` in lockstep: one kernel per
+    pyramid level for all of them (shared index arithmetic, half the launches for R and T).
+
+    ``valid`` is a Bool mask, or a Float weight in [0, 1] (clipped): a pixel then keeps
+    ``a·rgb + (1 − a)·(the coarser levels' estimate)`` (``a = 1`` kept as it is, ``a = 0`` a
+    hole; used to fill a batch of samples by the share that found each pixel).
+
+    The finest level is read straight from the inputs (a masked gather of ``rgb`` where ``valid``),
+    so the masked colour and the 0/1 weight of the full-size level are never written to memory;
+    only the coarser levels are."""
+    m, width, height = ctx.m, ctx.width, ctx.height
+    lv0 = [(c, v if isinstance(v, m.Bool) else dr.clip(v, 0.0, 1.0)) for c, v in items]
+    # evaluate the inputs together first: the gathers below would otherwise evaluate a lazy input
+    # one channel at a time (the whole composite three times over inside a frozen recording)
+    dr.eval(lv0)
+    levels = [(width, height, None)]
+    while levels[-1][0] > 1 or levels[-1][1] > 1:
+        w0, h0, prev = levels[-1]
+        w1, h1 = (w0 + 1) // 2, (h0 + 1) // 2
+        i = dr.arange(m.UInt32, w1 * h1)
+        y = i // w1
+        x = i - y * w1
+        nxt = []
+        js = []
+        for dy in (0, 1):
+            for dx in (0, 1):
+                xx, yy = 2 * x + dx, 2 * y + dy
+                js.append((yy * w0 + xx, (xx < w0) & (yy < h0)))
+        for k in range(len(items)):
+            cs = dr.zeros(m.Array3f, w1 * h1)
+            ws = dr.zeros(m.Float, w1 * h1)
+            for j, inb in js:
+                if prev is None and isinstance(lv0[k][1], m.Bool):  # weight 1 where valid, 0 elsewhere
+                    ok = dr.gather(m.Bool, lv0[k][1], j, inb)
+                    a = dr.select(ok, 1.0, 0.0)
+                    cs += dr.gather(m.Array3f, lv0[k][0], j, ok)
+                else:
+                    c0, a0 = lv0[k] if prev is None else prev[k]
+                    a = dr.gather(m.Float, a0, j, inb)
+                    cs += a * dr.gather(m.Array3f, c0, j, inb & (a > 0.0))
+                ws += a
+            nxt.append((dr.select(ws > 0.0, cs / dr.maximum(ws, 1e-20), 0.0), dr.minimum(ws, 1.0)))
+        dr.eval(nxt)
+        levels.append((w1, h1, nxt))
+    # push
+    def finest(c, v):  # (colour, weight) of the finest level
+        return (dr.select(v, c, 0.0), dr.select(v, 1.0, 0.0)) if isinstance(v, m.Bool) else (c, v)
+
+    ups = [c for c, _ in levels[-1][2]] if levels[-1][2] is not None else [finest(c, v)[0] for c, v in lv0]
+    for lv in range(len(levels) - 2, -1, -1):
+        w0, h0, cur = levels[lv]
+        if cur is None:
+            cur = [finest(c, v) for c, v in lv0]
+        w1, h1 = levels[lv + 1][0], levels[lv + 1][1]
+        i = dr.arange(m.UInt32, w0 * h0)
+        y = i // w0
+        x = i - y * w0
+        # bilinear upsample of the coarse level (continuous coords: (x + 0.5) / 2)
+        cx = dr.clip((m.Float(x) + 0.5) * 0.5 - 0.5, 0.0, w1 - 1.0)
+        cy = dr.clip((m.Float(y) + 0.5) * 0.5 - 0.5, 0.0, h1 - 1.0)
+        x0, y0 = m.UInt32(dr.floor(cx)), m.UInt32(dr.floor(cy))
+        fx, fy = cx - m.Float(x0), cy - m.Float(y0)
+        x1 = dr.minimum(x0 + 1, w1 - 1)
+        y1 = dr.minimum(y0 + 1, h1 - 1)
+        new_ups = []
+        for (c0, a0), c_up in zip(cur, ups):
+            need = a0 < 1.0  # only pixels that are not fully valid read the coarser level
+            up = ((1 - fx) * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x0, need) \
+                + (fx * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x1, need) \
+                + ((1 - fx) * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x0, need) \
+                + (fx * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x1, need)
+            new_ups.append(a0 * c0 + (1.0 - a0) * up)
+        if lv > 0:
+            dr.eval(new_ups)
+        ups = new_ups
+    return [dr.select(v, c, u) if isinstance(v, m.Bool) else dr.select(v < 1.0, u, c) for (c, v), u in zip(lv0, ups)]

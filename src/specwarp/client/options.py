@@ -1,0 +1,77 @@
+"""The warp's options: the methods and solvers, the leaf rule, and the fidelity rules' defaults
+(documented here, set per warper through :class:`WarpOptions`, never by mutating a module).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .specular_solve import GN_MAX_ITER
+
+METHODS = ("ours", "diffuse", "naive", "none")
+SOLVERS = ("gn", "gd")
+#: how ``ours`` warps a leaf pixel whose hit surface is itself specular (its subtree collapsed into
+#: the leaf: view-dependent radiance whose Z is not the depth of what it shows), see ``Warper``
+LEAF_FLOWS = ("parent", "fallback", "specular")
+#: a refractive-hit T leaf whose exit ray is within this angle of the primary ray looks through a
+#: window (parallel faces) and keeps its specular flow (measured: 2–5° alike, 10° worse)
+WINDOW_DEG = 5.0
+#: ``Warper.warp_many``'s hole filling of a batch (see :mod:`specwarp.client.batch`)
+FILLS = ("each", "once")
+#: a leaf's lane that did not reach Δ < ε still takes its best candidate (the smallest Δ the
+#: initial guesses and the solver met, ≤ the parent flow's; read on the node's own old pixels)
+#: where that Δ is below this (degrees), instead of a hole that push–pull fills from its
+#: neighbours (gold torus mesh, 2×2-filtered specular PSNR: pure 3° turn 24.2 -> 26.4 dB,
+#: 10% sideways 22.5 -> 24.1; docs/evaluation.md, "Error budget"). The default takes any;
+#: ``eps`` or less: the paper's holes. Tried and dropped: the parent flow's candidate ``p_d``
+#: instead of the best (+0.1 dB at 3% + 2°, but pool −1.1 and glass ball at depth 2 −0.5 dB at
+#: 10% sideways); ``p_d`` where its Δ is within ε of the best's (±0.05 dB); a 3° or 10° bound
+#: (worse on the torus); internal nodes too (their children are then solved from a wrong
+#: candidate's geometry: glass ball at depth 2, 10% sideways, 18.9 instead of 19.2 dB).
+#: ``Warper(fallback_deg=...)`` sets it per warper.
+FALLBACK_DEG = 1e8
+#: a pixel takes the old composite read through the diffuse flow (the naive warp's value, with
+#: the old view's own weights) where its subtree moves rigidly with the surface, instead of
+#: recomposing the nodes; blended out linearly up to twice the tolerance (see
+#: :func:`specwarp.client.composite.keep_naive_where_rigid`). ``AGREE_MODE = "parallax"`` (default): where the parallax that
+#: the eye's translation can cause between the surface point and each needed node's virtual image,
+#: ``f·|t|·(1/d − 1/(d + Z_s))``, is below ``AGREE_PX`` pixels (0 under a pure rotation, at any
+#: depth, whatever the solver found). ``"distance"``: where each node's solve stayed within
+#: ``AGREE_PX`` of its parent's flow. 0: off. Measured (320×180, 2×2-filtered specular PSNR,
+#: naive / distance 0.5 px / parallax 0.25 px): pure 3° turn chrome-sphere 27.11 / 27.06 / 27.11,
+#: two spheres 30.36 / 30.32 / 30.36, curved-mirrors at depth 2 22.07 / 21.61 / 22.07, gold-torus
+#: at depth 2 24.56 / 24.25 / 24.56; at 3 % + 2° chrome-sphere 23.96 / 27.89 / 28.09, curved-
+#: mirrors d2 19.13 / 21.00 / 21.23, gold-torus d2 23.17 / 23.45 / 23.34, two spheres 28.56 /
+#: 28.38 / 28.31; at 10 % within ±0.06 dB. (Distance rule: 0.25 px left the two spheres −0.17 dB
+#: under the pure turn; gating it by the Δ at the parent's flow, −0.15 dB there too.)
+AGREE_PX = 0.25
+AGREE_MODE = "parallax"
+AGREE_MODES = ("parallax", "distance")
+
+
+@dataclass(frozen=True)
+class WarpOptions:
+    """The options of one :class:`~specwarp.client.Warper` (validated there; see its docstring).
+
+    Attributes:
+        eps_deg: the solver's acceptance threshold ε in degrees (paper: 1°).
+        max_iter: the solver's iteration cap; None: 10 for ``gd`` (the paper), ``GN_MAX_ITER`` for ``gn``.
+        fpi_iterations: fixed-point iterations of the diffuse flow.
+        leaf_flow: one of :data:`LEAF_FLOWS`. px_tol: ``gn``'s location tolerance in pixels, or None.
+        fallback_deg: :data:`FALLBACK_DEG`. agree_px, agree_mode: :data:`AGREE_PX` (0: the rigid
+            rule off), :data:`AGREE_MODE`.
+    """
+
+    eps_deg: float = 1.0
+    max_iter: int | None = None
+    fpi_iterations: int = 4
+    leaf_flow: str = "parent"
+    px_tol: float | None = None
+    fallback_deg: float = FALLBACK_DEG
+    agree_px: float = AGREE_PX
+    agree_mode: str = AGREE_MODE
+
+    def iterations(self, solver: str) -> int:
+        """The iteration cap of ``solver``: ``max_iter``, or its default (``gd`` 10, ``gn`` ``GN_MAX_ITER``)."""
+        if self.max_iter is not None:
+            return self.max_iter
+        return GN_MAX_ITER if solver == "gn" else 10

@@ -1,0 +1,295 @@
+"""Stage 5 (paper §3.4, docs/conventions.md §4): the specular flow of one child node — the new
+specular direction at the warped parent, the blended initial guess, the solve
+(:mod:`specwarp.client.specular_solve`) on compacted lanes, the read of the child at ``p*`` and the
+rigid-subtree share of the composite.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+
+from .decode import specular_direction
+from .kernels import CamParams, MaterialArrays, angle_deg
+from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG
+from .specular_solve import (GN_TOL_DEG, _direction_at, _direction_from_taps, _direction_jacobian,
+                             _direction_jacobian_from_taps, solve_gd, solve_gn)
+from .taps import TAU_DIFFUSE, TAU_SPECULAR, Taps
+from .types import Array2f, Array3f, Bool, NewNode, OldNode, UInt32
+from .context import Context
+
+
+
+
+def initial_guess(ctx: Context, cam_old: CamParams, old: OldNode, event: str, w, n, v, omega, p_d, active,
+                  jacobian: bool = False, done_deg: float | None = None, out: dict | None = None):
+    """The blended initial guess of docs/conventions.md §4: the diffuse guess ``p_d`` and a specular guess
+    (reflection: mirror ``w + Z_s·ω`` about the tangent plane (w, n) and project it into the old
+    camera; refraction: project ``w + Z_s·v`` as if η = 1), blended with
+    ``λ = 1 − Δd/(Δd + Δs)``. Returns the best of {blend, p_d, p_s}: ``(p0, Δ0, d0, ok0)`` with the
+    direction ``d0`` found there; with ``jacobian``, also ``(jx0, jy0)``: the analytic derivatives
+    of the direction there (:func:`_direction_jacobian`), read from the same fetches."""
+    m = ctx.m
+    taps = Taps(ctx, old.key, p_d.x, p_d.y, TAU_SPECULAR, active, pk=old.pk)
+    zs = taps.z_best  # = nearest(Float, key), already fetched
+    has_z = active & taps.valid
+    if out is not None:  # the child's ray length at the parent's flow (0: none there)
+        out["zs"] = dr.select(has_z, zs, 0.0)
+    zs_inf = has_z & dr.isinf(zs)
+    zs = dr.select(has_z & ~zs_inf, zs, 0.0)
+    if event == "R":
+        q = w + zs * omega
+        q = q - 2.0 * dr.dot(q - w, n) * n
+        dq = omega - 2.0 * dr.dot(omega, n) * n
+    else:
+        q = w + zs * v
+        dq = v
+    xs, ys, _, front = cam_old.project(q)
+    xd, yd, front_d = cam_old.project_dir(dq)
+    p_s = m.Array2f(dr.select(zs_inf, xd, xs), dr.select(zs_inf, yd, ys))
+    s_ok = has_z & dr.select(zs_inf, front_d, front)
+    p_s = dr.select(s_ok, p_s, p_d)
+
+    if jacobian:
+        def fetch(q, a):
+            return _direction_jacobian(ctx, old, w, q, a)
+    else:
+        def fetch(q, a):
+            d_, ok_ = _direction_at(ctx, old, w, q, a)
+            return d_, None, None, ok_
+    # the diffuse guess reads the same taps as Z_s (its Jacobian only where it wins, below)
+    d_d, ok_d = _direction_from_taps(ctx, taps, old, w, active)
+    d_s, jxs, jys, ok_s = fetch(p_s, active & s_ok)
+    big = 180.0
+    e_d = dr.select(ok_d, angle_deg(d_d, omega), big)
+    e_s = dr.select(ok_s, angle_deg(d_s, omega), big)
+    if out is not None:  # Δ of the parent flow's candidate (``p_d``), for the tests and eval
+        out["e_d"] = e_d
+    lam = 1.0 - e_d / dr.maximum(e_d + e_s, 1e-12)
+    p_b = lam * p_d + (1.0 - lam) * p_s
+    if done_deg is not None:
+        # a lane whose diffuse or specular guess already meets the solver's tolerance (a planar
+        # mirror: the specular guess is exact) skips the blend's fetch, as a symbolic ``if``
+        need = active & (dr.minimum(e_d, e_s) >= done_deg)
+
+        def skip(q, a):
+            z3 = m.Array3f(0.0)
+            return z3, z3, z3, m.Bool(False) & a
+
+        d_b, jxb, jyb, ok_b = dr.if_stmt(args=(p_b, need), cond=need, true_fn=fetch, false_fn=skip,
+                                         label="initial guess blend")
+    else:
+        d_b, jxb, jyb, ok_b = fetch(p_b, active)
+    e_b = dr.select(ok_b, angle_deg(d_b, omega), big)
+    p0, e0, d0, ok0 = p_b, e_b, d_b, ok_b
+    wins = []
+    for pc, ec, dc, okc in ((p_d, e_d, d_d, ok_d), (p_s, e_s, d_s, ok_s)):
+        better = ec < e0
+        p0, e0, d0, ok0 = dr.select(better, pc, p0), dr.select(better, ec, e0), dr.select(better, dc, d0), dr.select(better, okc, ok0)
+        wins.append(better)
+    if not jacobian:
+        return p0, e0, d0, ok0
+    jx0, jy0 = dr.select(wins[1], jxs, jxb), dr.select(wins[1], jys, jyb)
+
+    # the diffuse guess won on 0.03–0.7 % of the lanes (pool, chrome-sphere, coated-floor): its
+    # Jacobian is formed from its taps only there, as a symbolic ``if`` (bit-identical; measured at
+    # 720p, 2 threads: R −0.35 ms)
+    def jac_d(jx, jy):
+        _, jx_, jy_, _ = _direction_jacobian_from_taps(ctx, taps, old, w, active)
+        return jx_, jy_
+
+    jx0, jy0 = dr.if_stmt(args=(jx0, jy0), cond=wins[0] & ~wins[1], true_fn=jac_d, false_fn=lambda jx, jy: (jx, jy),
+                          label="initial guess: diffuse start's Jacobian")
+    return p0, e0, d0, ok0, jx0, jy0
+
+
+@dataclass
+class Lanes:
+    """The compacted lanes of one child's solve and the parent's warped geometry gathered there."""
+
+    idx: UInt32  #: (L), the full-size pixel of each lane
+    needed: Bool  #: (N), the child is needed at the pixel
+    act: Bool  #: (L), the child is needed on the lane
+    w: Array3f  #: (L), the parent's warped hit
+    n: Array3f  #: (L), its normal
+    v: Array3f  #: (L), its incoming ray
+    mat: UInt32  #: (L), its material
+    inside: Bool  #: (L), the parent's ray travels inside a medium
+    p_d: Array2f  #: (L), the parent's flow (the diffuse guess)
+    sibling_needed: Bool | None = None  #: (N), the sibling's ``needed`` (``share``)
+
+
+def compact_lanes(m, n_pix: int, mats: MaterialArrays, event: str, parent: NewNode, share: str | None = None,
+                  sibling: NewNode | None = None) -> Lanes:
+    """The lanes where ``parent`` is valid, finite and its material has the ``event`` child, compacted
+    with ``dr.compress``; with ``share`` (the sibling's event), the lanes where either is needed;
+    with ``sibling``, the sibling's own compaction reused."""
+    if sibling is not None:
+        needed, idx, sib_needed = sibling.sibling_needed, sibling.lanes, None
+    else:
+        base = parent.valid & ~parent.inf
+        needed = base & mats.has_child(parent.material, event, parent.valid)
+        sel, sib_needed = needed, None
+        if share is not None:
+            sib_needed = base & mats.has_child(parent.material, share, parent.valid)
+            sel = needed | sib_needed
+            dr.eval(needed, sib_needed, sel)
+        else:
+            dr.eval(needed)  # once: the compaction below and the outputs read it
+        # the last pixel always joins (masked off unless needed), so the lane count is never 0 and
+        # no Python branch depends on data (the warp can be frozen)
+        idx = dr.compress(sel | (dr.arange(m.UInt32, n_pix) == n_pix - 1))
+    return Lanes(idx=idx, needed=needed, act=dr.gather(m.Bool, needed, idx),
+                 w=dr.gather(m.Array3f, parent.P, idx), n=dr.gather(m.Array3f, parent.normal, idx),
+                 v=dr.gather(m.Array3f, parent.dir_in, idx), mat=dr.gather(m.UInt32, parent.material, idx),
+                 inside=dr.gather(m.Bool, parent.inside, idx), p_d=dr.gather(m.Array2f, parent.loc, idx),
+                 sibling_needed=sib_needed)
+
+
+def _solve(ctx: Context, cam_old, old, event, ln: Lanes, omega, act, solver, max_iter, px_tol, ig_out):
+    """The initial guess and the solver on the active lanes: ``(p, Δ, iterations)``."""
+    if solver == "gd":
+        p0, e0, d0, ok0 = initial_guess(ctx, cam_old, old, event, ln.w, ln.n, ln.v, omega, ln.p_d, act,
+                                        out=ig_out)
+        dr.eval(p0, e0, omega, ln.w, act)
+        return solve_gd(ctx, old, ln.w, omega, p0, e0, act, max_iter)
+    if solver == "gn":
+        # the best of the three starts; the solver's first fetch re-reads it with its Jacobian
+        # (measured: a lighter start — the blend alone, one fetch less — cost 0.4 dB on glass-slab)
+        p0, e0, d0, ok0, jx0, jy0 = initial_guess(ctx, cam_old, old, event, ln.w, ln.n, ln.v, omega,
+                                                  ln.p_d, act, jacobian=True, done_deg=GN_TOL_DEG, out=ig_out)
+        dr.eval(p0, e0, d0, ok0, jx0, jy0, omega, ln.w, act)
+        return solve_gn(ctx, old, ln.w, omega, p0, e0, act, max_iter, GN_TOL_DEG, px_tol=px_tol,
+                        start=(d0, jx0, jy0, ok0))
+    raise ValueError(solver)  # validated at the boundary
+
+
+def _rigidity(cam_old, cam_new, ln: Lanes, zs_d, p, cand, agree_px: float, agree_mode: str):
+    """How rigidly the node moves with its parent on each lane, in [0, 1] (see
+    :func:`specwarp.client.composite.keep_naive_where_rigid`); None where the rule is off."""
+    if agree_px <= 0:
+        return None
+    if agree_mode == "parallax" and cam_new is not None:
+        # the parallax between the surface point (at d from the old eye) and the node's virtual
+        # image (at most d + Z_s behind it) that the eye's translation t can cause, in pixels:
+        # f·|t|·(1/d − 1/(d + Z_s)); 0 for a pure rotation, whatever the solver found
+        d = dr.maximum(dr.norm(ln.w - cam_old.eye), 1e-6)
+        far = dr.select(dr.isinf(zs_d), 0.0, dr.select(zs_d > 0.0, dr.rcp(d + zs_d), 0.0))
+        par = cam_old.f * dr.norm(cam_new.eye - cam_old.eye) * (dr.rcp(d) - far)
+        # (on every needed lane: one the solve skipped, as total internal reflection, too)
+        return dr.select(ln.act, dr.clip(2.0 - par * (1.0 / agree_px), 0.0, 1.0), 0.0)
+    # the solve stayed within agree_px of the parent's flow
+    return dr.select(cand, dr.clip(2.0 - dr.norm(p - ln.p_d) * (1.0 / agree_px), 0.0, 1.0), 0.0)
+
+
+def _put(m, n_pix: int, ln: Lanes, val):
+    """A lane value scattered back to a full-size image. Masks (Bool) start from zeros and get the
+    needed lanes. Every other field is written on *all* compacted lanes, so it is defined wherever
+    the node is needed; elsewhere it is left uninitialised (``dr.empty``: no memset of a full-size
+    buffer per field and frame), and every reader masks it by ``valid``/``needed``."""
+    if isinstance(val, m.Bool):
+        out = dr.zeros(m.Bool, n_pix)
+        dr.scatter(out, val, ln.idx, ln.act)
+    else:
+        out = dr.empty(type(val), n_pix)
+        dr.scatter(out, val, ln.idx)
+    return out
+
+
+def _warped_geometry(m, n_pix, ln: Lanes, old: OldNode, taps: Taps, omega, cand, child_inside) -> dict:
+    """An internal node's warped geometry at ``p*`` (its children need it), full size."""
+    nn = taps.lerp(m.Array3f, old.normal)
+    nn = dr.select(dr.squared_norm(nn) > 1e-12, dr.normalize(nn), -omega)
+    nn = dr.select(dr.dot(nn, omega) > 0.0, -nn, nn)
+    return dict(P=_put(m, n_pix, ln, taps.lerp_p(old.P)), inf=_put(m, n_pix, ln, taps.nearest_inf() & cand),
+                dir_in=_put(m, n_pix, ln, omega),
+                material=_put(m, n_pix, ln, dr.select(cand, taps.nearest(m.UInt32, old.material), 0)),
+                normal=_put(m, n_pix, ln, nn), inside=_put(m, n_pix, ln, child_inside & cand))
+
+
+def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event: str, parent: NewNode,
+                  old: OldNode, solver: str = "gn", eps_deg: float = 1.0, max_iter: int = 10,
+                  px_tol: float | None = None, leaf=None, share: str | None = None, sibling: NewNode | None = None,
+                  parent_delta: bool = False, cam_new: CamParams | None = None, fallback_deg: float = FALLBACK_DEG,
+                  agree_px: float = AGREE_PX, agree_mode: str = AGREE_MODE) -> NewNode:
+    """Stage 5: warp child node ``old`` (event ``R``/``T``) of the warped ``parent`` (paper §3.4).
+
+    At every new pixel where the parent is valid and its material has this child, compute the new
+    specular direction ``ω`` from the warped position ``w``, normal ``n`` and incoming ray ``v``, then
+    search the old image for ``p* = argmin ∠(ω, Ws(p) − w)``. Only those lanes run (compacted with
+    ``dr.compress`` and gathered, :func:`compact_lanes`); ``Δ(p*) > eps_deg`` marks the pixel undefined.
+
+    ``leaf = (spec_leaf, mode)``: a leaf child of the root with leaf materials (``Warper``'s
+    ``leaf_flow``): on the same compacted lanes the leaf is first read through the parent's flow,
+    and where its nearest tap's ``spec_leaf`` (Bool image) is set, that read is the result —
+    ``mode "parent"``: those lanes skip the solve; ``"fallback"``: only where the solve did not
+    converge. ``px_tol`` (``gn``): see :func:`solve_gn`. ``parent_delta``: also return, in
+    ``NewNode.delta_parent``, the Δ of the parent flow's candidate ``p_d`` (1e9 where undefined).
+    ``fallback_deg``, ``agree_px``, ``agree_mode``: see :data:`FALLBACK_DEG` and :data:`AGREE_PX`.
+
+    Siblings (the R and T children of one parent) share one compaction: ``share`` (the sibling's
+    event) compacts the lanes where either is needed and keeps them, with the sibling's ``needed``,
+    in ``NewNode.lanes``/``sibling_needed``; the sibling passes this node as ``sibling`` and reuses
+    both (one full-size mask kernel and one ``dr.compress`` less)."""
+    m, width, height = ctx.m, ctx.width, ctx.height
+    N = width * height
+    ln = compact_lanes(m, N, mats, event, parent, share, sibling)
+    omega, ok, child_inside = specular_direction(ctx, mats, event, ln.v, ln.n, ln.mat, ln.inside, ln.act)
+    act, use_par = ln.act, None
+    if leaf is not None:
+        spec_leaf, leaf_mode = leaf
+        lt = Taps(ctx, old.key, ln.p_d.x, ln.p_d.y, TAU_DIFFUSE, act)
+        ok_l = act & lt.valid
+        rgb_l = dr.select(ok_l, lt.lerp(m.Array3f, old.rgb), 0.0)
+        use_par = ok_l & lt.nearest(m.Bool, spec_leaf)
+        if leaf_mode == "parent":
+            act = act & ~use_par  # (not ``&=``: that would change ``ln.act`` in place)
+    act = act & ok
+    ig_out = {}  # receives the Δ of the parent flow's candidate and the child's Z_s there
+    p, e, it = _solve(ctx, cam_old, old, event, ln, omega, act, solver, max_iter, px_tol, ig_out)
+    conv = act & (e < eps_deg)
+    # the best candidate of a lane that did not converge (the solver keeps the smallest Δ it met:
+    # ≤ the initial guesses', among them the parent's flow ``p_d``); used where its Δ is below
+    # fallback_deg instead of leaving a hole (see FALLBACK_DEG). A leaf only: an internal node's
+    # children are solved from its warped geometry, which a wrong candidate would carry on
+    cand = act & (e < fallback_deg) if fallback_deg > eps_deg and old.material is None else conv
+    dr.eval(p, e, it, conv, cand)
+    # ---- read the child at p* and scatter back to full-size images
+    taps = Taps(ctx, old.key, p.x, p.y, TAU_SPECULAR, cand, pk=old.pk)
+    # p* must lie on the node's own old image: a solution in the continuation of a surface beyond
+    # its rim (where the fetch repeats the rim's values) is not one (measured: planar mirror within
+    # 0.5 px on 98.8% of the accepted pixels instead of 98.4%; the PSNR table within 0.01 dB)
+    on_node = taps.valid & taps.inside()
+    cand &= on_node
+    conv &= on_node
+    rgb = dr.select(cand, taps.lerp(m.Array3f, old.rgb), 0.0)
+    delta = dr.select(act, e, 1e9)
+    it_f = m.Float(dr.select(act, it, 0))
+    valid, loc = cand, p
+    rigid = _rigidity(cam_old, cam_new, ln, ig_out["zs"], p, cand, agree_px, agree_mode)
+    if use_par is not None:
+        if leaf[1] != "parent":
+            use_par = use_par & ~conv
+            cand = cand & ~use_par
+        valid = cand | use_par
+        conv = conv | use_par
+        rgb = dr.select(use_par, rgb_l, rgb)
+        loc = dr.select(use_par, ln.p_d, p)
+        delta = dr.select(use_par, 1e9, delta)
+        it_f = dr.select(use_par, 0.0, it_f)
+        if rigid is not None:
+            rigid = dr.select(use_par, 1.0, rigid)  # read through the parent's flow itself
+    # ``valid``: the node was read here (converged, or its best candidate, see FALLBACK_DEG);
+    # ``converged``: Δ < ε (the statistics and the reported flows)
+    res = NewNode(
+        valid=_put(m, N, ln, valid), needed=ln.needed, loc=_put(m, N, ln, loc), P=None, inf=None, dir_in=None,
+        rgb=_put(m, N, ln, rgb), delta=_put(m, N, ln, delta), iters=_put(m, N, ln, it_f),
+        converged=_put(m, N, ln, conv), rigid=None if rigid is None else _put(m, N, ln, rigid),
+        delta_parent=_put(m, N, ln, dr.select(act, ig_out["e_d"], 1e9)) if parent_delta else None,
+    )
+    if share is not None and sibling is None:
+        res.lanes, res.sibling_needed = ln.idx, ln.sibling_needed
+    if old.material is not None:  # an internal node: its children need its warped geometry
+        for k, val in _warped_geometry(m, N, ln, old, taps, omega, cand, child_inside).items():
+            setattr(res, k, val)
+    return res

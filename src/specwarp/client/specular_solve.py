@@ -1,0 +1,199 @@
+"""Stage 5's solvers (paper §3.4): the angular error ``Δ(p) = ∠(ω, Ws(p) − w)`` of an old-image
+location ``p`` and its analytic Jacobian, the paper's finite-difference gradient descent
+(:func:`solve_gd`) and Gauss–Newton/Levenberg–Marquardt (:func:`solve_gn`), each a Dr.Jit loop
+over the compacted lanes of one child node.
+"""
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+
+from .kernels import angle_deg
+from .taps import TAU_SPECULAR, Taps
+from .types import OldNode
+from .context import Context
+
+
+#: Levenberg–Marquardt damping at which a ``gn`` lane gives up: μ starts at 1e-3 and grows ×8 per
+#: rejected step, so 10 is the fifth rejection in a row (1e6, before: never within 10 iterations).
+#: Measured at 1280×720 (pool): with 1e6, 4–5 % of the lanes ran all 10 iterations and held 12 %
+#: of the SIMD packets there; with 10, 0.6–0.8 % and 4–6 % (mean packet iterations R 1.46 -> 1.30);
+#: converged R 96.09 -> 96.14 %, T 97.12 -> 97.07 %; chrome-sphere Δ<1° 96.0 -> 95.9 %; the PSNR
+#: table within 0.01 dB. (1.0 saved twice as much but cost chrome-sphere 0.5 %.)
+GN_MU_MAX = 10.0
+
+
+#: ``gn``'s default iteration cap (``Warper(max_iter=None)``; ``gd`` keeps the paper's 10). Measured
+#: at 1280×720 (pool): 6 instead of 10 converges R 96.21 % (96.14) and T 97.04 % (97.07);
+#: chrome-sphere Δ<1° 95.8 % (95.9); the PSNR table within 0.02 dB
+GN_MAX_ITER = 6
+
+
+#: ``gn`` stops a lane below this Δ (degrees)
+GN_TOL_DEG = 0.01
+
+
+def _direction_at(ctx: Context, old: OldNode, w, p, active):
+    """``normalize(Ws(p) − w)`` (or the stored direction where ``Z_s = +inf``) at old-image
+    location ``p``; ``ok`` only where the four taps are valid and continuous."""
+    taps = Taps(ctx, old.key, p.x, p.y, TAU_SPECULAR, active, pk=old.pk)
+    return _direction_from_taps(ctx, taps, old, w, active)
+
+
+def _direction_from_taps(ctx: Context, taps: Taps, old: OldNode, w, active):
+    q = taps.lerp_p(old.P)
+    is_inf = dr.isinf(taps.z_best)  # = the key at the nearest valid tap
+    d = dr.normalize(dr.select(is_inf, q, q - w))
+    ok = active & taps.valid & (dr.squared_norm(d) > 0.0)
+    return d, ok
+
+
+def _direction_jacobian(ctx: Context, old: OldNode, w, p, active):
+    """``d = normalize(Ws(p) − w)`` (as :func:`_direction_at`) and its analytic derivatives
+    ``∂d/∂x``, ``∂d/∂y`` with respect to the old-image location ``p``, from one fetch: ``Ws`` is the
+    (renormalised) bilinear interpolant of the taps, whose derivative is exact within a cell.
+    Returns ``(d, dx, dy, ok)``."""
+    taps = Taps(ctx, old.key, p.x, p.y, TAU_SPECULAR, active, pk=old.pk)
+    return _direction_jacobian_from_taps(ctx, taps, old, w, active)
+
+
+def _direction_jacobian_from_taps(ctx: Context, taps: Taps, old: OldNode, w, active):
+    q, qx, qy = taps.lerp_grad_p(old.P)
+    is_inf = dr.isinf(taps.z_best)
+    u = dr.select(is_inf, q, q - w)
+    inv = dr.rsqrt(dr.maximum(dr.squared_norm(u), 1e-30))
+    d = u * inv
+    dx = (qx - d * dr.dot(d, qx)) * inv
+    dy = (qy - d * dr.dot(d, qy)) * inv
+    ok = active & taps.valid & (dr.squared_norm(u) > 0.0)
+    return d, dx, dy, ok
+
+
+def solve_gd(ctx: Context, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, h: float = 0.75, tol_deg: float = 0.01):
+    """The paper's solver: ``max_iter`` gradient steps on ``Δ(p) = ∠(ω, Ws(p) − w)`` with
+    forward finite differences in image space (backward where the forward fetch is invalid). The
+    step is the Polyak step ``s·Δ/|∇Δ|²`` scaled by ``s ∈ (0, 1]``; a step that does not decrease
+    Δ, or lands on an invalid fetch, is rejected and ``s`` halves. The difference step follows the
+    step length (``h ∈ [0.02, 0.75]`` px), since Δ is cone-shaped at its minimum and a wide
+    difference across the apex points nowhere. Converged lanes stop (``Δ < tol_deg``).
+    Returns ``(p, Δ, iterations)``."""
+    m, width, height = ctx.m, ctx.width, ctx.height
+    max_step = 0.25 * max(width, height)
+
+    def delta(p, act):
+        d, ok = _direction_at(ctx, old, w, p, act)
+        return dr.select(ok, angle_deg(d, omega), 1e9), ok
+
+    def fd(p, e, off, hh, act):
+        ef, okf = delta(p + off, act)
+        back = act & ~okf  # rarely needed: skipped by packets with no such lane (as in solve_gn)
+        eb, okb = dr.if_stmt(
+            args=(p - off, back), cond=back,
+            true_fn=lambda q, a: delta(q, a),
+            false_fn=lambda q, a: (dr.zeros(m.Float, dr.width(q)), dr.zeros(m.Bool, dr.width(q))),
+            label="GD backward difference")
+        return dr.select(okf, (ef - e) / hh, (e - eb) / hh), act & (okf | okb)
+
+    s = m.Float(1.0)
+    hh = m.Float(h)
+    it = m.UInt32(0)
+    act = m.Bool(active) & (e0 > tol_deg) & (e0 < 1e8) & (max_iter > 0)  # k = 0: Δ at the start
+
+    def cond(p, e, s, hh, it, act):
+        return act
+
+    def body(p, e, s, hh, it, act):
+        gx, okx = fd(p, e, m.Array2f(hh, 0.0), hh, act)
+        gy, oky = fd(p, e, m.Array2f(0.0, hh), hh, act)
+        g = m.Array2f(gx, gy)
+        g2 = dr.squared_norm(g)
+        step = -(s * e / dr.maximum(g2, 1e-20)) * g
+        sl = dr.norm(step)
+        step = dr.select(sl > max_step, step * (max_step / dr.maximum(sl, 1e-20)), step)
+        et, okt = delta(p + step, act & okx & oky)
+        acc = act & okx & oky & okt & (et < e)
+        p = dr.select(acc, p + step, p)
+        e = dr.select(acc, et, e)
+        s = dr.select(acc, dr.minimum(s * 2.0, 1.0), s * 0.5)
+        hh = dr.clip(dr.select(acc, 0.5 * dr.norm(step), 0.5 * hh), 0.02, h)
+        it = dr.select(act, it + 1, it)
+        act &= (it < max_iter) & (e > tol_deg) & (s > 1e-3) & okx & oky
+        return p, e, s, hh, it, act
+
+    p, e, s, hh, it, act = dr.while_loop((m.Array2f(p0), m.Float(e0), s, hh, it, act), cond, body, label="specular GD")
+    return p, e, it
+
+
+def solve_gn(ctx: Context, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, tol_deg: float = 0.01,
+             px_tol: float | None = None, start=None):
+    """Beyond the paper: Gauss–Newton / Levenberg–Marquardt on the 3-vector residual
+    ``r(p) = normalize(Ws(p) − w) − ω`` with the analytic 3×2 Jacobian ``J`` of the bilinear fetch
+    (:func:`_direction_jacobian`: the residual and ``J`` from one fetch per iteration):
+    ``δ = −(JᵀJ + μ·diag(JᵀJ))⁻¹ Jᵀ r``; a trial step that lowers ``|r|`` is accepted and shrinks
+    μ, otherwise μ grows. Converged lanes stop (``Δ < tol_deg``). ``e0`` is unused (kept for the
+    signature of :func:`solve_gd`). ``start``: ``(d0, jx0, jy0, ok0)`` already read at ``p0`` (else
+    the solver fetches it). ``px_tol``: where the solver did not reach ``tol_deg``, Δ is reported as
+    1e9 (rejected) unless the residual implies a location error below ``px_tol`` pixels.
+    Returns ``(p, Δ, iterations)``."""
+    m, width, height = ctx.m, ctx.width, ctx.height
+    max_step = 0.25 * max(width, height)
+    tol_chord = 2.0 * math.sin(math.radians(tol_deg) / 2.0)
+
+    def fetch(p, act):
+        d, dx, dy, ok = _direction_jacobian(ctx, old, w, p, act)
+        return d - omega, dx, dy, ok
+
+    if start is None:
+        r0, jx0, jy0, ok0 = fetch(p0, active)
+    else:  # the initial guess already read the direction and its Jacobian at p0
+        d0, jx0, jy0, ok0 = start
+        r0, ok0 = d0 - omega, active & ok0
+    err = dr.select(ok0, dr.squared_norm(r0), 1e9)
+    act = m.Bool(active) & ok0 & (err > tol_chord * tol_chord) & (max_iter > 0)  # k = 0: Δ at the start
+    mu = m.Float(1e-3)
+    it = m.UInt32(0)
+
+    def cond(p, r, jx, jy, err, mu, it, act):
+        return act
+
+    def body(p, r, jx, jy, err, mu, it, act):
+        a11 = dr.dot(jx, jx)
+        a12 = dr.dot(jx, jy)
+        a22 = dr.dot(jy, jy)
+        g1 = dr.dot(jx, r)
+        g2 = dr.dot(jy, r)
+        b11 = a11 * (1.0 + mu) + 1e-12
+        b22 = a22 * (1.0 + mu) + 1e-12
+        det = b11 * b22 - a12 * a12
+        inv = dr.rcp(dr.select(dr.abs(det) > 1e-30, det, 1e-30))
+        step = m.Array2f(-(b22 * g1 - a12 * g2) * inv, -(b11 * g2 - a12 * g1) * inv)
+        sl = dr.norm(step)
+        step = dr.select(sl > max_step, step * (max_step / dr.maximum(sl, 1e-20)), step)
+        step = dr.select(dr.isfinite(step.x) & dr.isfinite(step.y), step, 0.0)
+        moving = act & (dr.squared_norm(step) > 1e-10)
+        rt, jxt, jyt, okt = fetch(p + step, moving)
+        et = dr.squared_norm(rt)
+        acc = moving & okt & (et < err)
+        p = dr.select(acc, p + step, p)
+        r = dr.select(acc, rt, r)
+        jx = dr.select(acc, jxt, jx)
+        jy = dr.select(acc, jyt, jy)
+        err = dr.select(acc, et, err)
+        mu = dr.select(acc, dr.maximum(mu * 0.2, 1e-7), mu * 8.0)
+        it = dr.select(act, it + 1, it)
+        act &= moving & (it < max_iter) & (err > tol_chord * tol_chord) & (mu < GN_MU_MAX)
+        return p, r, jx, jy, err, mu, it, act
+
+    p, r, jx, jy, err, mu, it, act = dr.while_loop((m.Array2f(p0), r0, jx0, jy0, err, mu, it, act), cond, body,
+                                                   label="specular GN")
+    e = dr.select(err < 1e8, dr.rad2deg(2.0 * dr.safe_asin(dr.minimum(dr.sqrt(err) * 0.5, 1.0))), 1e9)
+    if px_tol is not None:
+        # the location error the residual left implies: |r| / σ_min(J) pixels (σ_min² the smaller
+        # eigenvalue of JᵀJ). A lane that stalled (a solution beyond the rim of the old image of
+        # the node) may be within ε in angle and yet pixels off: it is not accepted
+        a11, a12, a22 = dr.dot(jx, jx), dr.dot(jx, jy), dr.dot(jy, jy)
+        lam = 0.5 * (a11 + a22) - dr.sqrt(dr.maximum(0.25 * (a11 - a22) ** 2 + a12 * a12, 0.0))
+        off = err > px_tol * px_tol * dr.maximum(lam, 1e-30)
+        e = dr.select(off & (err > tol_chord * tol_chord), dr.maximum(e, 1e9), e)
+    return p, e, it
