@@ -2,8 +2,8 @@
 (one *block*), so that every neighbour read of the 7×7 filter is a contiguous 32-byte packet load
 (``dr.gather`` of an 8-wide packet) instead of a vector gather per pixel, tap and channel.
 
-The same arithmetic as :func:`specwarp.client.stages.raw_normals` and
-:func:`~specwarp.client.stages.blur_normals`, in the same order, so the normals are bit-identical
+The same arithmetic as :func:`raw_normals` and
+:func:`blur_normals`, in the same order, so the normals are bit-identical
 (tested); only the memory access changes. Two kernels per node:
 
 1. **raw + horizontal** (:func:`_raw_and_row_blur`): the raw cross products of the 14 pixels a
