@@ -89,3 +89,34 @@ def test_every_command_help_imports_no_drjit():
     assert doc["rc"] == {n: 0 for n in names}
     for n in names:
         assert f"usage: specwarp {n}" in doc["out"][n] and "--backend" in doc["out"][n], doc["out"][n][:500]
+
+
+def test_one_command_parser_matches_the_full_parser():
+    """``main`` builds, for ``specwarp COMMAND ...``, the parser with COMMAND's module alone
+    (:data:`COMMAND_MODULES`): each command's sub-parser there is the full parser's (same help,
+    same actions and defaults), the top-level help is unchanged, and the other modules' commands
+    have no options, so the table cannot name a command in the wrong module."""
+    import argparse
+
+    from specwarp.cli import COMMAND_MODULES, COMMANDS
+
+    def subparsers(p):
+        (sub,) = [a for a in p._actions if isinstance(a, argparse._SubParsersAction)]
+        return sub.choices
+
+    def actions(p):
+        return [(a.dest, a.option_strings, a.default, a.required, a.nargs, a.choices, a.help) for a in p._actions]
+
+    full = build_parser()
+    assert [n for names in COMMAND_MODULES.values() for n in names] == [n for n, _ in COMMANDS]
+    for names in COMMAND_MODULES.values():
+        for name in names:
+            one = build_parser(name)
+            assert one.format_help() == full.format_help()
+            for other, p in subparsers(one).items():
+                if other in names:
+                    assert p.format_help() == subparsers(full)[other].format_help()
+                    assert actions(p) == actions(subparsers(full)[other])
+                    assert p.get_default("func") is subparsers(full)[other].get_default("func")
+                else:
+                    assert p.get_default("func") is None and [a.dest for a in p._actions] == ["help"]

@@ -4,8 +4,9 @@ Each command module exposes ``register(sub)`` that adds its parser with :func:`a
 gives it the shared options ``--backend`` and ``--json``) and sets ``func=`` to a function taking
 the parsed arguments and returning an exit code. Command modules import drjit / mitsuba lazily,
 inside their functions. ``specwarp``, ``--help`` and ``--version`` alone build only the top-level
-parser from :data:`COMMANDS` (no command module imported, no drjit: ~0.3 s); a new command goes in
-that table too (``tests/test_cli_help.py`` compares it with the full parser's help).
+parser from :data:`COMMANDS` (no command module imported, no drjit, no NumPy); ``specwarp COMMAND
+...`` (``--help`` included) imports only the module of COMMAND. A new command goes in both tables
+(``tests/cli/test_help.py`` compares them with the full parser, help texts included).
 
 This package is the only code that knows argparse: a command's ``func`` turns the parsed options
 into a call of its area's functions with keyword arguments or a config dataclass (``ServerConfig``,
@@ -24,16 +25,17 @@ import sys
 from ..errors import SpecwarpError
 from . import options
 
-COMMAND_MODULES = [
-    "specwarp.cli.doctor",
-    "specwarp.cli.render",
-    "specwarp.cli.warp",
-    "specwarp.cli.wire",
-    "specwarp.cli.apps",
-    "specwarp.cli.evaluate",
-    "specwarp.cli.stream",
-    "specwarp.cli.view",
-]
+#: each command module and the commands its ``register(sub)`` adds, in the order of :data:`COMMANDS`
+COMMAND_MODULES = {
+    "specwarp.cli.doctor": ("doctor",),
+    "specwarp.cli.render": ("scenes", "render"),
+    "specwarp.cli.warp": ("warp",),
+    "specwarp.cli.wire": ("encode", "decode", "inspect"),
+    "specwarp.cli.apps": ("stereo", "multiview", "dof", "motion-blur"),
+    "specwarp.cli.evaluate": ("demo", "eval", "bench"),
+    "specwarp.cli.stream": ("serve", "client", "netem-proxy", "simulate"),
+    "specwarp.cli.view": ("view",),
+}
 
 #: (command, one-line help) in the order the modules above register them: what ``specwarp --help``
 #: lists without importing a command module (so it imports no drjit). tests/test_cli_help.py checks
@@ -100,11 +102,18 @@ def _top_parser() -> tuple[argparse.ArgumentParser, argparse._SubParsersAction]:
     return parser, sub
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full parser: every command module registers its command(s) and their options."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The full parser: every command module registers its command(s) and their options. With
+    ``command``, only the module of that command registers; the other commands keep their place
+    and help line but get no options (``specwarp warp ...`` imports ``cli.warp`` alone)."""
     parser, sub = _top_parser()
-    for mod in COMMAND_MODULES:
-        importlib.import_module(mod).register(sub)
+    helps = dict(COMMANDS)
+    for mod, names in COMMAND_MODULES.items():
+        if command is None or command in names:
+            importlib.import_module(mod).register(sub)
+        else:
+            for name in names:
+                sub.add_parser(name, help=helps[name])
     return parser
 
 
@@ -117,6 +126,15 @@ def build_top_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _command_of(argv: list[str]) -> str | None:
+    """The command named by ``argv``, or None: no command (only top-level options such as ``-h``,
+    ``--help``, ``--version``, or nothing) or a word that is no command (argparse's error then)."""
+    for a in argv:
+        if not (a.startswith("-") and a not in ("-", "--")):
+            return a if a in dict(COMMANDS) else None
+    return None
+
+
 def _top_level_only(argv: list[str]) -> bool:
     """No command named: only top-level options (``-h``, ``--help``, ``--version`` or none)."""
     return all(a.startswith("-") and a not in ("-", "--") for a in argv)
@@ -124,7 +142,7 @@ def _top_level_only(argv: list[str]) -> bool:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    parser = build_top_parser() if _top_level_only(argv) else build_parser()
+    parser = build_top_parser() if _top_level_only(argv) else build_parser(_command_of(argv))
     try:
         args = parser.parse_args(argv)  # every option's validation (options.py): one line, exit 2
     except SystemExit as e:
