@@ -60,8 +60,31 @@ def test_bad_backend_name():
     assert r.returncode == 2 and "SPECWARP_BACKEND" in r.stderr
 
 
+def _commands(path) -> list[list[str]]:
+    """The shell commands of a script (comments and blank lines dropped), each split as the shell does."""
+    import shlex
+
+    return [shlex.split(ln, comments=True) for ln in path.read_text().splitlines() if shlex.split(ln, comments=True)]
+
+
 def test_readme_commands_are_the_ones_ci_runs():
+    """The README's two commands are what CI runs: its "Two commands" section holds exactly two bash
+    blocks, the main job (install the checkout, run the demo) and ``./scripts/test.sh``; ``.ci/run``
+    ends by exec-ing that script, and the script ends by exec-ing pytest with the caller's arguments
+    and the slowest-test report (``--durations``) that CI output records."""
+    import re
+    import shlex
+
     readme = (ROOT / "README.md").read_text()
-    assert "./scripts/test.sh" in readme
-    assert "scripts/test.sh" in (ROOT / ".ci" / "run").read_text()
-    assert "pytest" in (ROOT / "scripts" / "test.sh").read_text()
+    section = re.search(r"^## Two commands\n(.*?)^## ", readme, re.S | re.M).group(1)
+    blocks = re.findall(r"^```bash\n(.*?)^```", section, re.S | re.M)
+    assert len(blocks) == 2, blocks
+    main_job = [shlex.split(c) for c in blocks[0].strip().split("&&")]
+    assert main_job[0][:3] == ["python3", "-m", "venv"], main_job  # a fresh venv ...
+    venv = main_job[0][3]
+    assert main_job[1:] == [[f"{venv}/bin/pip", "install", "-e", "."], [f"{venv}/bin/specwarp", "demo"]], main_job
+    assert shlex.split(blocks[1]) == ["./scripts/test.sh"], blocks[1]
+    assert _commands(ROOT / ".ci" / "run")[-1] == ["exec", "./scripts/test.sh"]
+    last = _commands(ROOT / "scripts" / "test.sh")[-1]
+    assert last[:4] == ["exec", ".venv/bin/python", "-m", "pytest"] and last[-1] == "$@", last
+    assert any(re.fullmatch(r"--durations=\d+", a) for a in last), last

@@ -140,6 +140,7 @@ SCENE_XML = """<scene version="3.0.0">
 """  # a mirror sphere and a mesh (torus.obj, beside the XML) on a floor, lit by a point light
 
 
+@pytest.mark.slow
 def test_serve_ray_two_nodes_survives_a_killed_actor(cluster, tmp_path):
     """2 actors on 2 nodes, 4 clients, one actor SIGKILLed mid-run: every client keeps receiving
     frames, none lost to errors, none duplicated or out of order, the restart counted, and the
@@ -282,6 +283,7 @@ def _strip(v):
     return v
 
 
+@pytest.mark.slow
 def test_eval_on_ray_equals_serial(tmp_path):
     """The scenes x motions x methods sweep as Ray tasks (a local instance, 2 workers) gives the serial
     run's results: every metric, convergence curve and setting equal (timings aside)."""

@@ -61,6 +61,7 @@ def turned(backend_name):
     return gt, border, out
 
 
+@pytest.mark.slow
 def test_guard_band_fixes_the_border_after_a_turn(turned):
     """Tolerance: with a guard band the border pixels (13 % of the image) gain ≥ 8 dB and reach
     ≥ 26 dB (measured: ours 16.3 -> 29.0 dB, naive 16.2 -> 29.1; the margin covers the whole 7°
@@ -80,6 +81,7 @@ def test_guard_band_fixes_the_border_after_a_turn(turned):
         assert psnr(ref, on) >= psnr(ref, off) + 1.5, m
 
 
+@pytest.mark.slow
 def test_guard_band_crops_nodes_and_flows(turned):
     gt, border, out = turned
     from specwarp.client import Warper

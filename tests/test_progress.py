@@ -3,6 +3,7 @@ every few seconds (``SPECWARP_PROGRESS_INTERVAL``), not rich's live bar that dra
 from __future__ import annotations
 
 import io
+import re
 import subprocess
 import sys
 import time
@@ -24,7 +25,12 @@ def test_line_progress_prints_lines_while_a_step_takes_long():
         time.sleep(0.4)  # one slow step: the heartbeat keeps printing
     lines = [ln for ln in buf.getvalue().splitlines() if ln]
     assert len(lines) >= 3, lines
-    assert all(ln.startswith("[specwarp ") and "pool / head  1/3  ours-gn" in ln for ln in lines), lines
+    # each line is "[specwarp <elapsed> s] <description>  <done>/<total>  <step>", parsed
+    parsed = [re.fullmatch(r"\[specwarp (\d+) s\] (.+?)  (\d+)/(\d+)  (\S+)", ln) for ln in lines]
+    assert all(parsed), lines
+    assert {m.groups()[1:] for m in parsed} == {("pool / head", "1", "3", "ours-gn")}, lines
+    secs = [int(m.group(1)) for m in parsed]
+    assert secs == sorted(secs) and secs[-1] <= 5, secs  # elapsed time, never backwards
 
 
 def test_render_cli_shows_progress_lines_when_stderr_is_a_pipe(tmp_path):
@@ -34,5 +40,6 @@ def test_render_cli_shows_progress_lines_when_stderr_is_a_pipe(tmp_path):
                         "-o", str(tmp_path / "t.exr")], capture_output=True, text=True, timeout=300, env=env)
     assert r.returncode == 0, r.stderr
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("[specwarp ")]
-    assert lines and "pool 64x36 depth 1" in lines[-1], r.stderr
+    assert lines, r.stderr
+    assert all(re.match(r"\[specwarp \d+ s\] pool 64x36 depth 1\b", ln) for ln in lines), lines
     assert (tmp_path / "t.exr").is_file()

@@ -69,11 +69,24 @@ def test_bad_input_subprocess(plane_tree):
 
 
 def test_help_lists_every_application():
+    """``specwarp --help`` lists the four applications as commands (the parsed command list of the
+    top-level page), and each application's page documents every option of its parser."""
+    from specwarp.cli import build_parser
+
+    from cli_text import assert_help_documents, help_commands, subparser
+
     r = run_cli("--help", timeout=60)
+    assert r.returncode == 0, r.stderr
+    commands = help_commands(r.stdout)
+    parser = build_parser()
     for cmd in ("stereo", "multiview", "dof", "motion-blur"):
-        assert cmd in r.stdout
-    r = run_cli("dof", "--help", timeout=60)
-    assert r.returncode == 0 and "--focus-distance" in r.stdout and "--to" in r.stdout
+        assert commands.get(cmd), (cmd, commands)  # listed, with a one-line description
+        page = subparser(parser, cmd).format_help()
+        assert_help_documents(page, subparser(parser, cmd), f"specwarp {cmd}", require_help=True)
+    r = run_cli("dof", "--help", timeout=60)  # the page a user gets is the parser's page
+    assert r.returncode == 0
+    dof = assert_help_documents(r.stdout, subparser(parser, "dof"), "specwarp dof", require_help=True)
+    assert dof["--focus-distance"] and dof["--aperture"], dof
 
 
 # --------------------------------------------------------------------------- smoke runs (real tree)
@@ -96,6 +109,7 @@ def _png(path):
     return iio.imread(path)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "args, outputs",
     [

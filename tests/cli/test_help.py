@@ -6,6 +6,8 @@ import pytest
 
 from specwarp.cli import build_parser
 
+from cli_text import assert_help_documents, help_options, subparser, usage_prog
+
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 README_COMMANDS = sorted(set(re.findall(r"(?:^|/)specwarp ([a-z-]+)", (ROOT / "README.md").read_text(), re.M)))
 
@@ -21,7 +23,8 @@ def test_every_readme_command_has_help(command, capsys):
         parser.parse_args([command, "--help"])
     assert e.value.code == 0
     out = capsys.readouterr().out
-    assert f"specwarp {command}" in out and "--backend" in out
+    listed = assert_help_documents(out, subparser(parser, command), f"specwarp {command}")
+    assert listed.get("--backend"), listed  # every command takes (and explains) the backend choice
 
 
 def test_top_level_help_matches_the_full_parser():
@@ -56,7 +59,13 @@ def test_help_imports_no_drjit():
         assert ("specwarp 0." if args == ["--version"] else "netem-proxy") in r.stdout, r.stdout[-2000:]
     r = subprocess.run([sys.executable, "-c", code, "warp", "--help"], capture_output=True, text=True, timeout=120,
                        env=subprocess_env())
-    assert r.returncode == 0 and "--solver" in r.stdout and "--backend" in r.stdout, r.stdout[-2000:]
+    assert r.returncode == 0, r.stderr[-2000:]
+    # the lazily built parser prints the full warp parser's page: the same options, the same help texts
+    page = r.stdout.split("\nLOADED ")[0]
+    full = subparser(build_parser(), "warp")
+    assert_help_documents(page, full, "specwarp warp")
+    assert {k: v for k, v in help_options(page).items() if k.startswith("-")} == \
+        {k: v for k, v in help_options(full.format_help()).items() if k.startswith("-")}
 
 
 def test_every_command_help_imports_no_drjit():
@@ -88,7 +97,8 @@ def test_every_command_help_imports_no_drjit():
     assert doc["loaded"] == [], doc["loaded"]
     assert doc["rc"] == {n: 0 for n in names}
     for n in names:
-        assert f"usage: specwarp {n}" in doc["out"][n] and "--backend" in doc["out"][n], doc["out"][n][:500]
+        assert usage_prog(doc["out"][n]) == f"specwarp {n}", doc["out"][n][:500]
+        assert help_options(doc["out"][n]).get("--backend"), doc["out"][n][:500]
 
 
 def test_one_command_parser_matches_the_full_parser():

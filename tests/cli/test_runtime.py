@@ -162,6 +162,7 @@ def test_client_with_nothing_listening_says_so_at_once_then_gives_up():
     assert t_first < time.monotonic() - t0  # the line came first, the error after the retries
 
 
+@pytest.mark.slow
 def test_full_server_and_server_gone_mid_stream(tmp_path):
     """--max-clients 1: a second client is told the server is full (exit 2); then the server is
     killed under the first client, which says so and gives up after --connect-timeout (exit 2)."""

@@ -92,6 +92,7 @@ def test_chosen_delta_never_above_parent_flow_delta(curved, name):
     assert n > 100
 
 
+@pytest.mark.slow
 def test_server_sent_normals_roundtrip_and_gain(curved):
     """``wire.encode(normals=...)``: each internal node's normal as an octahedral 2×16-bit plane on
     the pixels whose surface spawns a child; decoded within 0.03° (``RayTree.normals``), absent

@@ -17,6 +17,8 @@ from specwarp.errors import WarpError
 
 from client_scenes import moved, psnr
 
+pytestmark = pytest.mark.slow  # renders glass-sphere, showcase and glass-slab: ~10 s
+
 #: the tolerance of "ours >= naive" on glass-sphere and showcase (depth 1): measured margins are
 #: +0.04 dB (glass-sphere, specular pixels) and +0.12 dB (showcase), see docs/client.md
 TOL_DB = 0.1

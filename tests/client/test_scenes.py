@@ -12,6 +12,8 @@ import specwarp  # noqa: F401
 
 from client_scenes import DEPTH, SCENES, moved, psnr
 
+pytestmark = pytest.mark.slow  # renders four scenes twice at 320x180: ~12 s
+
 W, H = 320, 180
 
 

@@ -10,6 +10,8 @@ import pytest
 
 from conftest import run_cli
 
+pytestmark = pytest.mark.slow  # renders and warps pool, then reads and writes trees: ~25 s
+
 
 @pytest.fixture(scope="module")
 def files(tmp_path_factory, backend_name):

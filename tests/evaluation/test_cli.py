@@ -3,10 +3,12 @@ from __future__ import annotations
 
 import json
 import os
+import re
 
 import numpy as np
 import pytest
 
+from cli_text import md_tables, rich_tables
 from conftest import run_cli
 from specwarp.evaluation.evaluate import REQUIRED_METHOD_KEYS, validate_results
 
@@ -48,16 +50,22 @@ def demo_run(tmp_path_factory):
     return out, r
 
 
+@pytest.mark.slow
 def test_demo_writes_what_it_says(demo_run):
     out, r = demo_run
     from specwarp.evaluation.demo import FILES
 
     for f in FILES:
         assert (out / f).is_file() and (out / f).stat().st_size > 0, f
-    # it says where the results are and prints the table
-    assert str(out) in r.stdout.replace("\n", "") and "report.md" in r.stdout
-    assert "PSNR" in r.stdout and "pose" in r.stdout
     doc = json.loads((out / "metrics.json").read_text())
+    # it says where the results are and prints the metrics table: one row per pose, metrics.json's numbers
+    (where,) = re.findall(r"^Results in (.+?)/ : report\.md", r.stdout, re.M)
+    assert os.path.samefile(where, out), (where, out)
+    (table,) = rich_tables(r.stdout)
+    rows = [row for row in table if row[0].isdigit()]
+    assert [int(row[0]) for row in rows] == [p["pose"] for p in doc["poses"]], table
+    for row, p in zip(rows, doc["poses"]):
+        assert row[2:4] == [f"{p['naive']['psnr']:.2f}", f"{p['ours-gn']['psnr']:.2f}"], (row, p["pose"])
     assert doc["settings"]["scene"] == "pool" and doc["settings"]["poses"] == 3
     assert [p["pose"] for p in doc["poses"]] == [0, 1, 2]
     for p in doc["poses"]:
@@ -105,6 +113,7 @@ def eval_run(tmp_path_factory):
     return out, r
 
 
+@pytest.mark.slow
 def test_eval_json_schema_and_figures(eval_run):
     out, r = eval_run
     doc = json.loads((out / "results.json").read_text())
@@ -134,11 +143,19 @@ def test_eval_json_schema_and_figures(eval_run):
         assert d["k"] == list(range(11)) and d["pixels"] > 10
         assert all(0 <= f <= 1 for f in d["fraction_below_eps"])
     _assert_real_image(out / cv["figure"])
-    md = (out / "results.md").read_text()
-    assert "| chrome-sphere | sideways-turn 0.03 | ours-gn |" in md
+    # results.md's case table holds the JSON's numbers: one row per method, PSNR/SSIM as written
+    (table,) = [t for t in md_tables((out / "results.md").read_text()) if t[0][:3] == ["scene", "motion", "method"]]
+    head, rows = table[0], table[1:]
+    col = {h: i for i, h in enumerate(head)}
+    mine = {row[col["method"]]: row for row in rows if row[:2] == ["chrome-sphere", "sideways-turn 0.03"]}
+    assert sorted(mine) == sorted(doc["settings"]["methods"]), rows
+    for m, row in mine.items():
+        res = case["methods"][m]
+        assert row[col["PSNR dB"]] == f"{res['psnr']:.2f}" and row[col["SSIM"]] == f"{res['ssim']:.4f}", (m, row)
     _assert_index_html(out, [case["figures"]["grid"], case["figures"]["flow"], sw["figure"], cv["figure"]])
 
 
+@pytest.mark.slow
 def test_bench_json_fields(tmp_path):
     r = run_cli("bench", "--width", "160", "--height", "90", "--runs", "2", "--warmup", "1", "--render-runs", "1",
                 "--out", str(tmp_path), "--json", timeout=240)

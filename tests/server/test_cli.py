@@ -63,9 +63,17 @@ def test_render_errors_are_one_clear_line(tmp_path, args, message):
     assert r.stderr.strip().startswith("specwarp render: error:")
 
 
-def test_render_help_explains_the_command():
+def test_render_help_documents_every_option():
+    """``render --help`` is the render parser's page: its usage names ``specwarp render`` and it lists
+    every option the parser accepts, each with a help text (parsed, not searched for words)."""
+    from specwarp.cli import build_parser
+
+    from cli_text import assert_help_documents, subparser
+
     r = run_cli("render", "--help", timeout=60)
-    assert r.returncode == 0 and "ray tree" in r.stdout and "--composite" in r.stdout
+    assert r.returncode == 0, r.stderr
+    listed = assert_help_documents(r.stdout, subparser(build_parser(), "render"), "specwarp render", require_help=True)
+    assert listed["SCENE"], listed  # the positional is explained too
 
 
 def test_render_xml_uses_its_sensor_size_and_warns_once(tmp_path):

@@ -16,6 +16,8 @@ import pytest
 from _streaming_util import SCENE, H, W, Proc, free_port, read_log, run_client, serve
 from specwarp.streaming import protocol as P
 
+pytestmark = pytest.mark.slow  # server and client processes on loopback: ~1.5 min in all on 2 cores
+
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):

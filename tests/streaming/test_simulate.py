@@ -7,7 +7,10 @@ import json
 import imageio.v3 as iio
 import pytest
 
+from cli_text import md_tables
 from conftest import run_cli
+
+pytestmark = pytest.mark.slow  # two simulate runs as subprocesses: ~12 s
 
 
 def _simulate(tmp_path_factory, trajectory: str):
@@ -41,7 +44,14 @@ def test_simulate_writes_video_plot_and_table(sim):
     gif = iio.imread(out / "side_by_side.gif", index=None)
     assert gif.shape[0] == 10 and gif.shape[2] == 4 * 160  # none | naive | ours | ground truth
     assert (out / "quality_over_time.png").stat().st_size > 1000
-    assert "PSNR ours" in (out / "quality.md").read_text()
+    # quality.md: a column per method, its mean rows are summary.json's means
+    table = md_tables((out / "quality.md").read_text())[0]
+    head = table[0]
+    means = {row[0]: row for row in table[1:] if row[0].startswith("mean")}
+    for m in ("none", "naive", "ours"):
+        c = head.index(f"PSNR {m} (dB)")
+        assert means["mean"][c] == f"{s[f'psnr_{m}_mean']:.2f}", (m, means)
+        assert means["mean, specular pixels"][c] == f"{s[f'psnr_spec_{m}_mean']:.2f}", (m, means)
     # the simulated clock: 100 ms each way -> every displayed tree is 200..(200 + 100 + 100) ms old
     for r in rows:
         assert 200.0 - 1e-6 <= float(r["tree_age_ms"]) <= 400.0 + 1e-6

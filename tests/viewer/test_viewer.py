@@ -128,6 +128,7 @@ def test_token_gate_refuses_without_the_token_and_relays_with_it():
 
 
 # --------------------------------------------------------------------------- the page in Chromium
+@pytest.mark.slow
 def test_view_pool_in_headless_chromium(tmp_path):
     """`specwarp view pool` in a real browser: the first frame is the renderer's image of the
     browser's initial camera (PSNR of the screenshot against ground truth, left of the control

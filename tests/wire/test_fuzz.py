@@ -38,6 +38,7 @@ def test_property_roundtrip(h, w, depth, drop, seed, n_mat, depth_map, compress,
                     cam_rtol=0.0 if cam_bits == 64 else 2e-7)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_fuzz_decoder():
     stats, crashes, worst, _ = fuzz.run(fuzz_frames(), 3000, seed=0)

@@ -16,6 +16,8 @@ from specwarp import wire
 from specwarp.server import builtin_scenes
 from specwarp.client import reference as study
 
+pytestmark = pytest.mark.slow  # renders every built-in scene twice: ~10 s
+
 W, H = 320, 180
 
 
