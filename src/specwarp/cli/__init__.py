@@ -14,7 +14,7 @@ into a call of its area's functions with keyword arguments or a config dataclass
 
 Numeric options parse through the ``type=`` functions of :mod:`specwarp.cli.options` (ranges,
 finite numbers, units like ``100ms`` and ``5%``; one error line naming the option, exit code 2);
-``tests/test_cli_options.py`` walks every command's options and fails on a plain ``type=float``.
+``tests/cli/test_options.py`` walks every command's options and fails on a plain ``type=float``.
 """
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ COMMAND_MODULES = {
 }
 
 #: (command, one-line help) in the order the modules above register them: what ``specwarp --help``
-#: lists without importing a command module (so it imports no drjit). tests/test_cli_help.py checks
+#: lists without importing a command module (so it imports no drjit). tests/cli/test_help.py checks
 #: that it matches the commands :func:`build_parser` registers, help text included.
 COMMANDS = [
     ("doctor", "check the installation: backend, libLLVM, Dr.Jit/Mitsuba versions, and a tiny kernel"),

@@ -16,7 +16,7 @@ and exit code 2 (:class:`Parser` prints that single line instead of argparse's u
     p.add_argument("--drop", type=opt.fraction)                      # 5%, 0.05
 
 Each function carries ``numeric = True`` and ``describe`` (the accepted range in words), which
-``tests/test_cli_options.py`` uses to walk every option of every command with nan, inf, -1, 0 and
+``tests/cli/test_options.py`` uses to walk every option of every command with nan, inf, -1, 0 and
 a huge value. Image sizes: :data:`MAX_SIDE` per side for every command, and a memory estimate
 against the available memory before anything is allocated (:mod:`specwarp.memory`).
 """
@@ -30,6 +30,9 @@ import sys
 #: The one per-side image size limit of every command (render, warp, serve, simulate, demo, eval,
 #: bench, ...). Whether a size also fits in memory is checked by :func:`specwarp.memory.check`.
 MAX_SIDE = 16384
+
+#: The longest duration (seconds) a command accepts: ``--duration``, ``--idle-timeout`` (one year).
+MAX_SECONDS = 365 * 86400.0
 
 _NUM = r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|[+-]?(?:nan|inf|infinity)"
 _UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}

@@ -13,9 +13,6 @@ def _net(args) -> "object":
     return NetworkConditions.parse(getattr(args, "simulate_network", None))
 
 
-YEAR = 365 * 86400.0  # the longest --duration / --idle-timeout
-
-
 def register(sub) -> None:
     _register_serve(sub)
     _register_client(sub)
@@ -60,12 +57,12 @@ def _register_serve(sub) -> None:
     _add_guard_band(p)
     p.add_argument("--token", default=None, help="shared secret clients must send (required beyond loopback)")
     p.add_argument("--max-clients", type=opt.integer(1, 1024), default=32, help="connections at once, 1..1024 (default 32)")
-    p.add_argument("--idle-timeout", type=opt.seconds(gt=0, le=YEAR), default=30.0, help="close a connection silent this long (s)")
+    p.add_argument("--idle-timeout", type=opt.seconds(gt=0, le=opt.MAX_SECONDS), default=30.0, help="close a connection silent this long (s)")
     p.add_argument("--simulate-network", type=opt.network_spec, default=None, metavar="SPEC",
                    help="in-process link emulation on both directions, e.g. latency=120ms,jitter=30ms,drop=5%%,seed=1")
     p.add_argument("--inject-corrupt", type=opt.integer(1, 10**6, zero="off"), default=0, metavar="N",
                    help="fault injection: corrupt every Nth frame's payload in transit (testing; 0 = off, the default)")
-    p.add_argument("--duration", type=opt.seconds(gt=0, le=YEAR), default=None,
+    p.add_argument("--duration", type=opt.seconds(gt=0, le=opt.MAX_SECONDS), default=None,
                    help="stop after this many seconds, e.g. 30 or 30s (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--stats", default=None, metavar="FILE", help="write the final counters as JSON")
     p.add_argument("--quiet", action="store_true")
@@ -101,7 +98,7 @@ def _register_client(sub) -> None:
     p.add_argument("--solver", default="gn", choices=["gn", "gd"])
     p.add_argument("--record", default=None, metavar="DIR", help="write displayed frames, log.jsonl, summary.json")
     p.add_argument("--window", action="store_true", help="show the frames in a window (needs a display)")
-    p.add_argument("--duration", type=opt.seconds(gt=0, le=YEAR), default=10.0, help="seconds of display (default 10)")
+    p.add_argument("--duration", type=opt.seconds(gt=0, le=opt.MAX_SECONDS), default=10.0, help="seconds of display (default 10)")
     p.add_argument("--token", default=None)
     p.add_argument("--connect-timeout", type=opt.seconds(gt=0, le=3600), default=60.0,
                    help="give up when no server answers within this many seconds (default 60)")
@@ -121,7 +118,7 @@ def _register_proxy(sub) -> None:
     p.add_argument("--to", type=opt.ws_url, required=True, help="upstream server, ws://HOST:PORT")
     _add_link(p, latency="0ms", latency_help="one-way delay, e.g. 120ms (0 = none, the default)",
               jitter_help="uniform ± jitter, e.g. 30ms (0 = none, the default)")
-    p.add_argument("--duration", type=opt.seconds(gt=0, le=YEAR), default=None, help="stop after this many seconds (default: until Ctrl-C)")
+    p.add_argument("--duration", type=opt.seconds(gt=0, le=opt.MAX_SECONDS), default=None, help="stop after this many seconds (default: until Ctrl-C)")
     p.set_defaults(func=run_proxy)
 
 

@@ -33,7 +33,7 @@ def register(sub) -> None:
     p.add_argument("--solver", default="gn", choices=["gn", "gd"], help="initial specular solver")
     p.add_argument("--max-clients", type=opt.integer(1, 1024), default=8, help="browser tabs served at once (default 8)")
     p.add_argument("--no-browser", action="store_true", help="print the URL only; do not open a browser")
-    p.add_argument("--duration", type=opt.seconds(gt=0, le=365 * 86400.0), default=None, help="stop after this many seconds")
+    p.add_argument("--duration", type=opt.seconds(gt=0, le=opt.MAX_SECONDS), default=None, help="stop after this many seconds")
     p.set_defaults(func=run_view)
 
 
