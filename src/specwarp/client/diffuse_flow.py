@@ -100,33 +100,8 @@ def fixed_point(ctx: Context, buf, tk, fwd_key, iterations: int = 4, tol: float 
     sx = src - sy * width
     v = dr.gather(m.Array4f, tk, src, seeded)
     t0 = m.Array2f(v[0], v[1])
-    l = m.Array2f(m.Float(sx) + 0.5, m.Float(sy) + 0.5) + (xnew - t0)
-    it = m.UInt32(0)
-    active = m.Bool(seeded)
-    rn = dr.full(m.Float, 1e9, width * height)
-    n_iter = max(int(iterations), 1)
-
-    def cond(l, it, rn, active):
-        return active
-
-    def lerp_target(taps):
-        out = m.Array2f(0.0)
-        for k in range(4):
-            out += taps.w[k] * m.Array2f(taps._pv[k].x, taps._pv[k].y)
-        return out
-
-    def body(l, it, rn, active):
-        taps = Taps(ctx, fwd_key, l.x, l.y, TAU_DIFFUSE, active, pk=tk)
-        r = xnew - lerp_target(taps)
-        r2 = dr.squared_norm(r)
-        step = active & taps.valid
-        l = dr.select(step, l + r, l)
-        rn = dr.select(active, dr.select(step, r2, 1e9), rn)
-        it += 1
-        active &= taps.valid & (r2 > FPI_STEP_TOL * FPI_STEP_TOL) & (it < n_iter)
-        return l, it, rn, active
-
-    l, it, rn, active = dr.while_loop((l, it, rn, active), cond, body, label="diffuse FPI")
+    l0 = m.Array2f(m.Float(sx) + 0.5, m.Float(sy) + 0.5) + (xnew - t0)
+    l, rn = _fpi_loop(ctx, xnew, l0, tk, fwd_key, max(int(iterations), 1), seeded)
     # a lane that stopped on a step below FPI_STEP_TOL moved by that step towards the fixed point: its
     # residual needs no second fetch. A lane that ran out of iterations (or left the surface) is
     # tested at its final location, as a symbolic ``if``: packets without such a lane skip it
@@ -134,11 +109,42 @@ def fixed_point(ctx: Context, buf, tk, fwd_key, iterations: int = 4, tol: float 
 
     def final_residual(l, a):
         taps = Taps(ctx, fwd_key, l.x, l.y, TAU_DIFFUSE, a, pk=tk)
-        return dr.select(a & taps.valid, dr.squared_norm(xnew - lerp_target(taps)), 1e9)
+        return dr.select(a & taps.valid, dr.squared_norm(xnew - _lerp_target(m, taps)), 1e9)
 
     rn = dr.if_stmt(args=(l, recheck), cond=recheck, true_fn=final_residual, false_fn=lambda l, a: rn,
                     label="diffuse FPI check")
     return l, seeded & (rn < tol * tol)
+
+
+def _lerp_target(m, taps: Taps):
+    """The forward target ``(x, y)`` interpolated from the taps' packets ``(x, y, key, key)``."""
+    out = m.Array2f(0.0)
+    for k in range(4):
+        out += taps.w[k] * m.Array2f(taps._pv[k].x, taps._pv[k].y)
+    return out
+
+
+@dr.syntax
+def _fpi_loop(ctx: Context, xnew, l0, tk, fwd_key, n_iter: int, seeded):
+    """The fixed-point loop of :func:`fixed_point`: ``(l, rn)``, the final locations and the squared
+    length of each lane's last step (1e9 where its last fetch was invalid)."""
+    m = ctx.m
+    # ------------------------------------------------------------------ loop state
+    l = m.Array2f(l0)                    # old-image location, from the splatted seed
+    it = m.UInt32(0)                     # iterations done
+    rn = dr.full(m.Float, 1e9, ctx.n)    # squared step of the last iteration (1e9: none valid)
+    active = m.Bool(seeded)              # lanes still iterating
+
+    while dr.hint(active, max_iterations=n_iter, label="diffuse FPI"):
+        taps = Taps(ctx, fwd_key, l.x, l.y, TAU_DIFFUSE, active, pk=tk)
+        r = xnew - _lerp_target(m, taps)
+        r2 = dr.squared_norm(r)
+        step = active & taps.valid
+        l = dr.select(step, l + r, l)
+        rn = dr.select(active, dr.select(step, r2, 1e9), rn)
+        it += 1
+        active &= taps.valid & (r2 > FPI_STEP_TOL * FPI_STEP_TOL) & (it < n_iter)
+    return l, rn
 
 
 def diffuse_flow(ctx: Context, cam_new: CamParams, root: OldNode, iterations: int = 4, tol: float = 0.5):

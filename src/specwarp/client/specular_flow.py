@@ -207,6 +207,28 @@ def _warped_geometry(m, n_pix, ln: Lanes, old: OldNode, taps: Taps, omega, cand,
                 normal=_put(m, n_pix, ln, nn), inside=_put(m, n_pix, ln, child_inside & cand))
 
 
+def _leaf_read(ctx: Context, old: OldNode, ln: Lanes, spec_leaf):
+    """A leaf read through the parent's flow on the compacted lanes: ``(rgb, use)``, ``use`` where
+    the nearest tap's ``spec_leaf`` is set (its hit is refractive)."""
+    m = ctx.m
+    lt = Taps(ctx, old.key, ln.p_d.x, ln.p_d.y, TAU_DIFFUSE, ln.act)
+    ok_l = ln.act & lt.valid
+    return dr.select(ok_l, lt.lerp(m.Array3f, old.rgb), 0.0), ok_l & lt.nearest(m.Bool, spec_leaf)
+
+
+def _with_leaf_read(mode: str, use_par, rgb_l, p_d, cand, conv, rgb, p, delta, it_f, rigid):
+    """The solve's outputs with the leaf read through the parent's flow where ``use_par`` (``mode
+    "fallback"``: only where the solve did not converge): ``(valid, conv, rgb, loc, Δ, iterations,
+    rigid)``."""
+    if mode != "parent":
+        use_par = use_par & ~conv
+        cand = cand & ~use_par
+    if rigid is not None:
+        rigid = dr.select(use_par, 1.0, rigid)  # read through the parent's flow itself
+    return (cand | use_par, conv | use_par, dr.select(use_par, rgb_l, rgb), dr.select(use_par, p_d, p),
+            dr.select(use_par, 1e9, delta), dr.select(use_par, 0.0, it_f), rigid)
+
+
 def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event: str, parent: NewNode,
                   old: OldNode, solver: str = "gn", eps_deg: float = 1.0, max_iter: int = 10,
                   px_tol: float | None = None, leaf=None, share: str | None = None, sibling: NewNode | None = None,
@@ -237,12 +259,8 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     omega, ok, child_inside = specular_direction(ctx, mats, event, ln.v, ln.n, ln.mat, ln.inside, ln.act)
     act, use_par = ln.act, None
     if leaf is not None:
-        spec_leaf, leaf_mode = leaf
-        lt = Taps(ctx, old.key, ln.p_d.x, ln.p_d.y, TAU_DIFFUSE, act)
-        ok_l = act & lt.valid
-        rgb_l = dr.select(ok_l, lt.lerp(m.Array3f, old.rgb), 0.0)
-        use_par = ok_l & lt.nearest(m.Bool, spec_leaf)
-        if leaf_mode == "parent":
+        rgb_l, use_par = _leaf_read(ctx, old, ln, leaf[0])
+        if leaf[1] == "parent":
             act = act & ~use_par  # (not ``&=``: that would change ``ln.act`` in place)
     act = act & ok
     ig_out = {}  # receives the Δ of the parent flow's candidate and the child's Z_s there
@@ -268,17 +286,8 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     valid, loc = cand, p
     rigid = _rigidity(cam_old, cam_new, ln, ig_out["zs"], p, cand, agree_px, agree_mode)
     if use_par is not None:
-        if leaf[1] != "parent":
-            use_par = use_par & ~conv
-            cand = cand & ~use_par
-        valid = cand | use_par
-        conv = conv | use_par
-        rgb = dr.select(use_par, rgb_l, rgb)
-        loc = dr.select(use_par, ln.p_d, p)
-        delta = dr.select(use_par, 1e9, delta)
-        it_f = dr.select(use_par, 0.0, it_f)
-        if rigid is not None:
-            rigid = dr.select(use_par, 1.0, rigid)  # read through the parent's flow itself
+        valid, conv, rgb, loc, delta, it_f, rigid = _with_leaf_read(leaf[1], use_par, rgb_l, ln.p_d, cand, conv, rgb,
+                                                                    p, delta, it_f, rigid)
     # ``valid``: the node was read here (converged, or its best candidate, see FALLBACK_DEG);
     # ``converged``: Δ < ε (the statistics and the reported flows)
     res = NewNode(

@@ -70,7 +70,29 @@ def _direction_jacobian_from_taps(ctx: Context, taps: Taps, old: OldNode, w, act
     return d, dx, dy, ok
 
 
-def solve_gd(ctx: Context, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, h: float = 0.75, tol_deg: float = 0.01):
+def _gd_delta(ctx: Context, old: OldNode, w, omega, p, act):
+    """``(Δ(p), ok)``: the angular error at ``p`` (1e9 where the fetch is invalid)."""
+    d, ok = _direction_at(ctx, old, w, p, act)
+    return dr.select(ok, angle_deg(d, omega), 1e9), ok
+
+
+def _gd_difference(ctx: Context, old: OldNode, w, omega, p, e, off, hh, act):
+    """``(∂Δ, ok)`` along ``off`` by a forward difference, backward where the forward fetch is
+    invalid (rarely needed: skipped by packets with no such lane, a symbolic ``if``)."""
+    m = ctx.m
+    ef, okf = _gd_delta(ctx, old, w, omega, p + off, act)
+    back = act & ~okf
+    eb, okb = dr.if_stmt(
+        args=(p - off, back), cond=back,
+        true_fn=lambda q, a: _gd_delta(ctx, old, w, omega, q, a),
+        false_fn=lambda q, a: (dr.zeros(m.Float, dr.width(q)), dr.zeros(m.Bool, dr.width(q))),
+        label="GD backward difference")
+    return dr.select(okf, (ef - e) / hh, (e - eb) / hh), act & (okf | okb)
+
+
+@dr.syntax
+def solve_gd(ctx: Context, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, h: float = 0.75,
+             tol_deg: float = 0.01):
     """The paper's solver: ``max_iter`` gradient steps on ``Δ(p) = ∠(ω, Ws(p) − w)`` with
     forward finite differences in image space (backward where the forward fetch is invalid). The
     step is the Polyak step ``s·Δ/|∇Δ|²`` scaled by ``s ∈ (0, 1]``; a step that does not decrease
@@ -78,40 +100,25 @@ def solve_gd(ctx: Context, old: OldNode, w, omega, p0, e0, active, max_iter: int
     step length (``h ∈ [0.02, 0.75]`` px), since Δ is cone-shaped at its minimum and a wide
     difference across the apex points nowhere. Converged lanes stop (``Δ < tol_deg``).
     Returns ``(p, Δ, iterations)``."""
-    m, width, height = ctx.m, ctx.width, ctx.height
-    max_step = 0.25 * max(width, height)
+    m = ctx.m
+    max_step = 0.25 * max(ctx.width, ctx.height)
+    # ------------------------------------------------------------------ loop state
+    p = m.Array2f(p0)                    # old-image location
+    e = m.Float(e0)                      # Δ there (degrees)
+    s = m.Float(1.0)                     # step scale in (0, 1]
+    hh = m.Float(h)                      # finite-difference step (px)
+    it = m.UInt32(0)                     # iterations done
+    act = m.Bool(active) & (e0 > tol_deg) & (e0 < 1e8) & (max_iter > 0)  # lanes still iterating
 
-    def delta(p, act):
-        d, ok = _direction_at(ctx, old, w, p, act)
-        return dr.select(ok, angle_deg(d, omega), 1e9), ok
-
-    def fd(p, e, off, hh, act):
-        ef, okf = delta(p + off, act)
-        back = act & ~okf  # rarely needed: skipped by packets with no such lane (as in solve_gn)
-        eb, okb = dr.if_stmt(
-            args=(p - off, back), cond=back,
-            true_fn=lambda q, a: delta(q, a),
-            false_fn=lambda q, a: (dr.zeros(m.Float, dr.width(q)), dr.zeros(m.Bool, dr.width(q))),
-            label="GD backward difference")
-        return dr.select(okf, (ef - e) / hh, (e - eb) / hh), act & (okf | okb)
-
-    s = m.Float(1.0)
-    hh = m.Float(h)
-    it = m.UInt32(0)
-    act = m.Bool(active) & (e0 > tol_deg) & (e0 < 1e8) & (max_iter > 0)  # k = 0: Δ at the start
-
-    def cond(p, e, s, hh, it, act):
-        return act
-
-    def body(p, e, s, hh, it, act):
-        gx, okx = fd(p, e, m.Array2f(hh, 0.0), hh, act)
-        gy, oky = fd(p, e, m.Array2f(0.0, hh), hh, act)
+    while dr.hint(act, max_iterations=max(int(max_iter), 1), label="specular GD"):
+        gx, okx = _gd_difference(ctx, old, w, omega, p, e, m.Array2f(hh, 0.0), hh, act)
+        gy, oky = _gd_difference(ctx, old, w, omega, p, e, m.Array2f(0.0, hh), hh, act)
         g = m.Array2f(gx, gy)
         g2 = dr.squared_norm(g)
         step = -(s * e / dr.maximum(g2, 1e-20)) * g
         sl = dr.norm(step)
         step = dr.select(sl > max_step, step * (max_step / dr.maximum(sl, 1e-20)), step)
-        et, okt = delta(p + step, act & okx & oky)
+        et, okt = _gd_delta(ctx, old, w, omega, p + step, act & okx & oky)
         acc = act & okx & oky & okt & (et < e)
         p = dr.select(acc, p + step, p)
         e = dr.select(acc, et, e)
@@ -119,10 +126,31 @@ def solve_gd(ctx: Context, old: OldNode, w, omega, p0, e0, active, max_iter: int
         hh = dr.clip(dr.select(acc, 0.5 * dr.norm(step), 0.5 * hh), 0.02, h)
         it = dr.select(act, it + 1, it)
         act &= (it < max_iter) & (e > tol_deg) & (s > 1e-3) & okx & oky
-        return p, e, s, hh, it, act
-
-    p, e, s, hh, it, act = dr.while_loop((m.Array2f(p0), m.Float(e0), s, hh, it, act), cond, body, label="specular GD")
     return p, e, it
+
+
+def _gn_fetch(ctx: Context, old: OldNode, w, omega, p, act):
+    """The residual ``normalize(Ws(p) − w) − ω``, its Jacobian columns and ``ok``, from one fetch."""
+    d, dx, dy, ok = _direction_jacobian(ctx, old, w, p, act)
+    return d - omega, dx, dy, ok
+
+
+def _gn_step(m, jx, jy, r, mu, max_step: float):
+    """The damped Gauss–Newton step ``−(JᵀJ + μ·diag(JᵀJ))⁻¹ Jᵀ r``, at most ``max_step`` long, 0 where
+    it is not finite."""
+    a11 = dr.dot(jx, jx)
+    a12 = dr.dot(jx, jy)
+    a22 = dr.dot(jy, jy)
+    g1 = dr.dot(jx, r)
+    g2 = dr.dot(jy, r)
+    b11 = a11 * (1.0 + mu) + 1e-12
+    b22 = a22 * (1.0 + mu) + 1e-12
+    det = b11 * b22 - a12 * a12
+    inv = dr.rcp(dr.select(dr.abs(det) > 1e-30, det, 1e-30))
+    step = m.Array2f(-(b22 * g1 - a12 * g2) * inv, -(b11 * g2 - a12 * g1) * inv)
+    sl = dr.norm(step)
+    step = dr.select(sl > max_step, step * (max_step / dr.maximum(sl, 1e-20)), step)
+    return dr.select(dr.isfinite(step.x) & dr.isfinite(step.y), step, 0.0)
 
 
 def solve_gn(ctx: Context, old: OldNode, w, omega, p0, e0, active, max_iter: int = 10, tol_deg: float = 0.01,
@@ -136,57 +164,13 @@ def solve_gn(ctx: Context, old: OldNode, w, omega, p0, e0, active, max_iter: int
     the solver fetches it). ``px_tol``: where the solver did not reach ``tol_deg``, Δ is reported as
     1e9 (rejected) unless the residual implies a location error below ``px_tol`` pixels.
     Returns ``(p, Δ, iterations)``."""
-    m, width, height = ctx.m, ctx.width, ctx.height
-    max_step = 0.25 * max(width, height)
     tol_chord = 2.0 * math.sin(math.radians(tol_deg) / 2.0)
-
-    def fetch(p, act):
-        d, dx, dy, ok = _direction_jacobian(ctx, old, w, p, act)
-        return d - omega, dx, dy, ok
-
     if start is None:
-        r0, jx0, jy0, ok0 = fetch(p0, active)
+        r0, jx0, jy0, ok0 = _gn_fetch(ctx, old, w, omega, p0, active)
     else:  # the initial guess already read the direction and its Jacobian at p0
         d0, jx0, jy0, ok0 = start
         r0, ok0 = d0 - omega, active & ok0
-    err = dr.select(ok0, dr.squared_norm(r0), 1e9)
-    act = m.Bool(active) & ok0 & (err > tol_chord * tol_chord) & (max_iter > 0)  # k = 0: Δ at the start
-    mu = m.Float(1e-3)
-    it = m.UInt32(0)
-
-    def cond(p, r, jx, jy, err, mu, it, act):
-        return act
-
-    def body(p, r, jx, jy, err, mu, it, act):
-        a11 = dr.dot(jx, jx)
-        a12 = dr.dot(jx, jy)
-        a22 = dr.dot(jy, jy)
-        g1 = dr.dot(jx, r)
-        g2 = dr.dot(jy, r)
-        b11 = a11 * (1.0 + mu) + 1e-12
-        b22 = a22 * (1.0 + mu) + 1e-12
-        det = b11 * b22 - a12 * a12
-        inv = dr.rcp(dr.select(dr.abs(det) > 1e-30, det, 1e-30))
-        step = m.Array2f(-(b22 * g1 - a12 * g2) * inv, -(b11 * g2 - a12 * g1) * inv)
-        sl = dr.norm(step)
-        step = dr.select(sl > max_step, step * (max_step / dr.maximum(sl, 1e-20)), step)
-        step = dr.select(dr.isfinite(step.x) & dr.isfinite(step.y), step, 0.0)
-        moving = act & (dr.squared_norm(step) > 1e-10)
-        rt, jxt, jyt, okt = fetch(p + step, moving)
-        et = dr.squared_norm(rt)
-        acc = moving & okt & (et < err)
-        p = dr.select(acc, p + step, p)
-        r = dr.select(acc, rt, r)
-        jx = dr.select(acc, jxt, jx)
-        jy = dr.select(acc, jyt, jy)
-        err = dr.select(acc, et, err)
-        mu = dr.select(acc, dr.maximum(mu * 0.2, 1e-7), mu * 8.0)
-        it = dr.select(act, it + 1, it)
-        act &= moving & (it < max_iter) & (err > tol_chord * tol_chord) & (mu < GN_MU_MAX)
-        return p, r, jx, jy, err, mu, it, act
-
-    p, r, jx, jy, err, mu, it, act = dr.while_loop((m.Array2f(p0), r0, jx0, jy0, err, mu, it, act), cond, body,
-                                                   label="specular GN")
+    p, err, jx, jy, it = _gn_loop(ctx, old, w, omega, p0, r0, jx0, jy0, ok0, active, max_iter, tol_chord)
     e = dr.select(err < 1e8, dr.rad2deg(2.0 * dr.safe_asin(dr.minimum(dr.sqrt(err) * 0.5, 1.0))), 1e9)
     if px_tol is not None:
         # the location error the residual left implies: |r| / σ_min(J) pixels (σ_min² the smaller
@@ -197,3 +181,35 @@ def solve_gn(ctx: Context, old: OldNode, w, omega, p0, e0, active, max_iter: int
         off = err > px_tol * px_tol * dr.maximum(lam, 1e-30)
         e = dr.select(off & (err > tol_chord * tol_chord), dr.maximum(e, 1e9), e)
     return p, e, it
+
+
+@dr.syntax
+def _gn_loop(ctx: Context, old: OldNode, w, omega, p0, r0, jx0, jy0, ok0, active, max_iter: int, tol_chord: float):
+    """The Levenberg–Marquardt loop of :func:`solve_gn`: ``(p, |r|², jx, jy, iterations)``."""
+    m = ctx.m
+    max_step = 0.25 * max(ctx.width, ctx.height)
+    # ------------------------------------------------------------------ loop state
+    p = m.Array2f(p0)                    # old-image location
+    r = r0                               # residual there
+    jx = jx0                             # ∂r/∂x
+    jy = jy0                             # ∂r/∂y
+    err = dr.select(ok0, dr.squared_norm(r0), 1e9)  # |r|² (1e9: no valid fetch)
+    mu = m.Float(1e-3)                   # Levenberg–Marquardt damping
+    it = m.UInt32(0)                     # iterations done
+    act = m.Bool(active) & ok0 & (err > tol_chord * tol_chord) & (max_iter > 0)  # lanes still iterating
+
+    while dr.hint(act, max_iterations=max(int(max_iter), 1), label="specular GN"):
+        step = _gn_step(m, jx, jy, r, mu, max_step)
+        moving = act & (dr.squared_norm(step) > 1e-10)
+        rt, jxt, jyt, okt = _gn_fetch(ctx, old, w, omega, p + step, moving)
+        et = dr.squared_norm(rt)
+        acc = moving & okt & (et < err)
+        p = dr.select(acc, p + step, p)
+        r = dr.select(acc, rt, r)
+        jx = dr.select(acc, jxt, jx)
+        jy = dr.select(acc, jyt, jy)
+        err = dr.select(acc, et, err)
+        mu = dr.select(acc, dr.maximum(mu * 0.2, 1e-7), mu * 8.0)
+        it = dr.select(act, it + 1, it)
+        act &= moving & (it < max_iter) & (err > tol_chord * tol_chord) & (mu < GN_MU_MAX)
+    return p, err, jx, jy, it

@@ -12,6 +12,46 @@ TAU_DIFFUSE = 0.10
 TAU_SPECULAR = 0.15
 
 
+def _nearest_tap(m, ok, w, zs, idx, valid_only: bool):
+    """The nearest (valid) tap: the largest bilinear weight among them (the first of equals):
+    ``(k, its key, its pixel)``."""
+    best_w = m.Float(-1.0)
+    best = m.UInt32(0)
+    for k in range(4):
+        better = (ok[k] & (w[k] > best_w)) if valid_only else (w[k] > best_w)
+        best_w = dr.select(better, w[k], best_w)
+        best = dr.select(better, k, best)
+    z_best = dr.select(best == 0, zs[0], dr.select(best == 1, zs[1], dr.select(best == 2, zs[2], zs[3])))
+    best_idx = dr.select(best == 0, idx[0], dr.select(best == 1, idx[1], dr.select(best == 2, idx[2], idx[3])))
+    return best, z_best, best_idx
+
+
+def _edge(m, ok, w, zs, idx, cont, tau: float):
+    """Across an edge: interpolate only among the taps on the nearest tap's surface (renormalised),
+    so that each surface extends continuously up to its rim. Returns ``(w0..w3, z_best, best_idx,
+    s0..s3, inv, one_hot)`` (``s_k``: the tap takes part; ``inv``: the renormalisation)."""
+    best, z_best, best_idx = _nearest_tap(m, ok, w, zs, idx, True)
+    ws = []
+    for k in range(4):
+        # (where the nearest tap is +inf, ``|z − inf| <= tau·inf`` holds for finite taps too: they
+        # join it. Measured: excluding them loses 1% of the diffuse flow under a pure rotation)
+        same = ok[k] & ((dr.abs(zs[k] - z_best) <= tau * z_best) | (dr.isinf(zs[k]) & dr.isinf(z_best)))
+        ws.append(dr.select(same, w[k], 0.0))
+    tot = ws[0] + ws[1] + ws[2] + ws[3]
+    one_hot = tot <= 1e-12
+    inv = dr.rcp(dr.maximum(tot, 1e-12))
+    same = [dr.select(w_ > 0.0, 1.0, 0.0) for w_ in ws]  # s_k of the renormalised weights
+    wk = [dr.select(cont, w[k], dr.select(one_hot, dr.select(best == k, 1.0, 0.0), ws[k] * inv)) for k in range(4)]
+    return (*wk, z_best, best_idx, *same, inv, one_hot)
+
+
+def _smooth(m, ok, w, zs, idx):
+    """Four continuous taps: the bilinear weights (:func:`_edge` gives the same there)."""
+    _, z_best, best_idx = _nearest_tap(m, ok, w, zs, idx, False)
+    one = m.Float(1.0)
+    return (*w, z_best, best_idx, one, one, one, one, one, m.Bool(False))
+
+
 class Taps:
     """The four bilinear taps of an image around continuous pixel coordinates ``(x, y)``.
 
@@ -58,52 +98,14 @@ class Taps:
         all_inf = dr.isinf(zmin)
         self.cont = all_ok & ((zmax - zmin <= tau * zmin) | all_inf)
         self.valid = self.ok[0] | self.ok[1] | self.ok[2] | self.ok[3]
-        ok = self.ok
-        idx = self.idx
-
-        def nearest_tap(valid_only):
-            # nearest valid tap: largest bilinear weight among the valid ones (the first of equals)
-            best_w = m.Float(-1.0)
-            best = m.UInt32(0)
-            for k in range(4):
-                better = (ok[k] & (w[k] > best_w)) if valid_only else (w[k] > best_w)
-                best_w = dr.select(better, w[k], best_w)
-                best = dr.select(better, k, best)
-            z_best = dr.select(best == 0, zs[0], dr.select(best == 1, zs[1], dr.select(best == 2, zs[2], zs[3])))
-            best_idx = dr.select(best == 0, idx[0], dr.select(best == 1, idx[1], dr.select(best == 2, idx[2], idx[3])))
-            return best, z_best, best_idx
-
-        def edge():
-            # across an edge: interpolate only among the taps on the nearest tap's surface
-            # (renormalised), so that each surface extends continuously up to its rim
-            best, z_best, best_idx = nearest_tap(True)
-            ws = []
-            for k in range(4):
-                # (where the nearest tap is +inf, ``|z − inf| <= tau·inf`` holds for finite taps
-                # too: they join it. Measured: excluding them loses 1% of the diffuse flow under a
-                # pure rotation)
-                same = ok[k] & ((dr.abs(zs[k] - z_best) <= tau * z_best) | (dr.isinf(zs[k]) & dr.isinf(z_best)))
-                ws.append(dr.select(same, w[k], 0.0))
-            tot = ws[0] + ws[1] + ws[2] + ws[3]
-            one_hot = tot <= 1e-12
-            inv = dr.rcp(dr.maximum(tot, 1e-12))
-            same = [dr.select(w_ > 0.0, 1.0, 0.0) for w_ in ws]  # s_k of the renormalised weights
-            wk = [dr.select(self.cont, w[k], dr.select(one_hot, dr.select(best == k, 1.0, 0.0), ws[k] * inv)) for k in range(4)]
-            return (*wk, z_best, best_idx, *same, inv, one_hot)
-
-        def smooth():
-            # four continuous taps: the bilinear weights (the branch above gives the same there)
-            _, z_best, best_idx = nearest_tap(False)
-            one = m.Float(1.0)
-            return (*w, z_best, best_idx, one, one, one, one, one, m.Bool(False))
-
         if branch:
             # a symbolic ``if``: SIMD packets whose taps are all continuous skip the edge case
             # (``branch=False``: the edge case on every lane, faster where most lanes read many
             # attributes, as the root's full read of ``diffuse_flow.fetch_node``)
-            outs = dr.if_stmt(args=(), cond=~self.cont, true_fn=edge, false_fn=smooth, label="Taps edge")
+            outs = dr.if_stmt(args=(), cond=~self.cont, true_fn=lambda: _edge(m, self.ok, w, zs, self.idx, self.cont, tau),
+                              false_fn=lambda: _smooth(m, self.ok, w, zs, self.idx), label="Taps edge")
         else:
-            outs = edge()
+            outs = _edge(m, self.ok, w, zs, self.idx, self.cont, tau)
         self.w = list(outs[0:4])
         #: the key at the nearest valid tap (0 where no tap is valid): ``nearest(Float, key)``
         #: without a second gather
