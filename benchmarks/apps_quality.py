@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     from specwarp.apps.views import prepare
     from specwarp.client import Warper
     from specwarp.evaluation.figures import comparison_grid
-    from specwarp.evaluation.metrics import all_metrics
+    from specwarp.metrics import all_metrics
     from specwarp.server import load_scene, render
 
     be = backend.init(args.backend)

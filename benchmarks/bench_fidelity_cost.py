@@ -31,7 +31,7 @@ def main() -> int:
     import drjit as dr
 
     from specwarp.client import Warper
-    from specwarp.evaluation import motions
+    from specwarp.poses import motions
     from specwarp.server import load_scene, render
 
     sc = load_scene(a.scene)

@@ -34,7 +34,7 @@ def main() -> None:
 
     from specwarp.client import Warper
     from specwarp.server import load_scene, render
-    from specwarp.streaming.poses import pose_source
+    from specwarp.poses.trajectory import pose_source
     from specwarp.wire import decode, encode
 
     scene = load_scene(args.scene)
@@ -42,7 +42,7 @@ def main() -> None:
     for size in args.sizes.split(","):
         w, h = (int(v) for v in size.split("x"))
         base = scene.default_camera(w, h)
-        src = pose_source("head", base, scene.scale, 5.0, 4.0)
+        src = pose_source("head-wander", base, scene.scale, 5.0, 4.0)
         t = time.perf_counter()
         tree = render(scene, src(0.0)).tree
         render_s = time.perf_counter() - t

@@ -18,8 +18,9 @@ The oracle columns run with the rigid-subtree rule off (``Warper(agree_px=0)``, 
 ``ours-keep``: ours without it), since that rule replaces the recomposed nodes by the naive
 warp's value where they move with the root and would hide what each stage costs.
 
-Images are compared after a 2×2 box filter (the aliasing floor of one ray per pixel), linear RGB
-clipped to [0, 1]; "spec" = pixels (2×2 blocks) whose ground-truth root has an R or T child.
+Images are compared after a 2×2 box filter of the linear images (the aliasing floor of one ray per
+pixel), on display values (:mod:`specwarp.metrics`, docs/conventions.md §9); "spec" = the 2×2 blocks
+holding a pixel whose ground-truth root has an R or T child.
 
     PYTHONPATH=src python benchmarks/error_budget.py [--size 320x180] [--scenes ...] [--motions ...]
         [--oracles ...] [--depths 1,2] [--before] [--json out.json] [--markdown out.md]
@@ -34,8 +35,9 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
-from curved_scenes import MOTIONS, box2, custom_scene, move, psnr  # noqa: E402
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src"))
+from specwarp.evaluation.custom_scenes import MOTIONS, custom_scene, move  # noqa: E402
+from specwarp.metrics import box2, box2_mask, psnr  # noqa: E402
 
 ORACLES = ("normals", "flow", "geometry", "fresnel", "nodes", "all")
 
@@ -148,11 +150,11 @@ def object_masks(new):
     T child), per root material; plus "spec" (all of them) and "all" (the whole image)."""
     spec = new.tree.root_specular_mask()
     mat = new.tree.material["D"]
-    out = {"spec": box2(spec) >= 0.5}
+    out = {"spec": box2_mask(spec)}
     for i in np.unique(mat[spec]):
         mt = new.tree.materials[int(i)]
         label = f"{mt.kind} #{int(i)}" + (f" ({mt.name})" if mt.name and mt.name != "bsdf" else "")
-        out[label] = box2(spec & (mat == i)) >= 0.5
+        out[label] = box2_mask(spec & (mat == i))
     out["all"] = None
     return out
 
@@ -190,7 +192,7 @@ def run(scene_names, motions, oracles, size, depth_of, solver="gn", verbose=True
 
                 def score(label, img):
                     f = box2(img)
-                    res[label] = {k: psnr(ref, f, mk) for k, mk in masks.items()}
+                    res[label] = {k: (psnr(ref, f, mk) if mk is None or mk.any() else None) for k, mk in masks.items()}
 
                 stages.oracle = {}
                 t0 = time.perf_counter()

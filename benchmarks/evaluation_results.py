@@ -68,8 +68,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args(argv)
     from specwarp.evaluation import figures as F
-    from specwarp.evaluation import metrics as M
-    from specwarp.evaluation import motions as MO
+    from specwarp import metrics as M
+    from specwarp.poses import motions as MO
     from specwarp.cli.evaluate import DEFAULT_EVAL_MOTIONS
     from specwarp.evaluation.evaluate import parse_motions, results_markdown, run_eval
     from specwarp.evaluation.runner import DEFAULT_METHODS, Renderer, jsonable, machine, node_table, run_case

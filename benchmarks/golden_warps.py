@@ -30,7 +30,7 @@ def _h(a) -> str:
 
 def trees(tdir: str):
     """{(scene, depth): (tree, [cameras])}, rendered once and cached in ``tdir``."""
-    from specwarp.evaluation import motions as MO
+    from specwarp.poses import motions as MO
     from specwarp.evaluation.runner import Renderer
     from specwarp.raytree import RayTree
 

@@ -36,8 +36,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results/guard_band")
     a = ap.parse_args(argv)
     from specwarp.client import Warper
-    from specwarp.evaluation import metrics as M
-    from specwarp.evaluation import motions as MO
+    from specwarp import metrics as M
+    from specwarp.poses import motions as MO
     from specwarp.evaluation.runner import machine
     from specwarp.server import load_scene, render
 

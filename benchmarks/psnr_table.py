@@ -1,6 +1,7 @@
 """PSNR of the client against ground truth (issue 3 "Must show"): the four test scenes plus
 glass-sphere and showcase at 320×180, a sideways move of 3% of ``Scene.scale`` plus a 2° turn;
-ours/naive/diffuse/none, over the specular pixels (ground-truth root has R or T) and the whole image.
+ours/naive/diffuse/none, over the specular pixels (ground-truth root has R or T) and the whole image,
+on display values (:mod:`specwarp.metrics`, docs/conventions.md §9).
 ``--leaf-flows`` adds one ``ours`` column pair per ``Warper(leaf_flow=...)`` variant (how a depth-1
 leaf whose hit is refractive is warped).
 
@@ -14,13 +15,19 @@ import json
 import os
 import sys
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src"))
+
+SCENES = ["coated-floor", "chrome-sphere", "glass-slab", "pool"]
+#: tree depth per scene: glass-slab is a thick free-standing box whose depth-1 T leaf carries
+#: view-dependent radiance (docs/conventions.md §3); at depth 2 the TT node reaches the wall
+DEPTH = {"glass-slab": 2}
 
 
 def main() -> int:
     import specwarp  # noqa: F401
     from specwarp import backend
-    from client_scenes import DEPTH, SCENES, moved, psnr
+    from specwarp.poses.motions import make
+    from specwarp.metrics import psnr
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--size", default="320x180")
@@ -28,7 +35,7 @@ def main() -> int:
     ap.add_argument("--solver", default="gn")
     ap.add_argument("--scenes", default=",".join(SCENES + ["glass-sphere", "showcase"]))
     ap.add_argument("--leaf-flows", default="", help="extra ours variants, e.g. parent,fallback,specular")
-    ap.add_argument("--srgb", action="store_true", help="PSNR on display images (specwarp.evaluation.metrics) instead of linear")
+    ap.add_argument("--srgb", action="store_true", help="accepted for old command lines: PSNR is always on display images")
     ap.add_argument("--px-tol", type=float, default=None, help="Warper(px_tol=...) for every ours column (gn)")
     ap.add_argument("--json")
     a = ap.parse_args()
@@ -37,9 +44,7 @@ def main() -> int:
     from specwarp.client import Warper
     from specwarp.server import load_scene, render
 
-    from specwarp.evaluation import metrics
-
-    score = metrics.psnr if a.srgb else psnr
+    score = psnr
     warper = Warper(w, h, px_tol=a.px_tol)
     variants = [v for v in a.leaf_flows.split(",") if v]
     extra = {v: Warper(w, h, leaf_flow=v, px_tol=a.px_tol) for v in variants}
@@ -50,7 +55,7 @@ def main() -> int:
     for name in a.scenes.split(","):
         sc = load_scene(name)
         cam = sc.default_camera(w, h)
-        cam2 = moved(cam, sc.scale)
+        cam2 = make("sideways-turn", cam, 0.03, scale=sc.scale)[-1]  # 3 % sideways + 2° turn
         depth = a.depth if a.depth is not None else DEPTH.get(name, 1)
         old, new = render(sc, cam, depth=depth), render(sc, cam2, depth=depth)
         prep = warper.prepare(old.tree)

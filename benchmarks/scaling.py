@@ -31,7 +31,7 @@ def _render(scene: str, w: int, h: int, depth: int, out: str) -> None:
     import pickle
 
     import specwarp  # noqa: F401
-    from specwarp.evaluation import motions as MO
+    from specwarp.poses import motions as MO
     from specwarp.evaluation.runner import Renderer
 
     r = Renderer(depth=depth, spp=1)

@@ -45,7 +45,7 @@ def test_cropped_overscan_render_is_the_displayed_render(backend_name):
 def turned(backend_name):
     """pool at 128x72, a 7° turn to the left (the left border is new), trees without and with a 0.15 guard band."""
     from specwarp.client import Warper
-    from specwarp.evaluation import motions as MO
+    from specwarp.poses import motions as MO
     from specwarp.server import load_scene, render
 
     sc = load_scene("pool")
@@ -67,7 +67,7 @@ def test_guard_band_fixes_the_border_after_a_turn(turned):
     ≥ 26 dB (measured: ours 16.3 -> 29.0 dB, naive 16.2 -> 29.1; the margin covers the whole 7°
     turn, the rest is the resampling of a 1-spp checker), the other pixels are not worse (within
     0.1 dB) and the whole image gains ≥ 1.5 dB (measured +2.2 and +2.4 dB)."""
-    from specwarp.evaluation.metrics import psnr
+    from specwarp.metrics import psnr
 
     gt, border, out = turned
     ref = gt.composite
@@ -85,7 +85,7 @@ def test_guard_band_fixes_the_border_after_a_turn(turned):
 def test_guard_band_crops_nodes_and_flows(turned):
     gt, border, out = turned
     from specwarp.client import Warper
-    from specwarp.evaluation import motions as MO
+    from specwarp.poses import motions as MO
     from specwarp.server import load_scene, render
 
     sc = load_scene("pool")

@@ -33,7 +33,7 @@ def api_block() -> str:
 
 CHECK = r"""
 import json as _json, numpy as _np
-from specwarp.evaluation import metrics as _m
+from specwarp import metrics as _m
 _old = render(scene, cam).composite
 _out = {"image": [list(res.image.shape), str(res.image.dtype), bool(_np.isfinite(res.image).all())],
         "mean": [list(mean.shape), bool(_np.isfinite(mean).all())],

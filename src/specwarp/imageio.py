@@ -12,6 +12,7 @@ import os
 
 import numpy as np
 
+from .color import srgb8_to_linear, srgb_encode, to_srgb8  # noqa: F401 (srgb_encode: part of this module's API)
 from .errors import SpecwarpError
 from .atomic import atomic_path
 
@@ -20,19 +21,10 @@ class ImageError(SpecwarpError, ValueError):
     """An image cannot be written (bad array, unknown extension, unwritable path)."""
 
 
-def srgb_encode(img: np.ndarray) -> np.ndarray:
-    """Linear [0, 1] -> sRGB-encoded [0, 1] (the IEC 61966-2-1 curve), float32."""
-    x = np.clip(np.asarray(img, dtype=np.float32), 0.0, 1.0)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055).astype(np.float32)
-
-
 def to_uint8(img: np.ndarray, exposure: float = 1.0) -> np.ndarray:
-    """Tone-map linear RGB for display: scale by ``exposure``, clip to [0, 1], sRGB-encode, 8 bit.
-
-    NaN/Inf become 0 / 1 (never propagate into a PNG).
-    """
-    x = np.nan_to_num(np.asarray(img, dtype=np.float32) * float(exposure), nan=0.0, posinf=1.0, neginf=0.0)
-    return np.round(srgb_encode(x) * 255.0).astype(np.uint8)
+    """Tone-map linear RGB for display: scale by ``exposure``, clip to [0, 1], sRGB-encode, 8 bit
+    (:func:`specwarp.color.to_srgb8`). NaN/Inf become 0 / 1 (never propagate into a PNG)."""
+    return to_srgb8(img, exposure)
 
 
 def _check(img) -> np.ndarray:
@@ -105,8 +97,7 @@ def load_image(path: str | os.PathLike) -> np.ndarray:
         u = iio.imread(path)
     except Exception as e:
         raise ImageError(f"{path}: unreadable image ({e})") from None
-    x = np.asarray(u, np.float32) / 255.0
+    x = np.asarray(u)
     if x.ndim == 2:
         x = np.repeat(x[..., None], 3, axis=-1)
-    x = x[..., :3]
-    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
+    return srgb8_to_linear(x[..., :3])

@@ -92,7 +92,7 @@ def test_help_lists_every_application():
 # --------------------------------------------------------------------------- smoke runs (real tree)
 @pytest.fixture(scope="module")
 def pool_tree(tmp_path_factory, backend_name):
-    from specwarp.evaluation.motions import make
+    from specwarp.poses.motions import make
     from specwarp.server import load_scene, render
 
     d = tmp_path_factory.mktemp("apps_cli_pool")

@@ -62,7 +62,7 @@ def test_application_matches_ground_truth_and_beats_naive(case_results, name):
 
 def test_stereo_eyes_differ_and_sides_are_not_swapped(case_results):
     """The left eye's warp must match the left ground truth better than the right one does."""
-    from specwarp.evaluation.metrics import psnr
+    from specwarp.metrics import psnr
 
     r = case_results["stereo"]
     (gl, gr), (left, right) = r.gt, r.images["ours"]
@@ -73,7 +73,7 @@ def test_stereo_eyes_differ_and_sides_are_not_swapped(case_results):
 def test_dof_blurs_off_focus_and_keeps_the_focus_plane(case_results, apps_setup):
     """Depth of field must blur: the mean of the lens warps differs from the pinhole warp, and
     matches the ground-truth lens average far better than the pinhole image does."""
-    from specwarp.evaluation.metrics import psnr
+    from specwarp.metrics import psnr
 
     _, tree, warper, prep = apps_setup
     r = case_results["dof"]

@@ -64,7 +64,7 @@ def _near_change(mask):
 
 
 def _psnr(ref, img):
-    from specwarp.evaluation.metrics import psnr
+    from specwarp.metrics import psnr
 
     return psnr(ref, img)
 

@@ -1,8 +1,9 @@
 """Issue 12: never worse than naive, clearly better on curved reflectors (suite part; the full
 tables are benchmarks/error_budget.py and docs/evaluation.md, "Error budget").
 
-Small renders (160×90, compared after a 2×2 box filter, linear RGB clipped to [0, 1]) of a chrome
-sphere, a gold torus mesh (an OBJ with smooth normals built in ``curved_scenes``) and a glass ball
+Small renders (160×90, compared after a 2×2 box filter of the linear images, on display values:
+:func:`specwarp.metrics.psnr_box2`) of a chrome
+sphere, a gold torus mesh (an OBJ with smooth normals built in ``specwarp.evaluation.custom_scenes``) and a glass ball
 at tree depth 2, all under noise-free lighting, against the renderer's image of the new view:
 
 * 10% sideways: ours ≥ naive on the specular pixels (those whose ground-truth root has R or T);
@@ -15,13 +16,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from curved_scenes import box2, custom_scene, move, psnr
+from specwarp.evaluation.custom_scenes import custom_scene, move
+from specwarp.metrics import psnr_box2
 
 W, H = 160, 90
 CASES = {"chrome-sphere": 1, "au-torus": 1, "glass-sphere": 2}
-#: required ours − naive on the specular pixels at 10% sideways (dB). Measured at 160×90: chrome
-#: sphere +2.8, gold torus +0.58, glass ball (depth 2) +0.15; at 320×180 (docs/evaluation.md,
-#: "Error budget") +6.7, +1.8 and +2.6
+#: required ours − naive on the specular pixels at 10% sideways (dB, display values after the 2×2
+#: box filter). Measured at 160×90: chrome sphere +2.26, gold torus +0.36, glass ball (depth 2)
+#: +0.34; the 320×180 budget is docs/evaluation.md, "Error budget"
 MIN_GAIN_SIDE10 = {"chrome-sphere": 2.0, "au-torus": 0.25, "glass-sphere": 0.0}
 
 
@@ -46,13 +48,12 @@ def _scores(warper, case, motion):
     sc, cam, old, prep = case
     cam2 = move(cam, sc.scale, motion)
     new = render(sc, cam2, depth=old.tree.depth)
-    ref = box2(new.composite)
-    spec = box2(new.tree.root_specular_mask()) >= 0.5
+    ref, spec = new.composite, new.tree.root_specular_mask()
     res = {}
     for m in ("ours", "naive"):
         img = warper.warp(prep, cam2, method=m).image
         assert np.isfinite(img).all()
-        res[m] = (psnr(ref, box2(img), spec), psnr(ref, box2(img)))
+        res[m] = (psnr_box2(ref, img, spec), psnr_box2(ref, img))
     return res
 
 
@@ -117,6 +118,6 @@ def test_server_sent_normals_roundtrip_and_gain(curved):
     assert sent > 1000
     cam2 = move(cam, sc.scale, "side10")
     new = render(sc, cam2, depth=2)
-    ref, m = box2(new.composite), box2(new.tree.root_specular_mask()) >= 0.5
-    s0, s1 = (psnr(ref, box2(warper.warp(warper.prepare(t), cam2).image), m) for t in (t0, t1))
+    ref, m = new.composite, new.tree.root_specular_mask()
+    s0, s1 = (psnr_box2(ref, warper.warp(warper.prepare(t), cam2).image, m) for t in (t0, t1))
     assert s1 >= s0 + 2.0, (s0, s1)

@@ -96,7 +96,7 @@ def test_demo_writes_what_it_says(demo_run):
     # rendered with the default guard band (0.1 of the width/height on each side) around the displayed view
     assert tree.paths == ["D", "R", "T"] and tree.shape == (108, 192) and doc["settings"]["guard_band"] == 0.1
     assert "border region" in rep and all("psnr_border" in p for p in doc["poses"])
-    from specwarp.evaluation.motions import load_trajectory
+    from specwarp.poses import load_trajectory
 
     ts, cams = load_trajectory(out / "trajectory.json")
     assert len(cams) == 3 and ts[-1] == pytest.approx(0.15)

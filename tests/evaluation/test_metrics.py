@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from specwarp.evaluation import metrics
-from specwarp.evaluation.metrics import MetricError, all_metrics, display, flip, psnr, ssim
+from specwarp import metrics
+from specwarp.metrics import MetricError, all_metrics, display, flip, psnr, ssim
 
 
 def srgb_decode(v):

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from specwarp.camera import Camera
-from specwarp.evaluation import motions
-from specwarp.evaluation.motions import MotionError, load_trajectory, make, save_trajectory
+from specwarp.poses import motions
+from specwarp.poses import MotionError, load_trajectory, make, save_trajectory
 
 
 def _cam():

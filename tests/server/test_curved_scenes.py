@@ -9,12 +9,9 @@ import os
 import numpy as np
 import pytest
 
+from specwarp.metrics import psnr
+
 NEW_BUILTINS = ["curved-mirrors", "gold-torus", "glass-torus", "glass-panes"]
-
-
-def _psnr(a, b) -> float:
-    peak = max(float(a.max()), float(b.max()), 1e-6)
-    return float(10 * np.log10(peak * peak / max(float(np.mean((a - b) ** 2)), 1e-20)))
 
 
 def _path_reference(scene, cam, spp: int) -> np.ndarray:
@@ -54,7 +51,7 @@ def test_new_builtins_render_at_depth_1_and_2(backend_name, name):
     # a depth-2 tree's leaves carry their subtrees: the same image, up to the one extra bounce the
     # deeper tree follows within max_bounces (measured: at most 0.027, in the thick pane)
     assert np.abs(r1.composite - r2.composite).mean() < 1e-3, name
-    assert _psnr(r1.composite, r2.composite) > 40.0, name
+    assert psnr(r1.composite, r2.composite) > 40.0, name
     assert np.isfinite(r2.composite).all()
 
 
@@ -93,8 +90,9 @@ def test_shipped_meshes_have_smooth_normals(backend_name):
 
 def test_gold_torus_mesh_matches_mitsuba_path(backend_name):
     """A gold torus (the shipped OBJ) under the procedural sky: conductor paths are deterministic,
-    so Mitsuba's path integrator is exact per ray. Tolerance: 45 dB (measured 48.1; the rest is a
-    few silhouette pixels where Mitsuba blackens a shading normal facing away)."""
+    so Mitsuba's path integrator is exact per ray. Tolerance: 35 dB on display values
+    (:mod:`specwarp.metrics`; measured 37.8: 25 of 3072 pixels differ, silhouette pixels where
+    Mitsuba blackens a shading normal facing away; the median difference is 0)."""
     import mitsuba as mi
 
     from specwarp.server import render, scene_from_dict
@@ -108,7 +106,7 @@ def test_gold_torus_mesh_matches_mitsuba_path(backend_name):
     cam = sc.default_camera(64, 48)
     ours = render(sc, cam, depth=1).composite
     ref = _path_reference(sc, cam, 1)
-    assert _psnr(ours, ref) > 45.0
+    assert psnr(ours, ref) > 35.0
     assert np.median(np.abs(ours - ref)) < 1e-4
 
 
@@ -116,8 +114,8 @@ def test_gold_torus_mesh_matches_mitsuba_path(backend_name):
 def test_glass_matches_mitsuba_path(backend_name, shape, depth, min_db):
     """Glass (a ball, the torus mesh, a thin pane) in front of an emissive checker wall under a
     constant sky: Mitsuba's path integrator picks R or T at random (256 spp), ours follows both.
-    Measured at 64×48: ball 43.7 dB (depth 1 and 2 alike), torus 34.6, thin 48.0 dB; the torus'
-    residual is noise plus a few silhouette pixels (Mitsuba's shading-normal test)."""
+    Measured at 64×48 (display values, :mod:`specwarp.metrics`): ball 46.6 dB, torus 35.4, thin
+    51.9 dB; the torus' residual is noise plus a few silhouette pixels (Mitsuba's shading-normal test)."""
     from specwarp.server import render, scene_from_dict
     from specwarp.server.scenes import DATA_DIR, _T
 
@@ -139,7 +137,7 @@ def test_glass_matches_mitsuba_path(backend_name, shape, depth, min_db):
     cam = sc.default_camera(64, 48)
     ours = render(sc, cam, depth=depth).composite
     ref = _path_reference(sc, cam, 256)
-    assert _psnr(ours, ref) > min_db
+    assert psnr(ours, ref) > min_db
 
 
 def test_shipped_xml_scene_by_name_and_noise_free_environment(backend_name):

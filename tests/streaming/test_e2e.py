@@ -85,11 +85,11 @@ async def _stats(ws):
 def test_client_process_records_frames_close_to_ground_truth(server, scene, tmp_path):
     """Server and client as separate processes, 3 s of head motion at 15 Hz display."""
     from specwarp.camera import Camera
-    from specwarp.evaluation.metrics import psnr
-    from specwarp.streaming.poses import pose_source
+    from specwarp.metrics import psnr
+    from specwarp.poses.trajectory import pose_source
 
     rec = tmp_path / "rec"
-    s = run_client(server.url, "--display-fps", "15", "--record", str(rec), "--trajectory", "head",
+    s = run_client(server.url, "--display-fps", "15", "--record", str(rec), "--trajectory", "head-wander",
                    "--magnitude", "6", duration=3.0)
     log = read_log(rec)
     shown = [r for r in log if r["tree_seq"] is not None]
@@ -103,7 +103,7 @@ def test_client_process_records_frames_close_to_ground_truth(server, scene, tmp_
     assert [r["tree_seq"] for r in shown] == sorted(r["tree_seq"] for r in shown)
     # recorded frames vs the ground truth of their displayed pose, and vs showing the stale tree
     base = scene.default_camera(W, H)
-    src = pose_source("head", base, scene.scale, 6.0, 4.0)
+    src = pose_source("head-wander", base, scene.scale, 6.0, 4.0)
     picks = shown[:: max(1, len(shown) // 4)][:4]
     moved = []
     for r in picks:
@@ -140,10 +140,10 @@ def test_client_side_network_simulation_trajectory_file_and_headless_window(serv
     the seed; the pose source is a trajectory file (evaluation's format); --window without a
     display says so and carries on."""
     from specwarp.streaming.netsim import LinkModel, NetworkConditions
-    from specwarp.streaming.poses import generated, sample
+    from specwarp.poses.trajectory import generated, sample
 
     traj = tmp_path / "trajectory.json"
-    sample(generated("orbit", scene.default_camera(W, H), scene.scale, 4.0, 3.0), 3.0, 20.0).save(traj)
+    sample(generated("orbit-swing", scene.default_camera(W, H), scene.scale, 4.0, 3.0), 3.0, 20.0).save(traj)
     spec = "latency=50ms,jitter=10ms,drop=30%,seed=2"
     out: list = []
     s = run_client(server.url, "--display-fps", "10", "--simulate-network", spec, "--trajectory", str(traj),
@@ -158,7 +158,7 @@ def test_client_side_network_simulation_trajectory_file_and_headless_window(serv
     assert s["tree_age_ms_median"] >= 80.0  # >= 2 x (50 - 10) ms
     # the displayed poses follow the file
     from specwarp.camera import Camera
-    from specwarp.streaming.poses import Trajectory
+    from specwarp.poses.trajectory import Trajectory
 
     tr = Trajectory.load(traj)
     for r in read_log(tmp_path / "rec")[:5]:

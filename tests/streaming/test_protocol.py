@@ -12,7 +12,7 @@ import pytest
 from specwarp.camera import Camera
 from specwarp.streaming import protocol as P
 from specwarp.streaming.netsim import DelayLine, LinkModel, NetworkConditions, NetworkSpecError
-from specwarp.streaming.poses import Trajectory, TrajectoryError, generated, interpolate, pose_source
+from specwarp.poses.trajectory import Trajectory, TrajectoryError, generated, interpolate, pose_source
 from specwarp.streaming.simulate import SimConfig, schedule
 
 CAM = Camera.look_at([0, 1, 5], [0, 1, 0], width=160, height=90, fov_y_deg=45)
@@ -160,7 +160,7 @@ def test_trajectory_file_roundtrip_and_interpolation(tmp_path):
 
 
 def test_interpolated_rotation_is_halfway():
-    src = generated("orbit", CAM, scale=5.0, magnitude=10.0, period=4.0)
+    src = generated("orbit-swing", CAM, scale=5.0, magnitude=10.0, period=4.0)
     c0, c1 = src(0.0), src(1.0)  # 0 and +10 degrees of orbit
     mid = interpolate(c0, c1, 0.5)
     ang = math.degrees(math.acos(np.clip(np.dot(mid.forward, c0.forward), -1, 1)))
@@ -168,7 +168,7 @@ def test_interpolated_rotation_is_halfway():
 
 
 def test_generated_motions_move_smoothly():
-    for name in ("orbit", "head"):
+    for name in ("orbit-swing", "head-wander"):
         src = pose_source(name, CAM, 5.0, 5.0, 4.0)
         cams = [src(t) for t in np.linspace(0, 4, 41)]
         steps = [np.linalg.norm(b.eye - a.eye) + np.linalg.norm(b.forward - a.forward) for a, b in zip(cams, cams[1:])]

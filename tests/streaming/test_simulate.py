@@ -27,7 +27,7 @@ def _simulate(tmp_path_factory, trajectory: str):
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
     """Head motion (mostly rotation, the client's default trajectory)."""
-    return _simulate(tmp_path_factory, "head")
+    return _simulate(tmp_path_factory, "head-wander")
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,10 @@ from conftest import run_cli
 
 
 def _psnr(a, b) -> float:
-    return float(10 * np.log10(255.0 ** 2 / max(np.mean((np.asarray(a, float) - b) ** 2), 1e-12)))
+    """PSNR of 8-bit display images (0..255): :func:`specwarp.metrics.psnr_display` of a/255, b/255."""
+    from specwarp.metrics import psnr_display
+
+    return psnr_display(np.asarray(a, np.float64) / 255.0, np.asarray(b, np.float64) / 255.0)
 
 
 # --------------------------------------------------------------------------- camera conversion
@@ -139,7 +142,7 @@ def test_view_pool_in_headless_chromium(tmp_path):
     import json
 
     from specwarp.server import load_scene, render_composite
-    from specwarp.streaming.client import to_srgb8
+    from specwarp.color import to_srgb8
 
     W, H = 320, 180  # the tree; the browser is 2x that (the image is scaled up by the page)
     scene = load_scene("pool")
@@ -201,11 +204,11 @@ def test_view_pool_in_headless_chromium(tmp_path):
 
 
 def test_fast_srgb_matches_the_display_convention():
-    from specwarp.streaming.client import to_srgb8
+    from specwarp.color import to_srgb8
     from specwarp.viewer.app import to_srgb8_fast
 
     x = np.concatenate([np.linspace(-0.1, 1.2, 3000), [np.nan, 0.0031308, 1.0]]).astype(np.float32).reshape(1, -1, 3)
-    assert np.abs(to_srgb8_fast(x).astype(int) - to_srgb8(x)).max() <= 1
+    assert np.array_equal(to_srgb8_fast(x), to_srgb8(x))
 
 
 def test_guard_band_off_is_the_tree_rendered_without_it():

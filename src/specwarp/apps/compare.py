@@ -67,7 +67,7 @@ class CaseResult:
 
 def end_camera(tree: RayTree, fraction: float = MOTION_FRACTION) -> Camera:
     """The end of the standard motion: ``sideways-turn`` by ``fraction`` of the median depth."""
-    from ..evaluation.motions import make
+    from ..poses.motions import make
 
     return make("sideways-turn", tree.camera, fraction, scale=scene_depth(tree))[-1]
 

@@ -56,8 +56,8 @@ def render_exposure(scene, cameras: Sequence[Camera], *, depth: int = 1, on_samp
 
 
 def compare(ref: np.ndarray, img: np.ndarray, specular: np.ndarray) -> dict[str, float | None]:
-    """PSNR (dB, display images, :mod:`specwarp.evaluation.metrics` convention) over the whole
+    """PSNR (dB, display images, :mod:`specwarp.metrics` convention) over the whole
     image and over the specular pixels: ``{"psnr": ..., "psnr_specular": ...}``."""
-    from ..evaluation.metrics import psnr
+    from ..metrics import psnr
 
     return {"psnr": psnr(ref, img), "psnr_specular": psnr(ref, img, specular)}

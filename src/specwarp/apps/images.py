@@ -9,20 +9,14 @@ import os
 
 import numpy as np
 
-from ..imageio import ImageError, to_uint8
+from ..color import srgb8_to_linear, to_srgb8  # noqa: F401 (srgb8_to_linear: part of this module's API)
+from ..imageio import ImageError
 from ..imageio import save_image as _save_image
 from .rig import AppError
 
 
-def linear_to_srgb8(img: np.ndarray) -> np.ndarray:
-    """(H, W, 3) linear float -> (H, W, 3) uint8 sRGB (clipped to [0, 1]; NaN -> 0):
-    :func:`specwarp.imageio.to_uint8` at exposure 1."""
-    return to_uint8(img)
-
-
-def srgb8_to_linear(img8: np.ndarray) -> np.ndarray:
-    s = np.asarray(img8, dtype=np.float32) / 255.0
-    return np.where(s <= 0.04045, s / 12.92, ((s + 0.055) / 1.055) ** 2.4).astype(np.float32)
+linear_to_srgb8 = to_srgb8
+"""(H, W, 3) linear float -> uint8 sRGB: :func:`specwarp.color.to_srgb8`."""
 
 
 def check_output_path(name: str, path: str | os.PathLike, *, exts=(".png", ".exr")) -> str:

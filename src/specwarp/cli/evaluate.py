@@ -23,7 +23,7 @@ def _side():
     """``type=`` of --width/--height: SSIM's 7x7 window and FLIP need MIN_SIZE pixels a side;
     MAX_SIDE is every command's limit."""
     from specwarp.cli import options as opt
-    from specwarp.evaluation.metrics import MIN_SIZE
+    from specwarp.metrics import MIN_SIZE
 
     return opt.integer(MIN_SIZE, opt.MAX_SIDE)
 

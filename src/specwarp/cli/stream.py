@@ -88,10 +88,12 @@ def _register_client(sub) -> None:
                     description="Connect to a `specwarp serve` server, send a pose stream, warp the newest received "
                                 "ray tree to the current pose at every display tick.")
     p.add_argument("url", type=opt.ws_url, help="ws://HOST:PORT")
-    p.add_argument("--trajectory", default="head", help="trajectory.json file, 'orbit' or 'head' (default head)")
+    p.add_argument("--trajectory", default="head-wander",
+                   help="trajectory.json file, a loop (head-wander, orbit-swing, sway) or a motion of eval "
+                        "(head, orbit, ...: 150 ms, then held); default head-wander")
     p.add_argument("--magnitude", type=opt.real(ge=0, le=180), default=5.0,
-                   help="generated motions: amplitude in degrees, 0..180 (0 = hold still; default 5)")
-    p.add_argument("--period", type=opt.seconds(gt=0, le=3600), default=4.0, help="generated motions: period in seconds")
+                   help="loops: amplitude in degrees, 0..180 (0 = hold still; default 5)")
+    p.add_argument("--period", type=opt.seconds(gt=0, le=3600), default=4.0, help="loops: period in seconds")
     p.add_argument("--display-fps", type=opt.real(gt=0, le=1000), default=60.0, help="display rate, (0, 1000] Hz (default 60)")
     p.add_argument("--pose-rate", type=opt.real(gt=0, le=1000), default=None, help="poses sent per second (default: min(display fps, 30))")
     p.add_argument("--method", default="ours", choices=["ours", "naive", "diffuse", "none"])
@@ -139,9 +141,9 @@ def _register_simulate(sub) -> None:
     p.add_argument("--width", type=opt.pixels, default=320)
     p.add_argument("--height", type=opt.pixels, default=180)
     p.add_argument("--depth", type=opt.integer(1, 4), default=1)
-    p.add_argument("--trajectory", default="head")
-    p.add_argument("--magnitude", type=opt.real(ge=0, le=180), default=5.0, help="generated motions: degrees, 0..180 (0 = hold still; default 5)")
-    p.add_argument("--period", type=opt.seconds(gt=0, le=3600), default=4.0, help="generated motions: period in seconds (default 4)")
+    p.add_argument("--trajectory", default="head-wander", help="as for client (default head-wander)")
+    p.add_argument("--magnitude", type=opt.real(ge=0, le=180), default=5.0, help="loops: degrees, 0..180 (0 = hold still; default 5)")
+    p.add_argument("--period", type=opt.seconds(gt=0, le=3600), default=4.0, help="loops: period in seconds (default 4)")
     p.add_argument("--methods", default="none,naive,ours")
     _add_guard_band(p)
     p.add_argument("--out", default="simulate-out")

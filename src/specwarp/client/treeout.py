@@ -92,7 +92,7 @@ def node_metrics(gt_tree: RayTree, warped: RayTree | dict, valid: dict | None = 
     ``warped``: a tree from :func:`warped_tree`, or ``{path: rgb}`` with ``valid`` ``{path: mask}``.
     Returns ``{path: {"psnr", "coverage", "pixels"}}`` (``psnr`` None where no pixel is shared).
     """
-    from ..evaluation.metrics import psnr
+    from ..metrics import psnr
 
     if isinstance(warped, RayTree):
         cols = {p: n.rgb for p, n in warped.nodes.items()}

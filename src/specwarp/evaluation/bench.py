@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from . import motions as MO
+from ..poses import motions as MO
 from .runner import Renderer, do_warp, jsonable, machine
 
 PAPER_TOTAL_MS = 18.37

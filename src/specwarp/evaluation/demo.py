@@ -22,8 +22,9 @@ import time
 import numpy as np
 
 from . import figures as F
-from . import metrics as M
-from . import motions as MO
+from .. import metrics as M
+from ..poses import motions as MO
+from ..poses.trajectory import save_trajectory
 from ..guardband import DEFAULT_GUARD_BAND
 from .runner import Renderer, jsonable, machine, warp_and_score
 from ..atomic import atomic_open
@@ -56,7 +57,7 @@ def run_demo(*, width: int = 640, height: int = 360, poses: int = 6, out: str = 
     sc = renderer.scene(scene)
     cams = MO.make(DEMO_MOTION, sc, magnitude, steps=poses, width=width, height=height)
     ts = MO.times(DEMO_MOTION, poses)
-    MO.save_trajectory(os.path.join(out, "trajectory.json"), cams, ts)
+    save_trajectory(os.path.join(out, "trajectory.json"), cams, ts)
     ours = f"ours-{solver}"
     rows, frames = [], []
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),

@@ -45,7 +45,7 @@ from typing import Any
 
 
 from . import figures as F
-from . import motions as MO
+from ..poses import motions as MO
 from ..atomic import atomic_open
 from .distributed import Job, convergence_of, slim_case
 from .runner import (EvalError, Renderer, jsonable, machine, markdown_table, node_table, per_scene, per_scene_table, run_case,

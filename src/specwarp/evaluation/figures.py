@@ -13,7 +13,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .metrics import display, error_maps, to_uint8
+from ..metrics import display, error_maps, to_uint8
 from ..atomic import atomic_path
 
 

@@ -3,7 +3,7 @@
 For one *case* (a scene, a motion and its magnitude) it renders the ray tree at the start pose and
 the ground truth at the end pose with the server (``specwarp.server.render``), warps the tree with
 every requested *method* of the client (``specwarp.client.Warper``) and scores each result with
-:func:`~specwarp.evaluation.metrics.all_metrics` against the ground truth, over the whole image and
+:func:`~specwarp.metrics.all_metrics` against the ground truth, over the whole image and
 over the specular pixels (the ground-truth tree's root has an R or T child).
 
 Methods (labels used in every table and in ``results.json``):
@@ -29,8 +29,8 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import SpecwarpError
-from . import metrics as M
-from . import motions as MO
+from .. import metrics as M
+from ..poses import motions as MO
 
 METHODS: dict[str, tuple[str, str | None]] = {
     "none": ("none", None),
@@ -329,20 +329,10 @@ def _warper(cache: dict, width: int, height: int, scene: str | None = None):
     return cache[key]
 
 
-def box2(img: np.ndarray) -> np.ndarray:
-    """The 2×2 box filter (mean of each 2×2 block; odd edges dropped): compared after it, one ray
-    per pixel aliases less (the issue-12 comparison)."""
-    h, w = img.shape[0] // 2 * 2, img.shape[1] // 2 * 2
-    a = img[:h, :w]
-    return 0.25 * (a[0::2, 0::2] + a[1::2, 0::2] + a[0::2, 1::2] + a[1::2, 1::2])
-
-
 def box2_metrics(ref: np.ndarray, img: np.ndarray, mask: np.ndarray) -> dict:
-    """``psnr_box2`` and ``psnr_spec_box2``: PSNR after :func:`box2` of the linear images (a block is
-    specular where any of its pixels is)."""
-    rb, ib = box2(ref), box2(img)
-    mb = box2(mask.astype(np.float32)) > 0
-    return {"psnr_box2": M.psnr(rb, ib), "psnr_spec_box2": M.psnr(rb, ib, mb) if mb.any() else None}
+    """``psnr_box2`` and ``psnr_spec_box2``: :func:`specwarp.metrics.psnr_box2` (the 2×2 box filter
+    of the linear images, then the display PSNR; a block is specular where any of its pixels is)."""
+    return {"psnr_box2": M.psnr_box2(ref, img), "psnr_spec_box2": M.psnr_box2(ref, img, mask)}
 
 
 NODE_METHODS = ("diffuse", "ours-gd", "ours-gn")

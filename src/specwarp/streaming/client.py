@@ -34,7 +34,8 @@ from ..camera import Camera
 from ..errors import SpecwarpError
 from . import protocol as P
 from .netsim import DelayLine, NetworkConditions
-from .poses import pose_source
+from ..color import to_srgb8  # the recorded PNGs' bytes (docs/conventions.md §3)
+from ..poses.trajectory import pose_source
 from ..memory import rss_bytes
 from ..atomic import atomic_open, atomic_path
 
@@ -50,7 +51,7 @@ class ClientError(SpecwarpError, RuntimeError):
 @dataclass
 class ClientConfig:
     url: str
-    trajectory: str = "head"  # a trajectory file, "orbit" or "head"
+    trajectory: str = "head-wander"  # a trajectory file, a loop or a named motion (specwarp.poses.trajectory)
     display_fps: float = 60.0
     method: str = "ours"
     solver: str = "gn"
@@ -418,13 +419,6 @@ async def request_stats(url: str, *, name: str = "stats", open_timeout: float = 
             m = await asyncio.wait_for(ws.recv(), recv_timeout)
             if isinstance(m, str) and json.loads(m)["type"] == "stats":
                 return json.loads(m)
-
-
-def to_srgb8(img: np.ndarray) -> np.ndarray:
-    """Linear RGB (H, W, 3) float -> sRGB uint8 (the display convention of the recorded PNGs)."""
-    x = np.clip(np.nan_to_num(np.asarray(img, np.float32), nan=0.0), 0.0, 1.0)
-    s = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-    return (s * 255.0 + 0.5).astype(np.uint8)
 
 
 class Recorder:

@@ -27,7 +27,7 @@ import numpy as np
 from ..camera import Camera
 from ..guardband import DEFAULT_GUARD_BAND
 from .netsim import LinkModel, NetworkConditions
-from .poses import pose_source
+from ..poses.trajectory import pose_source
 from ..atomic import atomic_open, atomic_path
 
 SIM_METHODS = ("none", "naive", "ours")
@@ -47,7 +47,7 @@ class SimConfig:
     width: int = 160
     height: int = 90
     depth: int = 1
-    trajectory: str = "head"
+    trajectory: str = "head-wander"
     magnitude: float = 5.0
     period: float = 4.0
     methods: tuple[str, ...] = SIM_METHODS
@@ -106,7 +106,7 @@ def run_simulation(cfg: SimConfig, progress=None) -> dict:
     """Run the simulation; returns the result dict (per-frame table and summary) and writes ``out``."""
     from .. import guardband
     from ..client import Warper
-    from ..evaluation.metrics import psnr
+    from ..metrics import psnr
     from ..wire import decode, encode
     from .render import SceneRenderer
 

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..camera import Camera
+from ..color import to_srgb8_fast  # noqa: F401 (the one 8-bit path; its old home was here)
 from ..errors import SpecwarpError
 from ..netaddr import is_loopback
 from . import poses as PO
@@ -106,21 +107,6 @@ class ViewerConfig:
             check_fraction(self.guard_band, "guard-band")
         if self.tree_mode and not os.path.isfile(self.source):
             raise ViewerError(f"source: no such ray-tree file: {self.source}")
-
-
-_LUT: np.ndarray | None = None
-
-
-def to_srgb8_fast(img: np.ndarray) -> np.ndarray:
-    """Linear RGB -> sRGB uint8 through a 65536-entry table (within one level of
-    ``streaming.client.to_srgb8``; measured 6.5 vs 59 ms at 640x360 on the loaded 2-core VM)."""
-    global _LUT
-    if _LUT is None:
-        x = np.linspace(0.0, 1.0, 65536)
-        s = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-        _LUT = (s * 255.0 + 0.5).astype(np.uint8)
-    x = np.nan_to_num(np.asarray(img, np.float32), nan=0.0)
-    return _LUT[(np.clip(x, 0.0, 1.0) * 65535.0 + 0.5).astype(np.uint16)]
 
 
 def crop_tree(tree, width: int, height: int):
@@ -649,7 +635,7 @@ class Viewer:
     def _error_image(gt: np.ndarray, img: np.ndarray) -> np.ndarray:
         from matplotlib import colormaps
 
-        from ..evaluation.metrics import flip_map
+        from ..metrics import flip_map
 
         err = flip_map(gt, img)
         return (colormaps["magma"](np.clip(err, 0, 1))[..., :3] * 255 + 0.5).astype(np.uint8)

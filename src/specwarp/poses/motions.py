@@ -1,4 +1,4 @@
-"""Named, parameterised camera motions scaled to the scene, and the trajectory file.
+"""Named, parameterised camera motions scaled to the scene: the one meaning of each motion name.
 
 A motion turns a start camera into a list of cameras ``[start, ..., end]`` (``steps`` poses,
 evenly spaced in time, intrinsics unchanged). Translations are given as a fraction of the scene's
@@ -22,14 +22,11 @@ name           what the camera does                                       magnit
                units assuming the subject is :data:`VIEW_DISTANCE_M` away
 =============  =========================================================  ==================
 
-Trajectory file (``trajectory.json``, read and written by :func:`save_trajectory` /
-:func:`load_trajectory`): a JSON list of timestamped camera dictionaries, each the
-``camera.json`` object of docs/conventions.md §3 plus ``"t"`` (seconds from the first pose), times
-non-decreasing::
-
-    [{"t": 0.0, "width": 640, "height": 360, "fov_y_deg": 45.0, "view_matrix": [[...]], ...}, ...]
-
-An object ``{"poses": [...]}`` is accepted too.
+Each motion lasts :data:`HEAD_DURATION_S` (150 ms): pose ``i`` of :func:`make` is at time
+``times(name, steps)[i]``, and :func:`timed` plays a motion as a function of time (held at its end
+pose afterwards), which is how the streaming client and ``specwarp simulate`` take these names.
+The periodic loops of streaming (``head-wander``, ``orbit-swing``, ``sway``) and the trajectory
+file are :mod:`specwarp.poses.trajectory`; names never overlap (docs/conventions.md §9).
 
 >>> from specwarp.camera import Camera
 >>> cam = Camera.look_at([0, 1, 5], [0, 1, 0], width=64, height=36, fov_y_deg=45)
@@ -39,17 +36,14 @@ An object ``{"poses": [...]}`` is accepted too.
 """
 from __future__ import annotations
 
-import json
 import math
-import os
 from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
 
 from ..camera import Camera
-from ..errors import CameraError, SpecwarpError
-from ..atomic import atomic_open
+from ..errors import SpecwarpError
 
 HEAD_DURATION_S = 0.150
 """Duration of the ``head`` trajectory: a typical remote-rendering / HMD latency to hide."""
@@ -241,63 +235,16 @@ def describe(name: str, magnitude: float | None = None) -> str:
     return f"{name} {mag:g} ({mot.unit})"
 
 
-# ---------------------------------------------------------------------------------------- files
-def save_trajectory(path: str | os.PathLike, cameras: list[Camera], t: list[float] | None = None) -> None:
-    """Write a trajectory file (module doc). ``t`` defaults to 0, 1, 2, ... seconds / (n-1)·0.15."""
-    if not cameras:
-        raise MotionError("cameras: expected at least one camera, got none")
-    if t is None:
-        t = [HEAD_DURATION_S * i / max(1, len(cameras) - 1) for i in range(len(cameras))]
-    if len(t) != len(cameras):
-        raise MotionError(f"t: expected {len(cameras)} timestamps, got {len(t)}")
-    poses = []
-    for i, (ti, c) in enumerate(zip(t, cameras)):
-        if not isinstance(c, Camera):
-            raise MotionError(f"cameras[{i}]: expected a Camera, got {type(c).__name__}")
-        poses.append({"t": float(ti), **c.to_dict()})
-    _check_times([p["t"] for p in poses], str(path))
-    with atomic_open(path, "w", "trajectory") as f:
-        json.dump(poses, f, indent=1)
+def timed(name: str, base: Camera, scale: float = 1.0, magnitude: float | None = None) -> Callable[[float], Camera]:
+    """Motion ``name`` from ``base`` as a function of time ``t`` in seconds: the pose at progress
+    ``clip(t / duration, 0, 1)`` (so :func:`make`'s poses at :func:`times`; held at the end pose)."""
+    if name not in MOTIONS:
+        raise MotionError(f"motion: expected one of {', '.join(MOTIONS)}, got {name!r}")
+    mot = MOTIONS[name]
+    cam, sc = _start(base, scale, None, None)
+    mag = mot.default if magnitude is None else float(magnitude)
 
-
-def _check_times(ts: list, source: str) -> None:
-    prev = -math.inf
-    for i, ti in enumerate(ts):
-        if isinstance(ti, bool) or not isinstance(ti, (int, float)) or not math.isfinite(ti):
-            raise MotionError(f"{source}: poses[{i}].t: expected a finite number of seconds, got {ti!r}")
-        if ti < prev:
-            raise MotionError(f"{source}: poses[{i}].t: expected non-decreasing times, got {ti} after {prev}")
-        prev = ti
-
-
-def load_trajectory(path: str | os.PathLike) -> tuple[list[float], list[Camera]]:
-    """Read a trajectory file: ``(times in seconds, cameras)``; errors name the pose and field."""
-    source = str(path)
-    try:
-        with open(path) as f:
-            text = f.read(64 << 20)
-    except OSError as e:
-        raise MotionError(f"{source}: cannot read trajectory file ({e.strerror})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise MotionError(f"{source}: not valid JSON ({e.msg} at line {e.lineno})") from None
-    if isinstance(data, dict):
-        if "poses" not in data:
-            raise MotionError(f"{source}: expected a JSON list of poses or an object with 'poses'")
-        data = data["poses"]
-    if not isinstance(data, list) or not data:
-        raise MotionError(f"{source}: expected a non-empty JSON list of timestamped cameras")
-    ts, cams = [], []
-    for i, p in enumerate(data):
-        if not isinstance(p, dict):
-            raise MotionError(f"{source}: poses[{i}]: expected an object, got {type(p).__name__}")
-        if "t" not in p:
-            raise MotionError(f"{source}: poses[{i}].t: missing (seconds from the first pose)")
-        ts.append(p["t"])
-        try:
-            cams.append(Camera.from_dict({k: v for k, v in p.items() if k != "t"}, source=f"{source}: poses[{i}]"))
-        except CameraError as e:
-            raise MotionError(str(e)) from None
-    _check_times(ts, source)
-    return [float(x) for x in ts], cams
+    def pose(t: float) -> Camera:
+        s = min(1.0, max(0.0, float(t) / mot.duration_s))
+        return cam if s == 0.0 else mot.apply(cam, sc, mag, s)
+    return pose

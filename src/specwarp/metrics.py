@@ -1,12 +1,16 @@
-"""Image-quality metrics of a warped frame against the ground-truth render (docs/conventions.md §7).
+"""Image-quality metrics of a warped frame against the ground-truth render (docs/conventions.md §7):
+the one home of PSNR, SSIM and ꟻLIP for every command, benchmark and test.
 
-**Convention (one for every metric and every figure).** Images are (H, W, 3) float32 *linear*
-RGB (docs/conventions.md §3). Every metric compares their *display* images::
+**Convention (one for every metric and every figure; docs/conventions.md §9).** Images are
+(H, W, 3) float32 *linear* RGB (docs/conventions.md §3). Every metric compares their *display*
+images (:func:`specwarp.color.display`)::
 
     display(img) = srgb_encode(clip(img, 0, 1))          # (H, W, 3) float32 in [0, 1]
 
 i.e. the linear radiance clipped to [0, 1] (exposure 1, no tone curve) and sRGB-encoded, which is
-what a PNG of the frame shows. Then
+what a PNG of the frame shows and what ꟻLIP's LDR definition takes. Any filtering happens in
+linear before the encoding: the 2×2 box filter of :func:`box2` (the aliasing floor of one ray per
+pixel) is applied to the linear images, then they are scored as above (:func:`psnr_box2`). Then
 
 * **PSNR** = ``10·log10(1 / MSE)`` over all pixels and channels of ``display`` (``data_range`` 1),
   in dB; an MSE below ``1e-10`` is reported as :data:`PSNR_CAP` = 100 dB (identical images).
@@ -34,7 +38,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import SpecwarpError
+from .color import srgb_encode, to_srgb8
+from .errors import SpecwarpError
 
 PSNR_CAP = 100.0
 """PSNR reported for (numerically) identical images, in dB."""
@@ -50,20 +55,14 @@ class MetricError(SpecwarpError, ValueError):
 
 
 # ---------------------------------------------------------------------------------------- inputs
-def srgb_encode(linear: np.ndarray) -> np.ndarray:
-    """sRGB transfer function (IEC 61966-2-1) of values in [0, 1]; float32 out."""
-    x = np.asarray(linear, dtype=np.float32)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(np.maximum(x, 0.0031308), 1 / 2.4) - 0.055).astype(np.float32)
-
-
 def display(img: np.ndarray) -> np.ndarray:
     """The display image of the module convention: ``srgb_encode(clip(img, 0, 1))``, (H, W, 3) float32."""
     return srgb_encode(np.clip(np.asarray(img, dtype=np.float32), 0.0, 1.0))
 
 
 def to_uint8(img: np.ndarray) -> np.ndarray:
-    """(H, W, 3) uint8 of :func:`display` (what PNGs and figures show)."""
-    return np.round(display(img) * 255.0).astype(np.uint8)
+    """(H, W, 3) uint8 of :func:`display` (what PNGs and figures show): :func:`specwarp.color.to_srgb8`."""
+    return to_srgb8(img)
 
 
 def _check_image(name: str, a: Any) -> np.ndarray:
@@ -112,6 +111,13 @@ def _masked_mean(err: np.ndarray, mask: np.ndarray | None) -> float | None:
 
 
 # ---------------------------------------------------------------------------------------- metrics
+def _psnr_of(se: np.ndarray, mask: np.ndarray | None) -> float | None:
+    mse = _masked_mean(se, mask)
+    if mse is None:
+        return None
+    return PSNR_CAP if mse < MSE_FLOOR else float(min(PSNR_CAP, 10.0 * math.log10(1.0 / mse)))
+
+
 def psnr(ref: np.ndarray, img: np.ndarray, mask: np.ndarray | None = None) -> float | None:
     """PSNR in dB of ``img`` against ``ref`` on display images (module convention).
 
@@ -124,13 +130,37 @@ def psnr(ref: np.ndarray, img: np.ndarray, mask: np.ndarray | None = None) -> fl
         ``10·log10(1/MSE)``, at most :data:`PSNR_CAP`; ``None`` for an empty mask.
     """
     r, i, m = _check_pair(ref, img, mask)
-    se = np.mean((display(r) - display(i)) ** 2, axis=-1)
-    mse = _masked_mean(se, m)
-    if mse is None:
+    return _psnr_of(np.mean((display(r) - display(i)) ** 2, axis=-1), m)
+
+
+def psnr_display(ref: np.ndarray, img: np.ndarray, mask: np.ndarray | None = None) -> float | None:
+    """:func:`psnr` of images that are display values already (in [0, 1]; e.g. 8-bit screenshots
+    divided by 255), so ``psnr(a, b) == psnr_display(display(a), display(b))``."""
+    r, i, m = _check_pair(ref, img, mask)
+    return _psnr_of(np.mean((r - i) ** 2, axis=-1), m)
+
+
+def box2(img: np.ndarray) -> np.ndarray:
+    """The 2×2 box filter of a linear image (the mean of each 2×2 block; an odd last row/column is
+    dropped), float32: compared after it, one ray per pixel aliases less."""
+    a = np.asarray(img, dtype=np.float32)
+    h, w = a.shape[0] // 2 * 2, a.shape[1] // 2 * 2
+    a = a[:h, :w]
+    return 0.25 * (a[0::2, 0::2] + a[1::2, 0::2] + a[0::2, 1::2] + a[1::2, 1::2])
+
+
+def box2_mask(mask: np.ndarray) -> np.ndarray:
+    """The blocks of :func:`box2` that hold any masked pixel, (H/2, W/2) bool."""
+    return box2(np.asarray(mask).astype(np.float32)) > 0
+
+
+def psnr_box2(ref: np.ndarray, img: np.ndarray, mask: np.ndarray | None = None) -> float | None:
+    """:func:`psnr` of the 2×2 box-filtered linear images (the filter before the display encoding);
+    a block counts as masked where any of its pixels is (:func:`box2_mask`)."""
+    mb = None if mask is None else box2_mask(mask)
+    if mb is not None and not mb.any():
         return None
-    if mse < MSE_FLOOR:
-        return PSNR_CAP
-    return float(min(PSNR_CAP, 10.0 * math.log10(1.0 / mse)))
+    return psnr(box2(ref), box2(img), mb)
 
 
 def ssim_map(ref: np.ndarray, img: np.ndarray) -> np.ndarray:
@@ -202,15 +232,9 @@ def all_metrics(ref: np.ndarray, img: np.ndarray, mask: np.ndarray | None = None
     smap = ssim_map(r, i)
     fmap = flip_map(r, i)
 
-    def _psnr(sel):
-        mse = _masked_mean(se, sel)
-        if mse is None:
-            return None
-        return PSNR_CAP if mse < MSE_FLOOR else float(min(PSNR_CAP, 10.0 * math.log10(1.0 / mse)))
-
-    out = {"psnr": _psnr(None), "ssim": _masked_mean(smap, None), "flip": _masked_mean(fmap, None)}
+    out = {"psnr": _psnr_of(se, None), "ssim": _masked_mean(smap, None), "flip": _masked_mean(fmap, None)}
     has = m is not None and bool(m.any())
-    out["psnr_spec"] = _psnr(m) if has else None
+    out["psnr_spec"] = _psnr_of(se, m) if has else None
     out["ssim_spec"] = _masked_mean(smap, m) if has else None
     out["flip_spec"] = _masked_mean(fmap, m) if has else None
     out["spec_fraction"] = float(m.mean()) if m is not None else 0.0

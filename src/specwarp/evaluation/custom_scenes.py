@@ -1,8 +1,9 @@
-"""Curved specular test scenes built in code (issue 12): a gold torus mesh (an OBJ with smooth
-vertex normals written at load time) in a textured room, gold and glass spheres under a uniform
-sky; the motions of the error budget; the 2×2 box-filtered PSNR. Used by
-``tests/client/test_fidelity.py`` and ``benchmarks/error_budget.py``. Noise-free lighting: point
-and directional lights plus an analytic ambient term (the environment does not light surfaces).
+"""Curved specular scenes built in code (issue 12): a gold torus mesh (an OBJ with smooth vertex
+normals written at load time) in a textured room, gold and glass spheres under a uniform sky; and
+the three motions of the error budget, as named motions of :mod:`specwarp.poses.motions`.
+Used by ``benchmarks/error_budget.py`` and ``tests/client/test_fidelity.py`` (scored with
+:func:`specwarp.metrics.psnr_box2`). Noise-free lighting: point and directional lights plus an
+analytic ambient term (the environment does not light surfaces).
 """
 from __future__ import annotations
 
@@ -16,6 +17,9 @@ MOTIONS = {
     "side3turn2": "3% sideways + 2° turn",
     "side10": "10% sideways",
 }
+"""The error budget's motions: label -> what it is (:data:`MOTION_OF` gives the named motion)."""
+MOTION_OF = {"turn3": ("turn", 3.0), "side3turn2": ("sideways-turn", 0.03), "side10": ("sideways", 0.10)}
+"""label -> (motion name, magnitude) of :mod:`specwarp.poses.motions`."""
 
 
 def torus_obj(path: str, R: float = 0.8, r: float = 0.32, nu: int = 96, nv: int = 48) -> str:
@@ -75,28 +79,9 @@ def custom_scene(name: str):
 
 
 def move(cam, scale: float, motion: str):
-    from specwarp import Camera
+    """The end camera of the budget motion ``motion`` (a key of :data:`MOTIONS`) from ``cam``, with
+    ``scale`` the scene's translation unit."""
+    from ..poses.motions import make
 
-    c2w = cam.cam_to_world.copy()
-    turn, side = {"turn3": (3.0, 0.0), "side3turn2": (2.0, 0.03), "side10": (0.0, 0.10)}[motion]
-    c2w[:3, 3] += side * scale * cam.right
-    a = np.radians(turn)
-    ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
-    c2w[:3, :3] = ry @ c2w[:3, :3]
-    return Camera.from_cam_to_world(c2w, width=cam.width, height=cam.height, fov_y_deg=cam.fov_y_deg)
-
-
-def box2(a):
-    a = np.asarray(a, np.float64)
-    h, w = a.shape[0] // 2 * 2, a.shape[1] // 2 * 2
-    a = a[:h, :w]
-    return 0.25 * (a[0::2, 0::2] + a[1::2, 0::2] + a[0::2, 1::2] + a[1::2, 1::2])
-
-
-def psnr(ref, img, mask=None):
-    d = (np.clip(ref, 0, 1) - np.clip(img, 0, 1)) ** 2
-    if mask is not None:
-        if not mask.any():
-            return None
-        d = d[mask]
-    return float(10 * np.log10(1.0 / max(d.mean(), 1e-12)))
+    name, mag = MOTION_OF[motion]
+    return make(name, cam, mag, scale=scale)[-1]
