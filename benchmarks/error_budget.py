@@ -166,7 +166,7 @@ def run(scene_names, motions, oracles, size, depth_of, solver="gn", verbose=True
 
     backend.init()
     from specwarp.client import Warper
-    from specwarp.server import render
+    from specwarp.roundtrip import render
 
     w, h = size
     stages = oracle_stages_class()()

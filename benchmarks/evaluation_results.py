@@ -72,7 +72,8 @@ def main(argv=None) -> int:
     from specwarp.poses import motions as MO
     from specwarp.cli.evaluate import DEFAULT_EVAL_MOTIONS
     from specwarp.evaluation.evaluate import parse_motions, results_markdown, run_eval
-    from specwarp.evaluation.runner import DEFAULT_METHODS, Renderer, jsonable, machine, node_table, run_case
+    from specwarp.evaluation.runner import machine, node_table, run_case
+    from specwarp.roundtrip import DEFAULT_METHODS, Renderer, jsonable
 
     w, h = (160, 90) if a.quick else (320, 180)
     t0 = time.perf_counter()

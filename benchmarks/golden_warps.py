@@ -31,7 +31,7 @@ def _h(a) -> str:
 def trees(tdir: str):
     """{(scene, depth): (tree, [cameras])}, rendered once and cached in ``tdir``."""
     from specwarp.poses import motions as MO
-    from specwarp.evaluation.runner import Renderer
+    from specwarp.roundtrip import Renderer
     from specwarp.raytree import RayTree
 
     os.makedirs(tdir, exist_ok=True)

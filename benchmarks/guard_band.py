@@ -39,7 +39,8 @@ def main(argv=None) -> int:
     from specwarp import metrics as M
     from specwarp.poses import motions as MO
     from specwarp.evaluation.runner import machine
-    from specwarp.server import load_scene, render
+    from specwarp.roundtrip import render, warp
+    from specwarp.server import load_scene
 
     sc = load_scene(a.scene)
     cams = MO.make("head", sc, 1.0, steps=a.poses, width=a.width, height=a.height)
@@ -61,9 +62,9 @@ def main(argv=None) -> int:
             row = {"fraction": f, "tree_size": [tcam.width, tcam.height], "pose": i, "t_ms": 1e3 * ts[i],
                    "border_fraction": float(bm.mean()), "render_s": t_render}
             for lab, meth in (("naive", "naive"), ("ours", "ours")):
-                G.warp(warper, prep, cam, method=meth, solver="gn")  # warm
+                warp(warper, prep, cam, meth, solver="gn")  # warm
                 t1 = time.perf_counter()
-                img = G.warp(warper, prep, cam, method=meth, solver="gn").image
+                img = warp(warper, prep, cam, meth, solver="gn").image
                 row[f"warp_ms_{lab}"] = (time.perf_counter() - t1) * 1e3
                 row[f"psnr_{lab}"] = M.psnr(ref, img)
                 row[f"psnr_border_{lab}"] = M.psnr(ref, img, bm) if bm.any() else None

@@ -27,7 +27,6 @@ def main() -> int:
     import specwarp  # noqa: F401
     from specwarp import backend
     from specwarp.poses.motions import make
-    from specwarp.metrics import psnr
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--size", default="320x180")
@@ -42,9 +41,13 @@ def main() -> int:
     w, h = map(int, a.size.split("x"))
     backend.init()
     from specwarp.client import Warper
-    from specwarp.server import load_scene, render
+    from specwarp.roundtrip import psnr_pair, render, warp
+    from specwarp.server import load_scene
 
-    score = psnr
+    def score(ref, img, mask):  # (specular pixels, whole image)
+        whole, spec = psnr_pair(ref, img, mask)
+        return spec, whole
+
     warper = Warper(w, h, px_tol=a.px_tol)
     variants = [v for v in a.leaf_flows.split(",") if v]
     extra = {v: Warper(w, h, leaf_flow=v, px_tol=a.px_tol) for v in variants}
@@ -62,11 +65,9 @@ def main() -> int:
         spec = new.tree.root_specular_mask()
         row = {}
         for m in ("ours", "naive", "diffuse", "none"):
-            img = warper.warp(prep, cam2, method=m, solver=a.solver).image
-            row[m] = (score(new.composite, img, spec), score(new.composite, img))
+            row[m] = score(new.composite, warp(warper, prep, cam2, m, solver=a.solver).image, spec)
         for v, wv in extra.items():
-            img = wv.warp(old.tree, cam2, method="ours", solver=a.solver).image
-            row[f"ours:{v}"] = (score(new.composite, img, spec), score(new.composite, img))
+            row[f"ours:{v}"] = score(new.composite, warp(wv, wv.prepare(old.tree), cam2, "ours", solver=a.solver).image, spec)
         rows[name] = row
         print(f"| {name} | {depth} | " + " | ".join(f"{row[m][0]:.2f}" for m in cols) + " | "
               + " | ".join(f"{row[m][1]:.2f}" for m in cols) + " |", flush=True)

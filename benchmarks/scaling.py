@@ -32,7 +32,7 @@ def _render(scene: str, w: int, h: int, depth: int, out: str) -> None:
 
     import specwarp  # noqa: F401
     from specwarp.poses import motions as MO
-    from specwarp.evaluation.runner import Renderer
+    from specwarp.roundtrip import Renderer
 
     r = Renderer(depth=depth, spp=1)
     sc = r.scene(scene)

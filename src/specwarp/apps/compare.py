@@ -4,7 +4,8 @@ the ``naive`` warp (the composite warped with the diffuse flow, as depth-based t
 A *case* is a rig (eye offsets along the camera's +X axis, an optional convergence) and an
 :class:`~specwarp.apps.rig.Exposure`. For each method the case's S·eyes sample warps come from one
 ``Warper.prepare`` of the tree; the ground truth renders the very same sample cameras
-(:func:`~specwarp.apps.groundtruth.render_exposure`), so the comparison measures the warp alone.
+(:func:`~specwarp.apps.groundtruth.render_exposure`), so the comparison measures the warp alone;
+rendering and scoring are the stages of the frame pipeline (:mod:`specwarp.roundtrip`).
 Metrics are computed on the eyes' images side by side (and their specular masks side by side):
 PSNR over the whole image and over the specular pixels (union over the sample cameras of the
 ground-truth root-has-R-or-T masks).

@@ -38,8 +38,8 @@ class GroundTruth:
 
 
 def render_exposure(scene, cameras: Sequence[Camera], *, depth: int = 1, on_sample=None) -> GroundTruth:
-    """Render every camera with the server (``specwarp.server.render``) and average the composites."""
-    from ..server import render
+    """Render every camera with the server (:func:`specwarp.roundtrip.render`) and average the composites."""
+    from ..roundtrip import render
 
     t0 = time.perf_counter()
     acc = None
@@ -57,7 +57,9 @@ def render_exposure(scene, cameras: Sequence[Camera], *, depth: int = 1, on_samp
 
 def compare(ref: np.ndarray, img: np.ndarray, specular: np.ndarray) -> dict[str, float | None]:
     """PSNR (dB, display images, :mod:`specwarp.metrics` convention) over the whole
-    image and over the specular pixels: ``{"psnr": ..., "psnr_specular": ...}``."""
-    from ..metrics import psnr
+    image and over the specular pixels: ``{"psnr": ..., "psnr_specular": ...}``
+    (:func:`specwarp.roundtrip.psnr_pair`)."""
+    from ..roundtrip import psnr_pair
 
-    return {"psnr": psnr(ref, img), "psnr_specular": psnr(ref, img, specular)}
+    whole, spec = psnr_pair(ref, img, specular)
+    return {"psnr": whole, "psnr_specular": spec}

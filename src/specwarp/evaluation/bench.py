@@ -27,7 +27,8 @@ import time
 import numpy as np
 
 from ..poses import motions as MO
-from .runner import Renderer, do_warp, jsonable, machine
+from ..roundtrip import Renderer, jsonable, warp
+from .runner import machine
 
 PAPER_TOTAL_MS = 18.37
 PAPER_TABLE = [
@@ -51,14 +52,14 @@ def _sync():
 def time_warp(warper, prepared, camera, label: str, runs: int, warmup: int) -> dict:
     """Median per-stage ms (client timings) and median wall ms of ``runs`` warm warps."""
     for _ in range(warmup):
-        np.asarray(do_warp(warper, prepared, camera, label).image)
+        np.asarray(warp(warper, prepared, camera, label).image)
     stages: dict[str, list[float]] = {}
     cpu: dict[str, list[float]] = {}
     walls = []
     for _ in range(runs):
         _sync()
         t0 = time.perf_counter()
-        res = do_warp(warper, prepared, camera, label)
+        res = warp(warper, prepared, camera, label)
         img_dr = getattr(res, "image_dr", None)
         if img_dr is not None:
             import drjit as dr
@@ -152,17 +153,7 @@ def run_bench(*, width: int = 1280, height: int = 720, depth: int = 1, runs: int
         prog.update(task, description="prepare (upload + decode)")
         warper = Warper(width, height, frozen=False)  # instrumented: the per-stage table
         prepared = warper.prepare(tree)
-        t_prep, dec_stages = [], {}
-        for _ in range(max(1, warmup)):
-            warper.prepare(tree)
-        for _ in range(max(1, runs)):
-            _sync()
-            t0 = time.perf_counter()
-            pr = warper.prepare(tree)
-            _sync()
-            t_prep.append((time.perf_counter() - t0) * 1e3)
-            for k, v in (getattr(pr, "timings", None) or {}).items():
-                dec_stages.setdefault(str(k), []).append(float(v))
+        t_prep, dec_stages = time_prepare(warper, tree, runs, warmup)
         prog.advance(task)
         for label in ("naive", "ours-gd", "ours-gn"):
             prog.update(task, description=f"warp {label} ({warmup} warm-up + {runs} runs)")
@@ -198,19 +189,40 @@ def run_bench(*, width: int = 1280, height: int = 720, depth: int = 1, runs: int
         "rerender_ms": rend["ms"], "rerender_runs_ms": rend["runs_ms"],
         "bandwidth_floor": bw,
         "paper_total_ms": PAPER_TOTAL_MS,
-        "ratios": {
-            f"ours-{s}": {
-                "vs_naive": out[f"ours-{s}"]["total_ms"] / out["naive"]["total_ms"] if out["naive"]["total_ms"] else None,
-                "vs_rerender": out[f"ours-{s}"]["total_ms"] / rend["ms"] if rend["ms"] else None,
-                "vs_bandwidth_floor": out[f"ours-{s}"]["total_ms"] / bw["ms"] if bw["ms"] else None,
-                "vs_paper": (_median(t_prep) + out[f"ours-{s}"]["total_ms"]) / PAPER_TOTAL_MS,
-                # the production path (the default Warper): frozen ours over the frozen naive warp
-                "frozen_vs_naive_frozen": (out[f"ours-{s} (frozen)"]["wall_ms"] / out["naive (frozen)"]["wall_ms"]
-                                           if "naive (frozen)" in out and out["naive (frozen)"]["wall_ms"] else None),
-            } for s in ("gd", "gn")
-        },
+        "ratios": {f"ours-{s}": _ratios(out, s, rend, bw, _median(t_prep)) for s in ("gd", "gn")},
     })
     return doc
+
+
+def time_prepare(warper, tree, runs: int, warmup: int) -> tuple[list[float], dict[str, list[float]]]:
+    """Wall ms of ``runs`` synchronised ``Warper.prepare`` calls after ``warmup`` ones, and the
+    client's per-stage decode times of each."""
+    t_prep, dec_stages = [], {}
+    for _ in range(max(1, warmup)):
+        warper.prepare(tree)
+    for _ in range(max(1, runs)):
+        _sync()
+        t0 = time.perf_counter()
+        pr = warper.prepare(tree)
+        _sync()
+        t_prep.append((time.perf_counter() - t0) * 1e3)
+        for k, v in (getattr(pr, "timings", None) or {}).items():
+            dec_stages.setdefault(str(k), []).append(float(v))
+    return t_prep, dec_stages
+
+
+def _ratios(out: dict, s: str, rend: dict, bw: dict, prep_ms: float) -> dict:
+    """Our warp time (solver ``s``) over each reference of the module doc."""
+    ours, naive = out[f"ours-{s}"], out["naive"]
+    return {
+        "vs_naive": ours["total_ms"] / naive["total_ms"] if naive["total_ms"] else None,
+        "vs_rerender": ours["total_ms"] / rend["ms"] if rend["ms"] else None,
+        "vs_bandwidth_floor": ours["total_ms"] / bw["ms"] if bw["ms"] else None,
+        "vs_paper": (prep_ms + ours["total_ms"]) / PAPER_TOTAL_MS,
+        # the production path (the default Warper): frozen ours over the frozen naive warp
+        "frozen_vs_naive_frozen": (out[f"ours-{s} (frozen)"]["wall_ms"] / out["naive (frozen)"]["wall_ms"]
+                                   if "naive (frozen)" in out and out["naive (frozen)"]["wall_ms"] else None),
+    }
 
 
 def table_markdown(doc: dict) -> str:

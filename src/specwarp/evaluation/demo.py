@@ -25,8 +25,10 @@ from . import figures as F
 from .. import metrics as M
 from ..poses import motions as MO
 from ..poses.trajectory import save_trajectory
+from .. import guardband as G
 from ..guardband import DEFAULT_GUARD_BAND
-from .runner import Renderer, jsonable, machine, warp_and_score
+from ..roundtrip import Renderer, jsonable, warp_and_score
+from .runner import machine
 from ..atomic import atomic_open
 
 DEMO_SCENE = "pool"
@@ -46,7 +48,6 @@ def run_demo(*, width: int = 640, height: int = 360, poses: int = 6, out: str = 
 
     from ..progress import Progress
 
-    from .. import guardband as G
     from ..client import Warper
 
     guard_band = G.check_fraction(guard_band, "guard-band")
@@ -74,29 +75,11 @@ def run_demo(*, width: int = 640, height: int = 360, poses: int = 6, out: str = 
             plain = (w0, w0.prepare(renderer.render(sc, cams[0])[0].tree))
         prog.advance(task)
         last = None
-        for i, cam in enumerate(cams):
+        for i in range(len(cams)):
             prog.update(task, description=f"pose {i + 1}/{poses}: ground truth + warps")
-            gt, t_gt = renderer.render(sc, cam)
-            ref = np.asarray(gt.composite, np.float32)
-            mask = gt.tree.root_specular_mask()
-            res = {lab: warp_and_score(warper, prepared, cam, lab, ref, mask, repeats=2 if i == 0 else 1)
-                   for lab in ("naive", ours)}
-            border = G.border_mask(gt.positions["D"], gt.tree.nodes["D"].valid, ~np.isfinite(gt.tree.nodes["D"].z), cam, cams[0])
-            bmetrics = {lab: (M.psnr(ref, res[lab].image, border) if border.any() else None) for lab in res}
-            if plain is not None:
-                r0 = warp_and_score(plain[0], plain[1], cam, ours, ref, mask, repeats=1)
-                bmetrics["ours-no-guard"] = M.psnr(ref, r0.image, border) if border.any() else None
-                bmetrics["ours-no-guard-whole"] = r0.metrics["psnr"]
-            for lab, name in (("naive", "naive"), (ours, "ours")):
-                F.save_png(os.path.join(out, "frames", f"pose_{i}_{name}.png"), res[lab].image)
-            F.save_png(os.path.join(out, "frames", f"pose_{i}_truth.png"), ref)
-            frames.append(F.labelled_row([(f"naive depth warp  t={1e3 * ts[i]:.0f} ms", res["naive"].image),
-                                          (f"ours ({solver})", res[ours].image), ("ground truth", ref)]))
-            rows.append({"pose": i, "t_ms": 1e3 * ts[i], "eye_shift": float(np.linalg.norm(cam.eye - cams[0].eye)),
-                         "ground_truth_render_s": t_gt, "border_fraction": float(border.mean()),
-                         "psnr_border": bmetrics,
-                         **{lab: res[lab].to_json() for lab in res}})
-            last = (ref, mask, res)
+            row, frame, last = _pose(renderer, sc, warper, prepared, plain, cams, i, ts, ours, solver, out)
+            rows.append(row)
+            frames.append(frame)
             prog.advance(task)
     F.save_gif(os.path.join(out, "side_by_side.gif"), frames, fps=3.0)
     ref, mask, res = last
@@ -114,6 +97,40 @@ def run_demo(*, width: int = 640, height: int = 360, poses: int = 6, out: str = 
         "seconds_total": time.perf_counter() - t_start,
         "files": list(FILES),
     })
+    _write_docs(out, doc, ours, guard_band)
+    return doc
+
+
+def _pose(renderer, sc, warper, prepared, plain, cams, i: int, ts, ours: str, solver: str, out: str):
+    """Pose ``i``: its ground truth, the naive and our warps scored against it (whole, specular and
+    border region; with a guard band also ours from the tree without one), the frames written.
+    Returns ``(row of metrics.json, labelled frame of the GIF, (ref, mask, results))``."""
+    cam = cams[i]
+    gt, t_gt = renderer.render(sc, cam)
+    ref = np.asarray(gt.composite, np.float32)
+    mask = gt.tree.root_specular_mask()
+    res = {lab: warp_and_score(warper, prepared, cam, lab, ref, mask, repeats=2 if i == 0 else 1)
+           for lab in ("naive", ours)}
+    border = G.border_mask(gt.positions["D"], gt.tree.nodes["D"].valid, ~np.isfinite(gt.tree.nodes["D"].z), cam, cams[0])
+    bmetrics = {lab: (M.psnr(ref, res[lab].image, border) if border.any() else None) for lab in res}
+    if plain is not None:
+        r0 = warp_and_score(plain[0], plain[1], cam, ours, ref, mask, repeats=1)
+        bmetrics["ours-no-guard"] = M.psnr(ref, r0.image, border) if border.any() else None
+        bmetrics["ours-no-guard-whole"] = r0.metrics["psnr"]
+    for lab, name in (("naive", "naive"), (ours, "ours")):
+        F.save_png(os.path.join(out, "frames", f"pose_{i}_{name}.png"), res[lab].image)
+    F.save_png(os.path.join(out, "frames", f"pose_{i}_truth.png"), ref)
+    frame = F.labelled_row([(f"naive depth warp  t={1e3 * ts[i]:.0f} ms", res["naive"].image),
+                            (f"ours ({solver})", res[ours].image), ("ground truth", ref)])
+    row = {"pose": i, "t_ms": 1e3 * ts[i], "eye_shift": float(np.linalg.norm(cam.eye - cams[0].eye)),
+           "ground_truth_render_s": t_gt, "border_fraction": float(border.mean()),
+           "psnr_border": bmetrics,
+           **{lab: res[lab].to_json() for lab in res}}
+    return row, frame, (ref, mask, res)
+
+
+def _write_docs(out: str, doc: dict, ours: str, guard_band: float) -> None:
+    """metrics.json, metrics.md, report.md and index.html."""
     with atomic_open(os.path.join(out, "metrics.json"), "w") as f:
         json.dump(doc, f, indent=1)
     table = metrics_table(doc, ours)
@@ -126,7 +143,6 @@ def run_demo(*, width: int = 640, height: int = 360, poses: int = 6, out: str = 
     with atomic_open(os.path.join(out, "report.md"), "w") as f:
         f.write(report(doc, table, ours))
     write_html(out, doc, table, ours)
-    return doc
 
 
 def write_html(out: str, doc: dict, table: str, ours: str) -> str:

@@ -26,11 +26,11 @@ class Job:
     methods: tuple[str, ...] = ()
     repeats: int = 1
     flows_for: str | None = None
-    environment: str = "ambient"  # XML scenes' environment light (runner.Renderer)
+    environment: str = "ambient"  # XML scenes' environment light (roundtrip.Renderer)
 
 
 def _renderer(depth: int, spp: int, environment: str = "ambient"):
-    from .runner import Renderer
+    from ..roundtrip import Renderer
 
     key = (depth, spp, environment)
     if key not in _STATE:

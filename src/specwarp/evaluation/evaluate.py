@@ -48,7 +48,8 @@ from . import figures as F
 from ..poses import motions as MO
 from ..atomic import atomic_open
 from .distributed import Job, convergence_of, slim_case
-from .runner import (EvalError, Renderer, jsonable, machine, markdown_table, node_table, per_scene, per_scene_table, run_case,
+from ..roundtrip import Renderer
+from .runner import (EvalError, jsonable, machine, markdown_table, node_table, per_scene, per_scene_table, run_case,
                      summarise_curves, summary, summary_table)
 
 FORMAT = "specwarp-eval"
@@ -142,18 +143,44 @@ def run_eval(*, scenes: list[str], motions: list[tuple[str, float | None]], meth
 
     from ..progress import Progress
 
-    figdir = os.path.join(out, "figures")
-    os.makedirs(figdir, exist_ok=True)
+    os.makedirs(os.path.join(out, "figures"), exist_ok=True)
     renderer = Renderer(depth=depth, spp=spp, environment=environment)
-    warpers: dict = {}
     for s in scenes:
         renderer.scene(s)  # fail early on an unknown scene name
     if sweep and sweep[0] not in scenes:
         renderer.scene(sweep[0])
-    n_cases = len(scenes) * len(motions)
-    n_sweep = len(sweep_factors) if sweep else 0
-    n_conv = 1 if convergence else 0
-    doc: dict[str, Any] = {
+    doc = _new_doc(scenes, motions, methods, width, height, depth, spp, repeats, environment)
+    jobs, sweep, convergence = _jobs(scenes, motions, methods, repeats, environment, sweep, sweep_factors, convergence)
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  TextColumn("{task.fields[step]}"), console=console, transient=True, disable=quiet) as prog:
+        task = prog.add_task("eval", total=len(jobs), step="")
+        if workers is not None or ray_address is not None:  # Ray tasks (imported only here)
+            outs = _run_on_ray(jobs, workers, ray_address, width, height, depth, spp, doc, prog, task)
+        else:
+            outs = _run_serial(jobs, renderer, width, height, prog, task)
+        prog.update(task, description="figures", step="")
+        outs = iter(outs)
+        for scene in scenes:
+            for motion, _ in motions:
+                doc["cases"].append(_case_entry(next(outs), scene, motion, out, figures))
+        if sweep:
+            doc["sweeps"].append(_sweep_entry(outs, sweep, methods, out, figures))
+        if convergence:
+            doc["convergence"].append(_convergence_entry(next(outs), convergence, out, figures))
+    doc["summary"] = summary(doc["cases"], methods)
+    doc["per_scene"] = per_scene(doc["cases"], methods)
+    doc = jsonable(doc)
+    with atomic_open(os.path.join(out, "results.json"), "w") as f:
+        json.dump(doc, f, indent=1)
+    with atomic_open(os.path.join(out, "results.md"), "w") as f:
+        f.write(results_markdown(doc))
+    write_html(out, doc)
+    return doc
+
+
+def _new_doc(scenes, motions, methods, width, height, depth, spp, repeats, environment) -> dict[str, Any]:
+    """The ``results.json`` document before any case (module doc)."""
+    return {
         "format": FORMAT, "version": VERSION,
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "command": ["specwarp", *sys.argv[1:]] if sys.argv and "specwarp" in sys.argv[0] else sys.argv,
@@ -165,116 +192,119 @@ def run_eval(*, scenes: list[str], motions: list[tuple[str, float | None]], meth
         "metrics_convention": METRICS_CONVENTION,
         "cases": [], "summary": {}, "sweeps": [], "convergence": [],
     }
-    # the jobs, in the order of the results: every case, then the sweep's cases, then convergence
+
+
+def _jobs(scenes, motions, methods, repeats, environment, sweep, sweep_factors, convergence):
+    """The jobs, in the order of the results: every case, then the sweep's cases, then convergence.
+    Returns ``(jobs, sweep, convergence)`` with the magnitudes resolved: ``sweep`` as
+    ``(scene, motion, [magnitudes])``, ``convergence`` as ``(scene, motion, magnitude)`` (or None)."""
     jobs = [Job("case", scene, motion, mag, tuple(methods), repeats, "ours-gn", environment)
             for scene in scenes for motion, mag in motions]
-    sw_mags: list[float] = []
     if sweep:
         sw_scene, sw_motion, base = sweep
         base = MO.MOTIONS[sw_motion].default if base is None else base
-        sw_mags = [base * f for f in sweep_factors]
-        jobs += [Job("case", sw_scene, sw_motion, mag, tuple(methods), 1, None, environment) for mag in sw_mags]
+        sweep = (sw_scene, sw_motion, [base * f for f in sweep_factors])
+        jobs += [Job("case", sw_scene, sw_motion, mag, tuple(methods), 1, None, environment) for mag in sweep[2]]
     if convergence:
         cv_scene, cv_motion, cmag = convergence
-        cmag = MO.MOTIONS[cv_motion].default if cmag is None else cmag
-        jobs.append(Job("convergence", cv_scene, cv_motion, cmag, environment=environment))
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  TextColumn("{task.fields[step]}"), console=console, transient=True, disable=quiet) as prog:
-        task = prog.add_task("eval", total=n_cases + n_sweep + n_conv, step="")
-        if workers is not None or ray_address is not None:  # Ray tasks (imported only here)
-            from .distributed import RayJobs
+        convergence = (cv_scene, cv_motion, MO.MOTIONS[cv_motion].default if cmag is None else cmag)
+        jobs.append(Job("convergence", *convergence, environment=environment))
+    return jobs, sweep, convergence
 
-            rj = RayJobs(workers, ray_address)
-            doc["machine"]["cluster"] = rj.info
-            prog.update(task, description=f"eval on Ray ({rj.info['cpus']:g} CPUs, {rj.info['nodes']} node(s))")
-            try:
-                outs = rj.run(jobs, width, height, depth, spp, on_done=lambda j: prog.advance(task))
-            finally:
-                rj.close()
-        else:  # serial, in this process; the convergence reuses its case's prepared tree
-            outs = []
-            keep: dict = {}
-            for j in jobs:
-                prog.update(task, description=f"{'convergence ' if j.kind == 'convergence' else ''}{j.scene} / {j.motion}")
-                step = lambda s: prog.update(task, step=s)  # noqa: E731
-                if j.kind == "convergence":
-                    case = keep.get((j.scene, j.motion, j.magnitude)) or run_case(
-                        renderer, warpers, j.scene, j.motion, j.magnitude, ["ours-gn"], width, height, repeats=1,
-                        flows_for=None)
-                    outs.append(convergence_of(case))
-                else:
-                    case = run_case(renderer, warpers, j.scene, j.motion, j.magnitude, list(j.methods), width, height,
-                                    repeats=j.repeats, flows_for=j.flows_for, on_step=step)
-                    if j.flows_for is not None:
-                        keep[(j.scene, j.motion, case["magnitude"])] = case
-                    outs.append(slim_case(case))
-                prog.advance(task)
-        prog.update(task, description="figures", step="")
-        k = 0
-        for scene in scenes:
-            for motion, mag in motions:
-                case = outs[k]
-                k += 1
-                cj = case["json"]
-                cj["figures"] = {}
-                if figures:
-                    stem = _stem(scene, motion)
-                    imgs = {m: v for m, v in case["images"].items() if m in ("naive", "ours-gd", "ours-gn")}
-                    if imgs:
-                        p = os.path.join("figures", f"{stem}_grid.png")
-                        F.comparison_grid(os.path.join(out, p), case["ref"], imgs, case["mask"], case["metrics"],
-                                          title=f"{scene}: {MO.describe(motion, case['magnitude'])}",
-                                          order=("naive", "ours-gd", "ours-gn"))
-                        cj["figures"]["grid"] = p
-                    fr = case["flows"]
-                    if fr is not None:
-                        p = os.path.join("figures", f"{stem}_flow.png")
-                        F.flow_figure(os.path.join(out, p), fr["flows"], fr["valid"],
-                                      title=f"{scene}: {fr['label']} backward flows (new pixel → old pixel)")
-                        cj["figures"]["flow"] = p
-                doc["cases"].append(cj)
-        # ---------------------------------------------------------------- quality vs magnitude
-        if sweep:
-            sw = {"scene": sw_scene, "motion": sw_motion, "unit": MO.MOTIONS[sw_motion].unit, "magnitudes": sw_mags,
-                  "methods": {m: [] for m in methods}}
-            pts: dict[str, list] = {m: [] for m in methods}
-            for mag in sw_mags:
-                case = outs[k]
-                k += 1
-                for m in methods:
-                    met = case["json"]["methods"][m]
-                    sw["methods"][m].append({x: met[x] for x in ("psnr", "ssim", "flip", "psnr_spec", "ssim_spec", "flip_spec")})
-                    pts[m].append((mag, met))
-            if figures:
-                p = os.path.join("figures", f"sweep_{_stem(sw_scene, sw_motion)}.png")
-                F.sweep_plot(os.path.join(out, p), pts, f"{sw_motion} magnitude ({MO.MOTIONS[sw_motion].unit})",
-                             title=f"{sw_scene}: quality versus motion magnitude")
-                sw["figure"] = p
-            doc["sweeps"].append(sw)
-        # ---------------------------------------------------------------- convergence (Fig. 8)
-        if convergence:
-            c = outs[k]
-            node, cv = c["node"], c["cv"]
-            entry: dict[str, Any] = {"scene": cv_scene, "motion": cv_motion, "magnitude": cmag, "node": node}
-            if cv is None:
-                entry.update(available=False, reason="the client exposes no iteration cap / per-pixel Δ")
-            else:
-                entry.update(available=True, solvers=summarise_curves(cv["curves"]), marked_pixels=cv["pixels"])
-                if figures:
-                    p = os.path.join("figures", f"convergence_{_stem(cv_scene, cv_motion)}.png")
-                    F.convergence_plot(os.path.join(out, p), cv["curves"], cv["pixels"], c["ref"],
-                                       title=f"{cv_scene}: Δ of node {node} over solver iterations")
-                    entry["figure"] = p
-            doc["convergence"].append(entry)
-    doc["summary"] = summary(doc["cases"], methods)
-    doc["per_scene"] = per_scene(doc["cases"], methods)
-    doc = jsonable(doc)
-    with atomic_open(os.path.join(out, "results.json"), "w") as f:
-        json.dump(doc, f, indent=1)
-    with atomic_open(os.path.join(out, "results.md"), "w") as f:
-        f.write(results_markdown(doc))
-    write_html(out, doc)
-    return doc
+
+def _run_on_ray(jobs, workers, ray_address, width, height, depth, spp, doc, prog, task) -> list:
+    from .distributed import RayJobs
+
+    rj = RayJobs(workers, ray_address)
+    doc["machine"]["cluster"] = rj.info
+    prog.update(task, description=f"eval on Ray ({rj.info['cpus']:g} CPUs, {rj.info['nodes']} node(s))")
+    try:
+        return rj.run(jobs, width, height, depth, spp, on_done=lambda j: prog.advance(task))
+    finally:
+        rj.close()
+
+
+def _run_serial(jobs, renderer, width, height, prog, task) -> list:
+    """Every job in this process; the convergence reuses its case's prepared tree."""
+    outs = []
+    keep: dict = {}
+    warpers: dict = {}
+    for j in jobs:
+        prog.update(task, description=f"{'convergence ' if j.kind == 'convergence' else ''}{j.scene} / {j.motion}")
+        step = lambda s: prog.update(task, step=s)  # noqa: E731
+        if j.kind == "convergence":
+            case = keep.get((j.scene, j.motion, j.magnitude)) or run_case(
+                renderer, warpers, j.scene, j.motion, j.magnitude, ["ours-gn"], width, height, repeats=1,
+                flows_for=None)
+            outs.append(convergence_of(case))
+        else:
+            case = run_case(renderer, warpers, j.scene, j.motion, j.magnitude, list(j.methods), width, height,
+                            repeats=j.repeats, flows_for=j.flows_for, on_step=step)
+            if j.flows_for is not None:
+                keep[(j.scene, j.motion, case["magnitude"])] = case
+            outs.append(slim_case(case))
+        prog.advance(task)
+    return outs
+
+
+def _case_entry(case: dict, scene: str, motion: str, out: str, figures: bool) -> dict:
+    """A case's ``results.json`` entry, with its comparison grid and flow figures written."""
+    cj = case["json"]
+    cj["figures"] = {}
+    if not figures:
+        return cj
+    stem = _stem(scene, motion)
+    imgs = {m: v for m, v in case["images"].items() if m in ("naive", "ours-gd", "ours-gn")}
+    if imgs:
+        p = os.path.join("figures", f"{stem}_grid.png")
+        F.comparison_grid(os.path.join(out, p), case["ref"], imgs, case["mask"], case["metrics"],
+                          title=f"{scene}: {MO.describe(motion, case['magnitude'])}",
+                          order=("naive", "ours-gd", "ours-gn"))
+        cj["figures"]["grid"] = p
+    fr = case["flows"]
+    if fr is not None:
+        p = os.path.join("figures", f"{stem}_flow.png")
+        F.flow_figure(os.path.join(out, p), fr["flows"], fr["valid"],
+                      title=f"{scene}: {fr['label']} backward flows (new pixel → old pixel)")
+        cj["figures"]["flow"] = p
+    return cj
+
+
+def _sweep_entry(outs, sweep, methods: list[str], out: str, figures: bool) -> dict:
+    """Quality versus magnitude: the next ``len(magnitudes)`` results of ``outs``, and its plot."""
+    sw_scene, sw_motion, sw_mags = sweep
+    sw = {"scene": sw_scene, "motion": sw_motion, "unit": MO.MOTIONS[sw_motion].unit, "magnitudes": sw_mags,
+          "methods": {m: [] for m in methods}}
+    pts: dict[str, list] = {m: [] for m in methods}
+    for mag in sw_mags:
+        case = next(outs)
+        for m in methods:
+            met = case["json"]["methods"][m]
+            sw["methods"][m].append({x: met[x] for x in ("psnr", "ssim", "flip", "psnr_spec", "ssim_spec", "flip_spec")})
+            pts[m].append((mag, met))
+    if figures:
+        p = os.path.join("figures", f"sweep_{_stem(sw_scene, sw_motion)}.png")
+        F.sweep_plot(os.path.join(out, p), pts, f"{sw_motion} magnitude ({MO.MOTIONS[sw_motion].unit})",
+                     title=f"{sw_scene}: quality versus motion magnitude")
+        sw["figure"] = p
+    return sw
+
+
+def _convergence_entry(c: dict, convergence, out: str, figures: bool) -> dict:
+    """Solver convergence (Fig. 8): the entry and its plot."""
+    cv_scene, cv_motion, cmag = convergence
+    node, cv = c["node"], c["cv"]
+    entry: dict[str, Any] = {"scene": cv_scene, "motion": cv_motion, "magnitude": cmag, "node": node}
+    if cv is None:
+        entry.update(available=False, reason="the client exposes no iteration cap / per-pixel Δ")
+        return entry
+    entry.update(available=True, solvers=summarise_curves(cv["curves"]), marked_pixels=cv["pixels"])
+    if figures:
+        p = os.path.join("figures", f"convergence_{_stem(cv_scene, cv_motion)}.png")
+        F.convergence_plot(os.path.join(out, p), cv["curves"], cv["pixels"], c["ref"],
+                           title=f"{cv_scene}: Δ of node {node} over solver iterations")
+        entry["figure"] = p
+    return entry
 
 
 def results_markdown(doc: dict) -> str:

@@ -1,46 +1,28 @@
-"""Render → warp → measure: the engine behind ``specwarp eval`` and ``specwarp demo``.
+"""Scenes × motions × methods: the cases behind ``specwarp eval`` (and the tables of its results).
 
-For one *case* (a scene, a motion and its magnitude) it renders the ray tree at the start pose and
-the ground truth at the end pose with the server (``specwarp.server.render``), warps the tree with
-every requested *method* of the client (``specwarp.client.Warper``) and scores each result with
-:func:`~specwarp.metrics.all_metrics` against the ground truth, over the whole image and
-over the specular pixels (the ground-truth tree's root has an R or T child).
-
-Methods (labels used in every table and in ``results.json``):
-
-==========  ==============================================================================
-``none``    the stale frame (the start composite shown unchanged)
-``naive``   the composite warped with the diffuse flow (what depth-based timewarp does)
-``diffuse`` every node warped with the diffuse flow, then composited with new Fresnel weights
-``ours-gd`` our specular flows, the paper's gradient-descent solver (10 steps, ε = 1°)
-``ours-gn`` our specular flows, the Gauss–Newton / Levenberg–Marquardt solver
-==========  ==============================================================================
+For one *case* (a scene, a motion and its magnitude) :func:`run_case` runs the frame pipeline of
+:mod:`specwarp.roundtrip`: the ray tree at the start pose and the ground truth at the end pose, the
+tree warped with every requested method label (:data:`specwarp.roundtrip.METHODS`) and scored with
+:func:`~specwarp.metrics.all_metrics` over the whole image and over the specular pixels (the
+ground-truth tree's root has an R or T child), plus the 2×2 box-filtered PSNR and per-node PSNR.
 """
 from __future__ import annotations
 
+import dataclasses
 import inspect
-import math
 import platform
 import time
-from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 
+from .. import metrics as M
 from ..camera import Camera
 from ..errors import SpecwarpError
-from .. import metrics as M
 from ..poses import motions as MO
-
-METHODS: dict[str, tuple[str, str | None]] = {
-    "none": ("none", None),
-    "naive": ("naive", None),
-    "diffuse": ("diffuse", None),
-    "ours-gd": ("ours", "gd"),
-    "ours-gn": ("ours", "gn"),
-}
-"""Method label -> (client ``method``, client ``solver``)."""
-DEFAULT_METHODS = list(METHODS)
+from ..roundtrip import (DEFAULT_METHODS, METHODS, MethodResult, Renderer, do_warp, jsonable, warp_and_score,  # noqa: F401
+                         warp_kwargs)
+from ..roundtrip import warper_for as _warper
 
 
 class EvalError(SpecwarpError, ValueError):
@@ -94,119 +76,13 @@ def machine() -> dict:
     return info
 
 
-def _jsonable(v: Any) -> Any:
-    """Floats that JSON cannot carry (NaN, inf) become None; numpy scalars become Python numbers."""
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, (np.floating, float)):
-        f = float(v)
-        return f if math.isfinite(f) else None
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, np.bool_):
-        return bool(v)
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    return v
-
-
-jsonable = _jsonable
-
-
-# ---------------------------------------------------------------------------------------- warping
-def warp_kwargs(warper, **want) -> dict:
-    """Keep only the keyword arguments ``Warper.warp`` accepts (optional hooks such as an iteration cap)."""
-    try:
-        params = inspect.signature(warper.warp).parameters
-    except (TypeError, ValueError):  # pragma: no cover
-        return want
-    if any(p.kind == p.VAR_KEYWORD for p in params.values()):
-        return want
-    return {k: v for k, v in want.items() if k in params}
-
-
-def do_warp(warper, prepared, camera: Camera, label: str, **extra):
-    """Warp ``prepared`` to ``camera`` with method ``label`` (see :data:`METHODS`); returns the WarpResult."""
-    method, solver = METHODS[label]
-    kw = {"method": method}
-    if solver is not None:
-        kw["solver"] = solver
-    kw.update(extra)
-    if hasattr(prepared, "camera"):  # a guard-band tree is warped to the displayed camera's window of it
-        from .. import guardband
-
-        return guardband.warp(warper, prepared, camera, **kw)
-    return warper.warp(prepared, camera, **kw)
-
-
-def _timings(res) -> dict[str, float]:
-    t = getattr(res, "timings", None) or {}
-    return {str(k): float(v) for k, v in t.items()}
-
-
-def _stats(res, name: str) -> dict:
-    v = getattr(res, name, None) or {}
-    return {str(k): float(x) for k, x in v.items()}
-
-
-@dataclass
-class MethodResult:
-    label: str
-    image: np.ndarray
-    metrics: dict
-    timings_ms: dict[str, float]
-    wall_ms: float
-    converged: dict[str, float] = field(default_factory=dict)
-    holes: dict[str, float] = field(default_factory=dict)
-    iterations: dict[str, float] = field(default_factory=dict)
-    flows: dict[str, np.ndarray] | None = None
-    flow_valid: dict[str, np.ndarray] | None = None
-    nodes: dict | None = None
-
-    def to_json(self) -> dict:
-        return _jsonable({
-            **self.metrics,
-            "timings_ms": self.timings_ms,
-            "total_ms": sum(v for k, v in self.timings_ms.items() if k != "total") if "total" not in self.timings_ms else self.timings_ms["total"],
-            "wall_ms": self.wall_ms,
-            "converged": self.converged,
-            "holes": self.holes,
-            "iterations": self.iterations,
-            **({"nodes": self.nodes} if self.nodes is not None else {}),
-        })
-
-
-def warp_and_score(warper, prepared, camera: Camera, label: str, ref: np.ndarray, mask: np.ndarray,
-                   *, repeats: int = 2, want_flows: bool = False) -> MethodResult:
-    """Warp with ``label`` ``repeats`` times (the last call's timings are reported: warm kernels) and score it."""
-    extra = warp_kwargs(warper, return_flows=True, return_nodes=True) if want_flows else {}
-    res = None
-    wall = 0.0
-    n = max(1, int(repeats))
-    for i in range(n):
-        t0 = time.perf_counter()
-        res = do_warp(warper, prepared, camera, label, **(extra if i == n - 1 else {}))
-        wall = (time.perf_counter() - t0) * 1e3
-    img = np.asarray(res.image, dtype=np.float32)
-    if not np.all(np.isfinite(img)):
-        raise EvalError(f"{label}: the warp returned non-finite pixels ({int((~np.isfinite(img)).sum())})")
-    flows = valid = None
-    if want_flows and getattr(res, "flows", None):
-        flows = {k: np.asarray(v, np.float32) for k, v in res.flows.items()}
-        nodes = getattr(res, "nodes", None) or {}
-        valid = {k: np.asarray(nodes[k][1], bool) for k in flows if k in nodes}
-    return MethodResult(
-        label, img, M.all_metrics(ref, img, mask), _timings(res), wall,
-        _stats(res, "converged"), _stats(res, "holes"), _stats(res, "iterations"), flows, valid,
-    )
 
 
 # ---------------------------------------------------------------------------------------- convergence
 def _iteration_cap(warper):
     """How to cap the client's solver iterations: ``("kwarg", name)`` of ``Warper.warp``,
-    ``("attr", "max_iter")`` (the Warper's setting), or None."""
+    ``("options", "max_iter")`` (the Warper's ``WarpOptions``, replaced per k), ``("attr",
+    "max_iter")`` (a settable attribute), or None."""
     try:
         params = inspect.signature(warper.warp).parameters
     except (TypeError, ValueError):  # pragma: no cover
@@ -214,6 +90,8 @@ def _iteration_cap(warper):
     for name in ("max_iterations", "max_iter", "iterations"):
         if name in params:
             return ("kwarg", name)
+    if dataclasses.is_dataclass(getattr(warper, "options", None)) and hasattr(warper.options, "max_iter"):
+        return ("options", "max_iter")
     if hasattr(warper, "max_iter") and (warper.max_iter is None or isinstance(warper.max_iter, int)):
         return ("attr", "max_iter")  # (None: the solver's default cap)
     return None
@@ -239,7 +117,7 @@ def convergence_curves(warper, prepared, camera: Camera, solvers=("gd", "gn"), n
     sel = None
     curves: dict[str, np.ndarray] = {}
     extra = warp_kwargs(warper, return_flows=True, return_delta=True)
-    saved = getattr(warper, "max_iter", None)
+    saved = warper.options if cap[0] == "options" else getattr(warper, "max_iter", None)
     try:
         for solver in solvers:
             rows = []
@@ -247,6 +125,8 @@ def convergence_curves(warper, prepared, camera: Camera, solvers=("gd", "gn"), n
                 kw = dict(extra)
                 if cap[0] == "kwarg":
                     kw[cap[1]] = k
+                elif cap[0] == "options":
+                    warper.options = dataclasses.replace(saved, max_iter=k)
                 else:
                     warper.max_iter = k
                 res = warper.warp(prepared, camera, method="ours", solver=solver, **kw)
@@ -269,7 +149,9 @@ def convergence_curves(warper, prepared, camera: Camera, solvers=("gd", "gn"), n
                 rows.append(d[sel])
             curves[solver] = np.array(rows)
     finally:
-        if cap[0] == "attr":
+        if cap[0] == "options":
+            warper.options = saved
+        elif cap[0] == "attr":
             warper.max_iter = saved
     return {"node": node, "pixels": [(int(x) + 0.5, int(y) + 0.5) for y, x in zip(*sel)][:n_marked], "curves": curves}
 
@@ -286,49 +168,10 @@ def summarise_curves(curves: dict[str, np.ndarray], eps: float = 1.0) -> dict:
                 "fraction_below_eps": [float(np.mean(np.nan_to_num(r, nan=np.inf) < eps)) for r in c],
                 "pixels": int(c.shape[1]),
             }
-    return _jsonable(out)
+    return jsonable(out)
 
 
 # ---------------------------------------------------------------------------------------- cases
-class Renderer:
-    """Caches loaded scenes; ``render(scene, camera)`` -> (tree, composite, seconds).
-
-    ``environment``: how XML scenes' environment lights diffuse surfaces (``load_scene``):
-    ``"ambient"`` (analytic, noise-free: clean references) or ``"sampled"`` (``max(spp, 16)``
-    samples: at 16 the noise caps PSNR near 23 dB; raise ``spp``)."""
-
-    def __init__(self, depth: int = 1, spp: int = 1, gi: bool = False, environment: str = "ambient"):
-        self.depth, self.spp, self.gi, self.environment = depth, spp, gi, environment
-        self._scenes: dict[str, Any] = {}
-
-    def scene(self, name: str):
-        if name not in self._scenes:
-            from ..server import load_scene
-
-            self._scenes[name] = load_scene(name, environment=self.environment)
-        return self._scenes[name]
-
-    def render(self, scene, camera: Camera):
-        from ..server import render
-
-        t0 = time.perf_counter()
-        r = render(scene, camera, depth=self.depth, spp=self.spp, gi=self.gi)
-        sec = time.perf_counter() - t0
-        return r, sec
-
-
-def _warper(cache: dict, width: int, height: int, scene: str | None = None):
-    # one Warper per scene: its dr.freeze recordings are per tree shape (node paths, materials), and
-    # one Warper shared by many scenes re-recorded beyond Dr.Jit's 16 cached recordings (measured in
-    # a 7-scene run: "recorded 17 times" warnings, and warp ms that timed the re-recording)
-    key = (width, height, scene)
-    if key not in cache:
-        from ..client import Warper
-
-        cache[key] = Warper(width, height)
-    return cache[key]
-
-
 def box2_metrics(ref: np.ndarray, img: np.ndarray, mask: np.ndarray) -> dict:
     """``psnr_box2`` and ``psnr_spec_box2``: :func:`specwarp.metrics.psnr_box2` (the 2×2 box filter
     of the linear images, then the display PSNR; a block is specular where any of its pixels is)."""
@@ -382,7 +225,7 @@ def run_case(renderer: Renderer, warpers: dict, scene_name: str, motion: str, ma
         "scene": scene_name, "motion": motion, "magnitude": mag, "unit": MO.MOTIONS[motion].unit,
         "cameras": cams, "start": start, "gt": gt, "ref": ref, "mask": mask, "prepared": prepared,
         "warper": warper, "results": results,
-        "json": _jsonable({
+        "json": jsonable({
             "id": f"{scene_name}/{motion}",
             "scene": scene_name, "motion": motion, "magnitude": mag, "unit": MO.MOTIONS[motion].unit,
             "start_camera": cams[0].to_dict(), "end_camera": cams[-1].to_dict(),

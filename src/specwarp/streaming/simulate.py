@@ -104,10 +104,8 @@ def schedule(cfg: SimConfig) -> Schedule:
 
 def run_simulation(cfg: SimConfig, progress=None) -> dict:
     """Run the simulation; returns the result dict (per-frame table and summary) and writes ``out``."""
-    from .. import guardband
     from ..client import Warper
-    from ..metrics import psnr
-    from ..wire import decode, encode
+    from ..roundtrip import psnr_pair, transmit, warp
     from .render import SceneRenderer
 
     renderer = SceneRenderer(cfg.scene, cfg.width, cfg.height, cfg.depth, guard_band=cfg.guard_band)
@@ -140,10 +138,8 @@ def run_simulation(cfg: SimConfig, progress=None) -> dict:
             if u != cache_i:
                 f = sch.frames[u]
                 _, pcam = pose_at_k(f["pose_k"])
-                res = renderer.render_tree(pcam)
-                data = encode(res.tree)
-                wire_bytes.append(len(data))
-                tree = decode(data)
+                tree, nbytes = transmit(renderer.render_tree(pcam).tree)
+                wire_bytes.append(nbytes)
                 cache_prep = None
                 gc.collect()  # the warper's results hold Dr.Jit arrays in reference cycles
                 if cache_i is None:
@@ -155,10 +151,8 @@ def run_simulation(cfg: SimConfig, progress=None) -> dict:
             row["tree_pose_t"] = sch.ticks[0] + f["pose_k"] * dt
             row["tree_age_ms"] = (t - row["tree_pose_t"]) * 1e3
             for m in cfg.methods:
-                img = guardband.warp(warper, cache_prep, cam, method=m, solver=cfg.solver).image
-                imgs[m] = img
-                row[f"psnr_{m}"] = psnr(gt, img)
-                row[f"psnr_spec_{m}"] = psnr(gt, img, spec) if spec.any() else None
+                imgs[m] = img = warp(warper, cache_prep, cam, m, solver=cfg.solver).image
+                row[f"psnr_{m}"], row[f"psnr_spec_{m}"] = psnr_pair(gt, img, spec)
         rows.append(row)
         frames_out.append((gt, imgs))
         done += 1
