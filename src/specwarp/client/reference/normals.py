@@ -1,0 +1,77 @@
+"""NumPy twin of :mod:`specwarp.client.normals` (stage 2, paper §3.3, float64): screen-space
+normals ``(W(l+(0,1)) − W(l)) × (W(l+(1,0)) − W(l))`` from the valid, same-material neighbour with
+the smaller jump on each axis, then a separable 7×7 Gaussian that skips neighbours without a raw
+normal, of another material, or off the centre's tangent plane (sine of the angle > ``plane_tol``);
+``-dir_in`` where nothing counts. All arrays (H, W[, 3]).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def _shift(a: np.ndarray, dy: int, dx: int, fill):
+    """``out[y, x] = a[y + dy, x + dx]`` (``fill`` outside)."""
+    out = np.full_like(a, fill)
+    H, W = a.shape[:2]
+    ys, yd = slice(max(dy, 0), H + min(dy, 0)), slice(max(-dy, 0), H + min(-dy, 0))
+    xs, xd = slice(max(dx, 0), W + min(dx, 0)), slice(max(-dx, 0), W + min(-dx, 0))
+    out[yd, xd] = a[ys, xs]
+    return out
+
+
+def raw_normals(P, valid, inf, material, dir_in):
+    """``(n, ok)``: unit raw normals facing against ``dir_in`` and where a neighbour pair exists."""
+    good = valid & ~inf
+    mat = np.zeros(good.shape, np.int64) if material is None else material.astype(np.int64)
+
+    def side(dy, dx):
+        ok = good & _shift(good, dy, dx, False) & (_shift(mat, dy, dx, -1) == mat)
+        return _shift(P, dy, dx, 0.0), ok
+
+    def tangent(dy, dx):
+        qf, okf = side(dy, dx)
+        qb, okb = side(-dy, -dx)
+        tf, tb = qf - P, P - qb
+        use_f = okf & (~okb | (np.sum(tf * tf, -1) <= np.sum(tb * tb, -1)))
+        return np.where(use_f[..., None], tf, tb), okf | okb
+
+    tx, okx = tangent(0, 1)
+    ty, oky = tangent(1, 0)
+    n = np.cross(ty, tx)
+    ln = np.linalg.norm(n, axis=-1)
+    ok = okx & oky & (ln > 0.0)
+    n = np.where(ok[..., None], n / np.where(ln > 0, ln, 1.0)[..., None], 0.0)
+    n = np.where((np.sum(n * dir_in, -1) > 0.0)[..., None], -n, n)
+    return n, ok
+
+
+def gaussian_kernel(radius: int = 3, sigma: float = 1.5) -> np.ndarray:
+    w = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
+    return w / w.sum()
+
+
+def blur_normals(n, ok, P, material, dir_in, radius: int = 3, sigma: float = 1.5, plane_tol: float = 0.15):
+    """The filtered unit normals facing against ``dir_in`` (rows first, then columns)."""
+    mat = np.zeros(ok.shape, np.int64) if material is None else material.astype(np.int64)
+    taps = gaussian_kernel(radius, sigma)
+    out = n
+    for axis in (0, 1):
+        acc = np.zeros_like(n)
+        for k, wk in zip(range(-radius, radius + 1), taps):
+            dy, dx = (0, k) if axis == 0 else (k, 0)
+            use = ok & _shift(ok, dy, dx, False) & (_shift(mat, dy, dx, -1) == mat)
+            if k != 0:
+                dp = _shift(P, dy, dx, 0.0) - P
+                use &= np.abs(np.sum(dp * n, -1)) <= plane_tol * np.linalg.norm(dp, axis=-1)
+            acc += np.where(use[..., None], wk * _shift(out, dy, dx, 0.0), 0.0)
+        out = acc
+    ln = np.linalg.norm(out, axis=-1, keepdims=True)
+    good = ln[..., 0] ** 2 > 1e-12
+    out = np.where(good[..., None], out / np.where(good[..., None], ln, 1.0), -dir_in)
+    return np.where((np.sum(out * dir_in, -1) > 0.0)[..., None], -out, out)
+
+
+def normals(P, valid, inf, material, dir_in, radius: int = 3, sigma: float = 1.5):
+    """Stage 2 of a node: :func:`raw_normals` then :func:`blur_normals`."""
+    n, ok = raw_normals(P, valid, inf, material, dir_in)
+    return blur_normals(n, ok, P, material, dir_in, radius, sigma)
