@@ -1,6 +1,6 @@
 """Parse what the CLI prints, so tests check values instead of the presence of words: rich's boxed
-tables (``specwarp encode`` / ``inspect`` / ``demo``), markdown tables (results.md, quality.md) and
-argparse's ``--help`` pages."""
+tables (``specwarp encode`` / ``inspect`` / ``demo``), markdown tables (results.md, quality.md), HTML
+tables (index.html) and argparse's ``--help`` pages."""
 from __future__ import annotations
 
 import re
@@ -56,6 +56,38 @@ def md_tables(text: str) -> list[list[list[str]]]:
     if cur:
         tables.append(cur)
     return tables
+
+
+def html_tables(page: str) -> list[list[list[str]]]:
+    """Every ``<table>`` of an HTML page as rows of cell texts (``th`` and ``td``, tags inside a cell
+    dropped, whitespace collapsed)."""
+    from html.parser import HTMLParser
+
+    class _P(HTMLParser):
+        def __init__(self):
+            super().__init__()
+            self.tables, self.cell = [], None
+
+        def handle_starttag(self, tag, attrs):
+            if tag == "table":
+                self.tables.append([])
+            elif tag == "tr" and self.tables:
+                self.tables[-1].append([])
+            elif tag in ("td", "th"):
+                self.cell = []
+
+        def handle_endtag(self, tag):
+            if tag in ("td", "th") and self.cell is not None:
+                self.tables[-1][-1].append(" ".join("".join(self.cell).split()))
+                self.cell = None
+
+        def handle_data(self, data):
+            if self.cell is not None:
+                self.cell.append(data)
+
+    p = _P()
+    p.feed(page)
+    return p.tables
 
 
 def help_options(text: str) -> dict[str, str]:

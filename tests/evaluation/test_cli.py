@@ -8,7 +8,7 @@ import re
 import numpy as np
 import pytest
 
-from cli_text import md_tables, rich_tables
+from cli_text import html_tables, md_tables, rich_tables
 from conftest import run_cli
 from specwarp.evaluation.evaluate import REQUIRED_METHOD_KEYS, validate_results
 
@@ -27,18 +27,18 @@ def _assert_real_image(path, min_w=50, min_h=30):
     assert float(a[..., :3].std()) > 1.0, f"{path} is a constant image"
 
 
-def _assert_index_html(out, must_show):
+def _assert_index_html(out, must_show, md_file):
     """index.html next to the report: every image it shows exists, it shows ``must_show``, and it
-    has the tables."""
-    import re
-
+    shows every table of ``md_file`` (the same cells)."""
     page = (out / "index.html").read_text()
     srcs = re.findall(r'<img src="([^"]+)"', page)
     for src in srcs:
         assert (out / src).is_file(), src
     for name in must_show:
         assert name in srcs, (name, srcs)
-    assert "<table>" in page and "<th>" in page
+    shown = html_tables(page)
+    tables = [[[c.replace("`", "") for c in row] for row in t] for t in md_tables((out / md_file).read_text())]
+    assert tables and all(t in shown for t in tables), (tables, shown)
     return srcs
 
 
@@ -83,9 +83,17 @@ def test_demo_writes_what_it_says(demo_run):
         for k in ("naive", "ours", "truth"):
             _assert_real_image(out / "frames" / f"pose_{i}_{k}.png", 160, 90)
     _assert_real_image(out / "comparison.png")
-    rep = (out / "report.md").read_text()
-    assert "What you are looking at" in rep and "| pose |" in rep
-    srcs = _assert_index_html(out, ["side_by_side.gif", "comparison.png", "frames/pose_2_ours.png"])
+    # report.md carries metrics.md's tables (per pose; the guard band's border region), with the JSON's numbers
+    rep_tables = md_tables((out / "report.md").read_text())
+    metrics_md = md_tables((out / "metrics.md").read_text())
+    assert len(metrics_md) == 2 and all(t in rep_tables for t in metrics_md), (metrics_md, rep_tables)
+    per_pose, border = metrics_md
+    assert per_pose[0][:4] == ["pose", "t (ms)", "PSNR naive", "PSNR ours"], per_pose[0]
+    for row, p in zip(per_pose[1:], doc["poses"]):
+        assert row[:4] == [str(p["pose"]), f"{p['t_ms']:.0f}", f"{p['naive']['psnr']:.2f}", f"{p['ours-gn']['psnr']:.2f}"], row
+    assert border[0][:2] == ["pose", "border %"], border[0]
+    assert [row[1] for row in border[1:]] == [f"{100 * p['border_fraction']:.1f}" for p in doc["poses"]], border
+    srcs = _assert_index_html(out, ["side_by_side.gif", "comparison.png", "frames/pose_2_ours.png"], "metrics.md")
     # one panel order everywhere: naive | ours | ground truth
     i = srcs.index("frames/pose_1_naive.png")
     assert srcs[i:i + 3] == ["frames/pose_1_naive.png", "frames/pose_1_ours.png", "frames/pose_1_truth.png"]
@@ -95,7 +103,7 @@ def test_demo_writes_what_it_says(demo_run):
     tree = RayTree.load(out / "tree.exr")
     # rendered with the default guard band (0.1 of the width/height on each side) around the displayed view
     assert tree.paths == ["D", "R", "T"] and tree.shape == (108, 192) and doc["settings"]["guard_band"] == 0.1
-    assert "border region" in rep and all("psnr_border" in p for p in doc["poses"])
+    assert all("psnr_border" in p for p in doc["poses"])
     from specwarp.poses import load_trajectory
 
     ts, cams = load_trajectory(out / "trajectory.json")
@@ -152,7 +160,7 @@ def test_eval_json_schema_and_figures(eval_run):
     for m, row in mine.items():
         res = case["methods"][m]
         assert row[col["PSNR dB"]] == f"{res['psnr']:.2f}" and row[col["SSIM"]] == f"{res['ssim']:.4f}", (m, row)
-    _assert_index_html(out, [case["figures"]["grid"], case["figures"]["flow"], sw["figure"], cv["figure"]])
+    _assert_index_html(out, [case["figures"]["grid"], case["figures"]["flow"], sw["figure"], cv["figure"]], "results.md")
 
 
 @pytest.mark.slow
@@ -162,7 +170,15 @@ def test_bench_json_fields(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     doc = json.loads(r.stdout)
     assert doc == json.loads((tmp_path / "bench.json").read_text())
-    assert (tmp_path / "bench.md").read_text().count("|") > 20
+    # bench.md is the JSON's numbers in the paper's Table 1 layout (stage rows, then the references)
+    stages, refs = md_tables((tmp_path / "bench.md").read_text())[:2]
+    st = {row[0]: row[1:] for row in stages[1:]}
+    assert st["decode total (once per received tree)"] == [f"{doc['prepare_ms']:.2f}"] * 2, st
+    assert st["warp total (once per displayed frame)"] == [f"{doc['warp'][s]['total_ms']:.2f}" for s in ("ours-gd", "ours-gn")], st
+    assert {k[len("warp: "):] for k in st if k.startswith("warp: ")} == \
+        (set(doc["warp"]["ours-gd"]["stages_ms"]) | set(doc["warp"]["ours-gn"]["stages_ms"])) - {"total"}, st
+    rr = {row[0]: row[1:] for row in refs[1:]}["re-render the view (renderer)"]
+    assert rr == [f"{doc['rerender_ms']:.2f}"] + [f"{doc['ratios'][s]['vs_rerender']:.2f}×" for s in ("ours-gd", "ours-gn")], rr
     assert doc["settings"]["width"] == 160 and doc["settings"]["runs"] == 2
     for lab in ("naive", "ours-gd", "ours-gn"):
         w = doc["warp"][lab]
