@@ -148,11 +148,11 @@ def test_serve_ray_two_nodes_survives_a_killed_actor(cluster, tmp_path):
     # the scene: an XML file with a mesh beside it, shipped to both nodes by Ray (runtime_env working_dir)
     import shutil
 
-    from specwarp.server import scenes as S
+    from specwarp.server.scenes import DATA_DIR
 
     scene_dir = tmp_path / "scenes"
     scene_dir.mkdir()
-    shutil.copy(os.path.join(os.path.dirname(S.__file__), "data", "torus.obj"), scene_dir / "torus.obj")
+    shutil.copy(os.path.join(DATA_DIR, "torus.obj"), scene_dir / "torus.obj")
     (scene_dir / "mirror_torus.xml").write_text(SCENE_XML)
     st_path = tmp_path / "server_stats.json"
     srv_log = open(tmp_path / "server.log", "w")

@@ -187,7 +187,7 @@ class MaterialTable:
         return out
 
 
-# ---------------------------------------------------------------------------------- Fresnel (NumPy reference)
+# ---------------------------------------------------------------------------------- Fresnel: NumPy reference
 def fresnel_dielectric(cos_theta_i, eta):
     """Unpolarised Fresnel reflectance of a dielectric interface (as ``mi.fresnel``).
 
@@ -234,8 +234,47 @@ def fresnel_conductor(cos_theta_i, eta, k):
     return 0.5 * (rp + rs)
 
 
+# ---------------------------------------------------------------------------------- Fresnel: Dr.Jit (any array type)
+def fresnel_dielectric_dr(cos_theta_i, eta):
+    """:func:`fresnel_dielectric` on Dr.Jit arrays of any type (``mi.Float``, ``drjit.llvm.Float``,
+    ``drjit.cuda.Float``, ...): ``(F, cos_theta_t, eta_it, eta_ti)``. Operation for operation the
+    formula of Mitsuba's ``mi.fresnel`` (bit-identical to it), so the renderer's weights are
+    Mitsuba's; it needs no Mitsuba variant.
+
+    Args:
+        cos_theta_i: signed cosine of the direction towards the viewer with the normal (negative:
+            viewer on the interior side, relative IOR ``1/eta``).
+        eta: interior / exterior IOR.
+
+    Returns:
+        F (1 under total internal reflection, 0 for ``eta == 1``), the signed cosine of the
+        transmitted direction (opposite sign to ``cos_theta_i``), the relative IOR in the direction
+        of travel ``eta_it`` and its reciprocal ``eta_ti``.
+    """
+    import drjit as dr
+
+    outside = cos_theta_i >= 0.0
+    rcp_eta = dr.rcp(eta)
+    eta_it = dr.select(outside, eta, rcp_eta)
+    eta_ti = dr.select(outside, rcp_eta, eta)
+    # Snell: cos² θ_t = 1 − (1 − cos² θ_i) · η_ti²  (as fused multiply-adds, like Mitsuba)
+    cos_t_sqr = dr.fma(-dr.fma(-cos_theta_i, cos_theta_i, 1.0), eta_ti * eta_ti, 1.0)
+    c_i = dr.abs(cos_theta_i)
+    c_t = dr.safe_sqrt(cos_t_sqr)
+    index_matched = eta == 1.0
+    special = index_matched | (c_i == 0.0)
+    a_s = dr.fma(-eta_it, c_t, c_i) / dr.fma(eta_it, c_t, c_i)
+    a_p = dr.fma(-eta_it, c_i, c_t) / dr.fma(eta_it, c_i, c_t)
+    F = 0.5 * (dr.square(a_s) + dr.square(a_p))
+    F = dr.select(special, dr.select(index_matched, 0.0, 1.0), F)
+    # Mitsuba's mulsign_neg: the sign opposite to cos_theta_i's sign *bit* (cos_theta_i = +0 gives −c_t)
+    negative = dr.reinterpret_array(dr.int32_array_t(type(cos_theta_i)), cos_theta_i) < 0
+    cos_t = dr.select(negative, c_t, -c_t)
+    return F, cos_t, eta_it, eta_ti
+
+
 def fresnel_conductor_dr(cos_theta_i, eta, k):
-    """:func:`fresnel_conductor` on Dr.Jit arrays (any backend; ``eta``/``k`` may be per-channel
+    """:func:`fresnel_conductor` on Dr.Jit arrays of any type (``eta``/``k`` may be per-channel
     arrays such as ``Color3f`` or one channel's ``Float``). Used by the server's and the client's
     kernels, so both composite with the same formula."""
     import drjit as dr
@@ -256,6 +295,15 @@ def fresnel_conductor_dr(cos_theta_i, eta, k):
     return 0.5 * (rp + rs)
 
 
+def thin_dielectric_dr(F):
+    """Reflectance ``R' = F + (1−F)²F/(1−F²)`` of a thin dielectric sheet (both interfaces, all
+    inter-reflections) from one interface's ``F``, on Dr.Jit arrays (NumPy: :func:`child_weights`)."""
+    import drjit as dr
+
+    return F + (1.0 - F) * (1.0 - F) * F / dr.maximum(1.0 - F * F, 1e-12)
+
+
+# ---------------------------------------------------------------------------------- composite weights
 def child_weights(m: Material, cos_theta_i) -> dict[str, np.ndarray]:
     """The composite weights of ``m``'s children at ``cos_theta_i`` (see module doc): {child: (..., 3)}."""
     c = np.asarray(cos_theta_i, dtype=np.float64)

@@ -63,7 +63,8 @@ def test_shipped_meshes_have_smooth_normals(backend_name):
     import mitsuba as mi
 
     from specwarp import server
-    from specwarp.server.scenes import DATA_DIR, _T
+    from specwarp.server.scenes.blocks import DATA_DIR
+    from specwarp.server.scenes.blocks import transform as _T
 
     T = _T()
     to_world = T.rotate([1, 0, 0], 62.0)
@@ -96,7 +97,8 @@ def test_gold_torus_mesh_matches_mitsuba_path(backend_name):
     import mitsuba as mi
 
     from specwarp.server import render, scene_from_dict
-    from specwarp.server.scenes import DATA_DIR, _T, environment_bitmap
+    from specwarp.server.scenes.blocks import DATA_DIR, environment_bitmap
+    from specwarp.server.scenes.blocks import transform as _T
 
     T = _T()
     sc = scene_from_dict({"type": "scene", "env": {"type": "envmap", "bitmap": mi.Bitmap(environment_bitmap())},
@@ -117,7 +119,8 @@ def test_glass_matches_mitsuba_path(backend_name, shape, depth, min_db):
     Measured at 64×48 (display values, :mod:`specwarp.metrics`): ball 46.6 dB, torus 35.4, thin
     51.9 dB; the torus' residual is noise plus a few silhouette pixels (Mitsuba's shading-normal test)."""
     from specwarp.server import render, scene_from_dict
-    from specwarp.server.scenes import DATA_DIR, _T
+    from specwarp.server.scenes.blocks import DATA_DIR
+    from specwarp.server.scenes.blocks import transform as _T
 
     T = _T()
     glass = {"type": "dielectric", "int_ior": 1.5}

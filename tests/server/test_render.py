@@ -16,13 +16,13 @@ W, H = 160, 90
 
 def _room(extra: dict) -> dict:
     """A large diffuse checker floor at y = 0, a point light and a procedural sky."""
-    from specwarp.server import scenes as S
+    from specwarp.server.scenes import blocks as B
 
     d = {
         "type": "scene",
-        "env": S._envmap(),
-        "floor": S._plane([0, 0, 0], "+y", [30, 30], S._diffuse(S._checker([0.8, 0.8, 0.8], [0.1, 0.1, 0.1], 60))),
-        "light": {"type": "point", "position": [2.0, 6.0, 3.0], "intensity": S._rgb([30, 30, 30])},
+        "env": B.envmap(),
+        "floor": B.plane([0, 0, 0], "+y", [30, 30], B.diffuse(B.checker([0.8, 0.8, 0.8], [0.1, 0.1, 0.1], 60))),
+        "light": {"type": "point", "position": [2.0, 6.0, 3.0], "intensity": B.rgb([30, 30, 30])},
     }
     d.update(extra)
     return d
@@ -40,9 +40,9 @@ def _camera() -> Camera:
 @pytest.fixture(scope="session")
 def mirror_sphere(backend_name):
     from specwarp import server
-    from specwarp.server import scenes as S
+    from specwarp.server.scenes import blocks as B
 
-    sc = server.scene_from_dict(_room({"ball": S._sphere(SPHERE_C, SPHERE_R, {"type": "conductor"})}), name="mirror", camera=CAM,
+    sc = server.scene_from_dict(_room({"ball": B.sphere(SPHERE_C, SPHERE_R, {"type": "conductor"})}), name="mirror", camera=CAM,
                                 ambient=(0.1, 0.1, 0.1))
     return sc, server.render(sc, _camera(), depth=1)
 
@@ -50,10 +50,10 @@ def mirror_sphere(backend_name):
 @pytest.fixture(scope="session")
 def glass_sphere(backend_name):
     from specwarp import server
-    from specwarp.server import scenes as S
+    from specwarp.server.scenes import blocks as B
 
-    sc = server.scene_from_dict(_room({"ball": S._sphere(SPHERE_C, SPHERE_R, {"type": "dielectric", "int_ior": 1.5, "ext_ior": 1.0,
-                                                                               "specular_transmittance": S._rgb([0.6, 0.9, 0.8])})}),
+    sc = server.scene_from_dict(_room({"ball": B.sphere(SPHERE_C, SPHERE_R, {"type": "dielectric", "int_ior": 1.5, "ext_ior": 1.0,
+                                                                               "specular_transmittance": B.rgb([0.6, 0.9, 0.8])})}),
                                 name="glass", camera=CAM, ambient=(0.1, 0.1, 0.1))
     return sc, server.render(sc, _camera(), depth=2)
 
@@ -66,16 +66,16 @@ POOL_FLOOR = -1.0
 def water(backend_name):
     """A water plane (y = 0, η 1.33) over a tiled floor at y = −1, with a ball above to reflect."""
     from specwarp import server
-    from specwarp.server import scenes as S
+    from specwarp.server.scenes import blocks as B
 
     d = {
         "type": "scene",
-        "env": S._envmap(),
-        "floor": S._plane([0, POOL_FLOOR, 0], "+y", [30, 30], S._diffuse(S._checker([0.9, 0.9, 0.9], [0.1, 0.3, 0.7], 60))),
-        "water": S._plane([0, 0, 0], "+y", [30, 30], {"type": "dielectric", "int_ior": WATER_ETA, "ext_ior": 1.0,
-                                                        "specular_transmittance": S._rgb([0.5, 0.9, 0.7])}),
-        "ball": S._sphere([0, 1.0, -3.0], 1.0, S._diffuse([0.8, 0.2, 0.1])),
-        "light": {"type": "point", "position": [1.0, 5.0, 2.0], "intensity": S._rgb([30, 30, 30])},
+        "env": B.envmap(),
+        "floor": B.plane([0, POOL_FLOOR, 0], "+y", [30, 30], B.diffuse(B.checker([0.9, 0.9, 0.9], [0.1, 0.3, 0.7], 60))),
+        "water": B.plane([0, 0, 0], "+y", [30, 30], {"type": "dielectric", "int_ior": WATER_ETA, "ext_ior": 1.0,
+                                                        "specular_transmittance": B.rgb([0.5, 0.9, 0.7])}),
+        "ball": B.sphere([0, 1.0, -3.0], 1.0, B.diffuse([0.8, 0.2, 0.1])),
+        "light": {"type": "point", "position": [1.0, 5.0, 2.0], "intensity": B.rgb([30, 30, 30])},
     }
     sc = server.scene_from_dict(d, name="water", camera=dict(eye=[0, 2.0, 4.0], target=[0, 0, -1.0], fov_y_deg=50.0), ambient=(0.1, 0.1, 0.1))
     return sc, server.render(sc, sc.default_camera(W, H), depth=1)
@@ -161,10 +161,10 @@ def test_root_normals_are_exact(mirror_sphere):
 def test_primary_rays_start_at_the_eye_not_on_the_near_plane(backend_name):
     """A plane 2 units ahead: Z = 2 / cos(angle to the axis), independent of the camera's near."""
     from specwarp import server
-    from specwarp.server import scenes as S
+    from specwarp.server.scenes import blocks as B
 
-    d = {"type": "scene", "wall": S._plane([0, 0, -2.0], "+z", [50, 50], S._diffuse([0.5, 0.5, 0.5])),
-         "light": {"type": "point", "position": [0, 0, 0], "intensity": S._rgb([1, 1, 1])}}
+    d = {"type": "scene", "wall": B.plane([0, 0, -2.0], "+z", [50, 50], B.diffuse([0.5, 0.5, 0.5])),
+         "light": {"type": "point", "position": [0, 0, 0], "intensity": B.rgb([1, 1, 1])}}
     sc = server.scene_from_dict(d, camera=dict(eye=[0, 0, 0], target=[0, 0, -1], fov_y_deg=60.0))
     cam = Camera.look_at([0, 0, 0], [0, 0, -1], width=32, height=18, fov_y_deg=60.0, near=0.5)
     res = server.render(sc, cam, depth=0)
@@ -198,9 +198,9 @@ def test_reflected_hits_of_a_mirror_sphere_lie_on_the_floor(mirror_sphere):
 def test_reflection_in_a_plane_mirror_hits_the_sphere(backend_name):
     """A mirror floor under a diffuse sphere: the decoded R points lie on the sphere (or the sky)."""
     from specwarp import server
-    from specwarp.server import scenes as S
+    from specwarp.server.scenes import blocks as B
 
-    d = _room({"ball": S._sphere(SPHERE_C, SPHERE_R, S._diffuse([0.8, 0.3, 0.2]))})
+    d = _room({"ball": B.sphere(SPHERE_C, SPHERE_R, B.diffuse([0.8, 0.3, 0.2]))})
     d["floor"]["bsdf"] = {"type": "conductor", "material": "Al"}
     sc = server.scene_from_dict(d, camera=CAM, ambient=(0.1, 0.1, 0.1))
     cam = _camera()
@@ -335,13 +335,22 @@ def test_builtin_pool_composite_and_coverage(backend_name):
 def test_drjit_fresnel_agrees_with_numpy_reference(backend_name):
     import mitsuba as mi
 
-    from specwarp.server.renderer import fresnel_conductor_dr, fresnel_dielectric_dr
+    from specwarp import backend
+    from specwarp.materials import fresnel_conductor_dr, fresnel_dielectric_dr
 
     rng = np.random.default_rng(1)
     cos = np.concatenate([rng.uniform(-1, 1, 2000), [-1, -1e-3, 0.0, 1e-3, 1.0]]).astype(np.float32)
     for eta in (1.33, 1.5, 2.4, 1 / 1.5):
-        F, _, _ = fresnel_dielectric_dr(mi.Float(cos), mi.Float(eta))
+        F, _, _, _ = fresnel_dielectric_dr(mi.Float(cos), mi.Float(eta))
         np.testing.assert_allclose(np.asarray(F.numpy()), fresnel_dielectric(cos, eta), atol=1e-5)  # float32 near the critical angle
+    m = backend.dr_module(backend_name)
+    for eta in (1.33, 1.5, 2.4, 1 / 1.5, 1.0):
+        # operation for operation Mitsuba's mi.fresnel (bit-identical), on Mitsuba's and on plain Dr.Jit arrays
+        ref = [np.asarray(a.numpy()) for a in mi.fresnel(mi.Float(cos), mi.Float(eta))]
+        for arr in (mi.Float, m.Float):
+            got = fresnel_dielectric_dr(arr(cos), arr(eta))
+            for g, r in zip(got, ref):
+                np.testing.assert_array_equal(np.asarray(g.numpy()), r)
     for n, k in (((0.2, 0.9, 1.1), (3.9, 2.4, 2.2)), ((4.37, 2.92, 1.65), (5.21, 4.23, 3.75))):
         c = mi.Float(cos)
         Fc = fresnel_conductor_dr(c, mi.Color3f(*n), mi.Color3f(*k))
@@ -401,10 +410,10 @@ def test_principal_point_and_deep_trees(backend_name):
     """Sheared frusta (principal point) keep Z exact; depth 0..3 trees are complete and valid."""
     from specwarp import server
     from specwarp.raytree import all_paths
-    from specwarp.server import scenes as S
+    from specwarp.server.scenes import blocks as B
 
-    d = {"type": "scene", "wall": S._plane([0, 0, -2.0], "+z", [50, 50], S._diffuse([0.5, 0.5, 0.5])),
-         "light": {"type": "point", "position": [0, 0, 0], "intensity": S._rgb([1, 1, 1])}}
+    d = {"type": "scene", "wall": B.plane([0, 0, -2.0], "+z", [50, 50], B.diffuse([0.5, 0.5, 0.5])),
+         "light": {"type": "point", "position": [0, 0, 0], "intensity": B.rgb([1, 1, 1])}}
     sc = server.scene_from_dict(d, camera=dict(eye=[0, 0, 0], target=[0, 0, -1], fov_y_deg=60.0))
     cam = Camera.look_at([0, 0, 0], [0, 0, -1], width=32, height=18, fov_y_deg=60.0, principal_point=(4.0, 15.5))
     res = server.render(sc, cam, depth=0)

@@ -50,7 +50,9 @@ def torus_obj(path: str, R: float = 0.8, r: float = 0.32, nu: int = 96, nv: int 
 def custom_scene(name: str):
     """Scenes built in code: a gold torus mesh in a checker room, gold and glass spheres under a
     uniform sky (the issue's pure-turn case)."""
-    from specwarp.server.scenes import _T, _checker, _diffuse, _envmap, _lights, _plane, _sphere, scene_from_dict
+    from specwarp.server import scene_from_dict
+    from specwarp.server.scenes.blocks import checker as _checker, diffuse as _diffuse, envmap as _envmap
+    from specwarp.server.scenes.blocks import lights as _lights, plane as _plane, sphere as _sphere, transform as _T
 
     if name == "au-torus":
         d = {"type": "scene", "env": _envmap(0.8)}
