@@ -26,9 +26,7 @@ from __future__ import annotations
 
 import json
 import os
-import re
 from dataclasses import dataclass, field
-from typing import Iterable
 
 import numpy as np
 
@@ -36,49 +34,14 @@ from .camera import Camera
 from .errors import CameraError, RayTreeError
 from .materials import CHILDREN, KINDS, MaterialTable
 from .atomic import OutputError, atomic_path
+from .nodepaths import PATH_RE as _PATH_RE
+from .nodepaths import all_paths, child_path, node_depth, parent_of, preorder  # noqa: F401  (the tree's path API)
 
 FORMAT = "specwarp-raytree"
 VERSION = 1
 DEPTH_KIND = "ray_length_from_eye"
 HEADER_KEY = "specwarp"
-_PATH_RE = re.compile(r"^(D|[RT]{1,8})$")
 MAX_PIXELS = 8192 * 8192
-
-
-def parent_of(path: str) -> str | None:
-    """Parent node path: ``R -> D``, ``RT -> R``, ``D -> None``."""
-    if path == "D":
-        return None
-    return "D" if len(path) == 1 else path[:-1]
-
-
-def child_path(parent: str, event: str) -> str:
-    """Path of the ``event`` (``R`` or ``T``) child of ``parent``."""
-    return event if parent == "D" else parent + event
-
-
-def node_depth(path: str) -> int:
-    """Number of specular events on the path (``D`` = 0)."""
-    return 0 if path == "D" else len(path)
-
-
-def all_paths(depth: int) -> list[str]:
-    """Every node path of a full tree of ``depth`` in pre-order: depth 1 -> D, R, T."""
-    out = ["D"]
-    stack = [c for c in ("T", "R")] if depth >= 1 else []
-    while stack:  # iterative pre-order (R before T); no recursive closure, so no reference cycle
-        p = stack.pop()
-        out.append(p)
-        if len(p) < depth:
-            stack.extend((p + "T", p + "R"))
-    return out
-
-
-def preorder(paths: Iterable[str]) -> list[str]:
-    """Sort node paths in pre-order (parents before children; R before T)."""
-    full = all_paths(max((node_depth(p) for p in paths), default=0))
-    s = set(paths)
-    return [p for p in full if p in s]
 
 
 @dataclass
@@ -157,70 +120,15 @@ class RayTree:
         if not self.nodes or "D" not in self.nodes:
             raise RayTreeError(f"nodes: the root node D is required, got {sorted(self.nodes)}")
         for p, n in self.nodes.items():
-            if not isinstance(p, str) or not _PATH_RE.match(p):
-                raise RayTreeError(f"node {p!r}: expected a path D, R, T, RR, RT, ... (at most 8 events)")
-            par = parent_of(p)
-            if par is not None and par not in self.nodes:
-                raise RayTreeError(f"node {p}: its parent {par} is missing")
-            if not isinstance(n, Node):
-                raise RayTreeError(f"node {p}: expected a Node")
-            rgb = np.asarray(n.rgb)
-            z = np.asarray(n.z)
-            valid = np.asarray(n.valid)
-            if rgb.shape != (h, w, 3):
-                raise RayTreeError(f"node {p} rgb: expected shape {(h, w, 3)}, got {rgb.shape}")
-            if z.shape != (h, w):
-                raise RayTreeError(f"node {p} z: expected shape {(h, w)}, got {z.shape}")
-            if valid.shape != (h, w):
-                raise RayTreeError(f"node {p} valid: expected shape {(h, w)}, got {valid.shape}")
-            rgb = rgb.astype(np.float32, copy=True)
-            z = z.astype(np.float32, copy=True)
-            valid = valid.astype(bool, copy=True)
-            if par is not None:
-                bad = valid & ~self.nodes[par].valid
-                if bad.any():
-                    raise RayTreeError(f"node {p} valid: {int(bad.sum())} pixels valid where parent {par} is not")
-            vz = z[valid]
-            if np.isnan(vz).any() or (vz < 0).any() or np.isneginf(vz).any():
-                raise RayTreeError(f"node {p} z: expected ray lengths >= 0 or +inf on valid pixels, got NaN/negative values")
-            if p == "D" and (vz <= 0).any():
-                raise RayTreeError("node D z: expected ray lengths > 0 on valid pixels")
-            vc = rgb[valid]
-            if not np.isfinite(vc).all() or (vc < 0).any():
-                raise RayTreeError(f"node {p} rgb: expected finite non-negative radiance on valid pixels")
-            rgb[~valid] = 0.0
-            z[~valid] = np.inf
-            n.rgb, n.z, n.valid = rgb, z, valid
+            self._validate_node(p, n, h, w)
         for p in list(self.material):
             if p not in self.nodes:
                 raise RayTreeError(f"material {p}: no such node")
         for p in self.nodes:
-            has_children = bool(self.children(p))
-            if p not in self.material:
-                if p == "D" or has_children:
-                    raise RayTreeError(f"material {p}: a material index is required for internal node {p}")
-                continue
-            m = np.asarray(self.material[p])
-            if m.shape != (h, w):
-                raise RayTreeError(f"material {p}: expected shape {(h, w)}, got {m.shape}")
-            if not np.issubdtype(m.dtype, np.integer):
-                if not np.all(np.isfinite(m)) or not np.all(m == np.round(m)):
-                    raise RayTreeError(f"material {p}: expected integer indices")
-            m = m.astype(np.int64)
-            valid = self.nodes[p].valid
-            m = np.where(valid, m, 0)
-            if (m < 0).any() or (m >= len(self.materials)).any():
-                raise RayTreeError(
-                    f"material {p}: expected indices in [0, {len(self.materials) - 1}], got range [{m.min()}, {m.max()}]"
-                )
-            kinds = np.array([KINDS.index(x.kind) for x in self.materials])[m]
-            for c in self.children(p):
-                event = c[-1]
-                allowed = np.array([event in CHILDREN[k] for k in KINDS])[kinds]
-                bad = self.nodes[c].valid & ~allowed
-                if bad.any():
-                    raise RayTreeError(f"node {c} valid: {int(bad.sum())} pixels where the material of {p} has no {event} child")
-            self.material[p] = m.astype(np.int32)
+            if p in self.material:
+                self._validate_material(p, h, w)
+            elif p == "D" or self.children(p):
+                raise RayTreeError(f"material {p}: a material index is required for internal node {p}")
         for p in list(self.delta):
             if p not in self.nodes:
                 raise RayTreeError(f"delta {p}: no such node")
@@ -232,6 +140,62 @@ class RayTree:
             json.dumps(self.meta)
         except (TypeError, ValueError):
             raise RayTreeError("meta: expected JSON-serialisable metadata") from None
+
+    def _validate_node(self, p, n, h: int, w: int) -> None:
+        """Node ``p``: its path and parent, shapes, validity under the parent's, depth and radiance
+        ranges; stores float32/bool copies with invalid pixels zeroed (z = +inf)."""
+        if not isinstance(p, str) or not _PATH_RE.match(p):
+            raise RayTreeError(f"node {p!r}: expected a path D, R, T, RR, RT, ... (at most 8 events)")
+        par = parent_of(p)
+        if par is not None and par not in self.nodes:
+            raise RayTreeError(f"node {p}: its parent {par} is missing")
+        if not isinstance(n, Node):
+            raise RayTreeError(f"node {p}: expected a Node")
+        rgb, z, valid = np.asarray(n.rgb), np.asarray(n.z), np.asarray(n.valid)
+        for name, a, shape in (("rgb", rgb, (h, w, 3)), ("z", z, (h, w)), ("valid", valid, (h, w))):
+            if a.shape != shape:
+                raise RayTreeError(f"node {p} {name}: expected shape {shape}, got {a.shape}")
+        rgb = rgb.astype(np.float32, copy=True)
+        z = z.astype(np.float32, copy=True)
+        valid = valid.astype(bool, copy=True)
+        if par is not None:
+            bad = valid & ~self.nodes[par].valid
+            if bad.any():
+                raise RayTreeError(f"node {p} valid: {int(bad.sum())} pixels valid where parent {par} is not")
+        vz = z[valid]
+        if np.isnan(vz).any() or (vz < 0).any() or np.isneginf(vz).any():
+            raise RayTreeError(f"node {p} z: expected ray lengths >= 0 or +inf on valid pixels, got NaN/negative values")
+        if p == "D" and (vz <= 0).any():
+            raise RayTreeError("node D z: expected ray lengths > 0 on valid pixels")
+        vc = rgb[valid]
+        if not np.isfinite(vc).all() or (vc < 0).any():
+            raise RayTreeError(f"node {p} rgb: expected finite non-negative radiance on valid pixels")
+        rgb[~valid] = 0.0
+        z[~valid] = np.inf
+        n.rgb, n.z, n.valid = rgb, z, valid
+
+    def _validate_material(self, p: str, h: int, w: int) -> None:
+        """Node ``p``'s material indices: shape, integers in the table's range, and only children
+        its materials spawn; stores them as int32 (0 on invalid pixels)."""
+        m = np.asarray(self.material[p])
+        if m.shape != (h, w):
+            raise RayTreeError(f"material {p}: expected shape {(h, w)}, got {m.shape}")
+        if not np.issubdtype(m.dtype, np.integer):
+            if not np.all(np.isfinite(m)) or not np.all(m == np.round(m)):
+                raise RayTreeError(f"material {p}: expected integer indices")
+        m = np.where(self.nodes[p].valid, m.astype(np.int64), 0)
+        if (m < 0).any() or (m >= len(self.materials)).any():
+            raise RayTreeError(
+                f"material {p}: expected indices in [0, {len(self.materials) - 1}], got range [{m.min()}, {m.max()}]"
+            )
+        kinds = np.array([KINDS.index(x.kind) for x in self.materials])[m]
+        for c in self.children(p):
+            event = c[-1]
+            allowed = np.array([event in CHILDREN[k] for k in KINDS])[kinds]
+            bad = self.nodes[c].valid & ~allowed
+            if bad.any():
+                raise RayTreeError(f"node {c} valid: {int(bad.sum())} pixels where the material of {p} has no {event} child")
+        self.material[p] = m.astype(np.int32)
 
     # ------------------------------------------------------------------ file I/O
     def header_json(self) -> dict:
@@ -276,99 +240,12 @@ class RayTree:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "RayTree":
         """Read and validate a ray tree file; anything wrong is a :class:`RayTreeError` naming it."""
-        import OpenEXR
-
         path = str(path)
-        if not os.path.isfile(path):
-            raise RayTreeError(f"{path}: no such file")
-        try:
-            with open(path, "rb") as fh:
-                magic = fh.read(4)
-        except OSError as e:
-            raise RayTreeError(f"{path}: cannot read ({e.strerror})") from None
-        if magic == b"SWRT":  # specwarp.wire.format.MAGIC
-            raise RayTreeError(f"{path}: this is a wire frame, not a ray tree EXR; convert it first with "
-                               f"`specwarp decode {path} -o tree.exr`")
-        if magic != b"\x76\x2f\x31\x01":
-            raise RayTreeError(f"{path}: not an OpenEXR file (bad magic number)")
-        try:
-            with OpenEXR.File(path, separate_channels=True, header_only=True) as f:
-                hdr = dict(f.header())
-        except Exception as e:
-            raise RayTreeError(f"{path}: unreadable OpenEXR header ({e})") from None
-        raw = hdr.get(HEADER_KEY)
-        if raw is None:
-            raise RayTreeError(f"{path}: not a specwarp ray tree (no '{HEADER_KEY}' header attribute)")
-        if isinstance(raw, bytes):
-            raw = raw.decode("utf-8", "replace")
-        try:
-            meta = json.loads(str(raw))
-        except json.JSONDecodeError as e:
-            raise RayTreeError(f"{path}: header '{HEADER_KEY}' is not valid JSON ({e.msg})") from None
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise RayTreeError(f"{path}: header '{HEADER_KEY}': expected format {FORMAT!r}")
-        if meta.get("version") != VERSION:
-            raise RayTreeError(f"{path}: header version: expected {VERSION}, got {meta.get('version')!r}")
-        try:
-            camera = Camera.from_dict(meta.get("camera"), source="header camera")
-        except CameraError as e:
-            raise RayTreeError(f"{path}: {e}") from None
-        materials = MaterialTable.from_list(meta.get("materials"))
-        node_list = meta.get("nodes")
-        if not isinstance(node_list, list) or not all(isinstance(p, str) and _PATH_RE.match(p) for p in node_list):
-            raise RayTreeError(f"{path}: header nodes: expected a list of node paths, got {node_list!r}")
-        if meta.get("depth_kind") != DEPTH_KIND:
-            raise RayTreeError(f"{path}: header depth_kind: expected {DEPTH_KIND!r}, got {meta.get('depth_kind')!r}")
+        hdr = _read_exr_header(path)
+        meta, camera, materials, node_list = _parse_tree_header(path, hdr)
         h, w = camera.shape
-        if h * w > MAX_PIXELS:
-            raise RayTreeError(f"{path}: image size {w}x{h} exceeds the limit of {MAX_PIXELS} pixels")
-        dw = hdr.get("dataWindow")
-        if dw is not None:
-            try:
-                (x0, y0), (x1, y1) = dw
-                if (x1 - x0 + 1, y1 - y0 + 1) != (w, h):
-                    raise RayTreeError(
-                        f"{path}: data window {x1 - x0 + 1}x{y1 - y0 + 1} does not match camera size {w}x{h}"
-                    )
-            except (TypeError, ValueError):
-                pass
-        try:
-            with OpenEXR.File(path, separate_channels=True) as f:
-                chans = {k: np.asarray(v.pixels) for k, v in f.channels().items()}
-        except Exception as e:
-            raise RayTreeError(f"{path}: unreadable OpenEXR pixel data (truncated or corrupt: {e})") from None
-        expected = set()
-        for p in node_list:
-            expected |= {f"{p}.{c}" for c in ("R", "G", "B", "Z", "valid")}
-        missing = sorted(expected - set(chans))
-        if missing:
-            raise RayTreeError(f"{path}: missing channels {missing[:6]}{' ...' if len(missing) > 6 else ''}")
-
-        def get(name: str) -> np.ndarray:
-            a = chans[name]
-            if a.shape != (h, w):
-                raise RayTreeError(f"{path}: channel {name}: expected shape {(h, w)}, got {a.shape}")
-            return a.astype(np.float32)
-
-        nodes = {}
-        for p in node_list:
-            rgb = np.stack([get(f"{p}.{c}") for c in "RGB"], axis=-1)
-            v = get(f"{p}.valid")
-            if not np.isin(v, (0.0, 1.0)).all():
-                raise RayTreeError(f"{path}: channel {p}.valid: expected 0 or 1")
-            nodes[p] = Node(rgb, get(f"{p}.Z"), v > 0.5)
-        material = {}
-        for p in node_list:
-            name = "material" if p == "D" else f"{p}.material"
-            if name in chans:
-                material[p] = get(name)
-        delta = {p: chans[f"{p}.delta"].astype(np.float32) for p in node_list if f"{p}.delta" in chans}
-        for p, d in delta.items():
-            if d.shape != (h, w):
-                raise RayTreeError(f"{path}: channel {p}.delta: expected shape {(h, w)}, got {d.shape}")
-        unknown = set(chans) - expected - {"material"} - {f"{p}.material" for p in node_list} - {f"{p}.delta" for p in node_list}
-        if unknown:
-            raise RayTreeError(f"{path}: unexpected channels {sorted(unknown)[:6]}")
+        chans = _read_channels(path)
+        nodes, material, delta = _planes_from_channels(path, chans, node_list, h, w)
         mm = meta.get("meta", {})
         return cls(camera=camera, nodes=nodes, material=material, materials=materials, meta=mm if isinstance(mm, dict) else {},
                    delta=delta)
@@ -389,3 +266,117 @@ class RayTree:
         return sum(n.rgb.nbytes + n.z.nbytes + n.valid.nbytes for n in self.nodes.values()) + sum(
             m.nbytes for m in self.material.values()
         )
+
+
+# ---------------------------------------------------------------------------------- reading a tree file
+def _read_exr_header(path: str) -> dict:
+    """The EXR header of ``path`` after checking that it is an EXR (and not a wire frame)."""
+    import OpenEXR
+
+    if not os.path.isfile(path):
+        raise RayTreeError(f"{path}: no such file")
+    try:
+        with open(path, "rb") as fh:
+            magic = fh.read(4)
+    except OSError as e:
+        raise RayTreeError(f"{path}: cannot read ({e.strerror})") from None
+    if magic == b"SWRT":  # specwarp.wire.format.MAGIC
+        raise RayTreeError(f"{path}: this is a wire frame, not a ray tree EXR; convert it first with "
+                           f"`specwarp decode {path} -o tree.exr`")
+    if magic != b"\x76\x2f\x31\x01":
+        raise RayTreeError(f"{path}: not an OpenEXR file (bad magic number)")
+    try:
+        with OpenEXR.File(path, separate_channels=True, header_only=True) as f:
+            return dict(f.header())
+    except Exception as e:
+        raise RayTreeError(f"{path}: unreadable OpenEXR header ({e})") from None
+
+
+def _parse_tree_header(path: str, hdr: dict) -> tuple[dict, Camera, MaterialTable, list[str]]:
+    """The specwarp header attribute: ``(its JSON, camera, material table, node list)``, checked
+    against the EXR's size."""
+    raw = hdr.get(HEADER_KEY)
+    if raw is None:
+        raise RayTreeError(f"{path}: not a specwarp ray tree (no '{HEADER_KEY}' header attribute)")
+    if isinstance(raw, bytes):
+        raw = raw.decode("utf-8", "replace")
+    try:
+        meta = json.loads(str(raw))
+    except json.JSONDecodeError as e:
+        raise RayTreeError(f"{path}: header '{HEADER_KEY}' is not valid JSON ({e.msg})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise RayTreeError(f"{path}: header '{HEADER_KEY}': expected format {FORMAT!r}")
+    if meta.get("version") != VERSION:
+        raise RayTreeError(f"{path}: header version: expected {VERSION}, got {meta.get('version')!r}")
+    try:
+        camera = Camera.from_dict(meta.get("camera"), source="header camera")
+    except CameraError as e:
+        raise RayTreeError(f"{path}: {e}") from None
+    materials = MaterialTable.from_list(meta.get("materials"))
+    node_list = meta.get("nodes")
+    if not isinstance(node_list, list) or not all(isinstance(p, str) and _PATH_RE.match(p) for p in node_list):
+        raise RayTreeError(f"{path}: header nodes: expected a list of node paths, got {node_list!r}")
+    if meta.get("depth_kind") != DEPTH_KIND:
+        raise RayTreeError(f"{path}: header depth_kind: expected {DEPTH_KIND!r}, got {meta.get('depth_kind')!r}")
+    h, w = camera.shape
+    if h * w > MAX_PIXELS:
+        raise RayTreeError(f"{path}: image size {w}x{h} exceeds the limit of {MAX_PIXELS} pixels")
+    dw = hdr.get("dataWindow")
+    if dw is not None:
+        try:
+            (x0, y0), (x1, y1) = dw
+            if (x1 - x0 + 1, y1 - y0 + 1) != (w, h):
+                raise RayTreeError(
+                    f"{path}: data window {x1 - x0 + 1}x{y1 - y0 + 1} does not match camera size {w}x{h}"
+                )
+        except (TypeError, ValueError):
+            pass
+    return meta, camera, materials, node_list
+
+
+def _read_channels(path: str) -> dict[str, np.ndarray]:
+    import OpenEXR
+
+    try:
+        with OpenEXR.File(path, separate_channels=True) as f:
+            return {k: np.asarray(v.pixels) for k, v in f.channels().items()}
+    except Exception as e:
+        raise RayTreeError(f"{path}: unreadable OpenEXR pixel data (truncated or corrupt: {e})") from None
+
+
+def _planes_from_channels(path: str, chans: dict, node_list: list[str], h: int, w: int) -> tuple[dict, dict, dict]:
+    """``(nodes, material, delta)`` from the EXR channels; every channel present, of the right
+    shape, and none unknown."""
+    expected = set()
+    for p in node_list:
+        expected |= {f"{p}.{c}" for c in ("R", "G", "B", "Z", "valid")}
+    missing = sorted(expected - set(chans))
+    if missing:
+        raise RayTreeError(f"{path}: missing channels {missing[:6]}{' ...' if len(missing) > 6 else ''}")
+
+    def get(name: str) -> np.ndarray:
+        a = chans[name]
+        if a.shape != (h, w):
+            raise RayTreeError(f"{path}: channel {name}: expected shape {(h, w)}, got {a.shape}")
+        return a.astype(np.float32)
+
+    nodes = {}
+    for p in node_list:
+        rgb = np.stack([get(f"{p}.{c}") for c in "RGB"], axis=-1)
+        v = get(f"{p}.valid")
+        if not np.isin(v, (0.0, 1.0)).all():
+            raise RayTreeError(f"{path}: channel {p}.valid: expected 0 or 1")
+        nodes[p] = Node(rgb, get(f"{p}.Z"), v > 0.5)
+    material = {}
+    for p in node_list:
+        name = "material" if p == "D" else f"{p}.material"
+        if name in chans:
+            material[p] = get(name)
+    delta = {p: chans[f"{p}.delta"].astype(np.float32) for p in node_list if f"{p}.delta" in chans}
+    for p, d in delta.items():
+        if d.shape != (h, w):
+            raise RayTreeError(f"{path}: channel {p}.delta: expected shape {(h, w)}, got {d.shape}")
+    unknown = set(chans) - expected - {"material"} - {f"{p}.material" for p in node_list} - {f"{p}.delta" for p in node_list}
+    if unknown:
+        raise RayTreeError(f"{path}: unexpected channels {sorted(unknown)[:6]}")
+    return nodes, material, delta
