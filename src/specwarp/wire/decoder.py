@@ -89,7 +89,7 @@ def _decode_planes(mv: memoryview, info: FrameInfo, verify: bool) -> RayTree:
 def _build_tree(info: FrameInfo, rgb: dict, zs: dict, valid: dict, mat: dict, inv_scale: np.float32) -> RayTree:
     """The checks of :meth:`RayTree.validate` that decoded planes can fail, vectorised on the
     decoder's own dtypes (radiance is finite and >= 0 and depths are >= 0 or +inf by construction),
-    then the tree. ``tests/test_wire_fuzz.py`` re-validates every accepted tree with ``validate()``."""
+    then the tree. ``tests/wire/test_fuzz.py`` re-validates every accepted tree with ``validate()``."""
     n_mat = len(info.materials)
     kinds = [m.kind for m in info.materials]
     for p in info.paths:

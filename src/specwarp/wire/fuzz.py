@@ -1,7 +1,7 @@
 """Hostile frames for testing decoders: random mutations of valid frames, with checksums repaired so
 that the mutations reach past the CRC checks into the header, plane and tree validation.
 
-Used by ``tests/test_wire_fuzz.py`` (a few thousand cases) and ``benchmarks/fuzz_wire.py`` (many
+Used by ``tests/wire/test_fuzz.py`` (a few thousand cases) and ``benchmarks/fuzz_wire.py`` (many
 more); the streaming layer can use :func:`mutate` to emulate a corrupting link.
 """
 from __future__ import annotations

@@ -109,7 +109,7 @@ def psnr(ref: np.ndarray, img: np.ndarray, mask: np.ndarray | None = None) -> fl
 
 
 def study_motion(cam: Camera, scale: float) -> Camera:
-    """The small head motion of the wire measurements (bench_wire, tests/test_wire_warp): 3 % of the
+    """The small head motion of the wire measurements (bench_wire, tests/wire/test_warp.py): 3 % of the
     scene scale right, 1.5 % up, and a 1.5° yaw about the camera's up axis."""
     c2w = cam.cam_to_world.copy()
     c2w[:3, 3] += 0.03 * scale * c2w[:3, 0] + 0.015 * scale * c2w[:3, 1]
