@@ -23,8 +23,18 @@ def test_every_readme_command_has_help(command, capsys):
         parser.parse_args([command, "--help"])
     assert e.value.code == 0
     out = capsys.readouterr().out
-    listed = assert_help_documents(out, subparser(parser, command), f"specwarp {command}")
+    listed = assert_help_documents(out, subparser(parser, command), f"specwarp {command}", require_help=True)
     assert listed.get("--backend"), listed  # every command takes (and explains) the backend choice
+
+
+def test_every_command_documents_every_option():
+    """Not only the README's: every command's --help lists each of its options with a help text."""
+    from specwarp.cli import COMMANDS
+
+    parser = build_parser()
+    for name, _ in COMMANDS:
+        sub = subparser(parser, name)
+        assert_help_documents(sub.format_help(), sub, f"specwarp {name}", require_help=True)
 
 
 def test_top_level_help_matches_the_full_parser():

@@ -51,8 +51,8 @@ def _register_serve(sub) -> None:
     p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1, loopback)")
     p.add_argument("--port", type=opt.port, default=8765, help="TCP port (0 = any free port; default 8765)")
     p.add_argument("--fps", type=opt.real(gt=0, le=240), default=10.0, help="frames per second per client, (0, 240] (default 10)")
-    p.add_argument("--width", type=opt.pixels, default=640)
-    p.add_argument("--height", type=opt.pixels, default=360)
+    p.add_argument("--width", type=opt.pixels, default=640, help="displayed image width in pixels (default 640)")
+    p.add_argument("--height", type=opt.pixels, default=360, help="displayed image height in pixels (default 360)")
     p.add_argument("--depth", type=opt.integer(1, 4), default=1, help="ray-tree depth 1..4 (default 1: D, R, T)")
     _add_guard_band(p)
     p.add_argument("--token", default=None, help="shared secret clients must send (required beyond loopback)")
@@ -65,7 +65,7 @@ def _register_serve(sub) -> None:
     p.add_argument("--duration", type=opt.seconds(gt=0, le=opt.MAX_SECONDS), default=None,
                    help="stop after this many seconds, e.g. 30 or 30s (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--stats", default=None, metavar="FILE", help="write the final counters as JSON")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="log warnings and errors only (no per-connection lines)")
     g = p.add_argument_group("scale-out on Ray (pip install -e '.[cluster]'; docs/cluster.md)")
     g.add_argument("--workers", type=opt.integer(1, 1024), default=None, metavar="N",
                    help="render on N Ray actors (alone: a local Ray instance with N CPUs; with --ray: N actors "
@@ -96,12 +96,14 @@ def _register_client(sub) -> None:
     p.add_argument("--period", type=opt.seconds(gt=0, le=3600), default=4.0, help="loops: period in seconds")
     p.add_argument("--display-fps", type=opt.real(gt=0, le=1000), default=60.0, help="display rate, (0, 1000] Hz (default 60)")
     p.add_argument("--pose-rate", type=opt.real(gt=0, le=1000), default=None, help="poses sent per second (default: min(display fps, 30))")
-    p.add_argument("--method", default="ours", choices=["ours", "naive", "diffuse", "none"])
-    p.add_argument("--solver", default="gn", choices=["gn", "gd"])
+    p.add_argument("--method", default="ours", choices=["ours", "naive", "diffuse", "none"],
+                   help="warp method: ours (per-node flows, default), naive (depth warp of the composite), diffuse, none")
+    p.add_argument("--solver", default="gn", choices=["gn", "gd"],
+                   help="specular solver: Gauss-Newton/LM (gn, default) or the paper's gradient descent (gd)")
     p.add_argument("--record", default=None, metavar="DIR", help="write displayed frames, log.jsonl, summary.json")
     p.add_argument("--window", action="store_true", help="show the frames in a window (needs a display)")
     p.add_argument("--duration", type=opt.seconds(gt=0, le=opt.MAX_SECONDS), default=10.0, help="seconds of display (default 10)")
-    p.add_argument("--token", default=None)
+    p.add_argument("--token", default=None, help="the server's shared secret (serve --token), sent when connecting")
     p.add_argument("--connect-timeout", type=opt.seconds(gt=0, le=3600), default=60.0,
                    help="give up when no server answers within this many seconds (default 60)")
     p.add_argument("--simulate-network", type=opt.network_spec, default=None, metavar="SPEC",
@@ -138,15 +140,16 @@ def _register_simulate(sub) -> None:
     p.add_argument("--display-fps", type=opt.real(gt=0, le=240), default=30.0, help="display rate, (0, 240] (default 30)")
     p.add_argument("--render-ms", type=opt.real(ge=0, le=60000), default=0.0, help="simulated server render time (0 = instant, the default)")
     p.add_argument("--duration", type=opt.seconds(gt=0, le=600), default=2.0, help="seconds of display, at most 600 (default 2)")
-    p.add_argument("--width", type=opt.pixels, default=320)
-    p.add_argument("--height", type=opt.pixels, default=180)
-    p.add_argument("--depth", type=opt.integer(1, 4), default=1)
+    p.add_argument("--width", type=opt.pixels, default=320, help="displayed image width in pixels (default 320)")
+    p.add_argument("--height", type=opt.pixels, default=180, help="displayed image height in pixels (default 180)")
+    p.add_argument("--depth", type=opt.integer(1, 4), default=1, help="ray-tree depth 1..4 (default 1: D, R, T)")
     p.add_argument("--trajectory", default="head-wander", help="as for client (default head-wander)")
     p.add_argument("--magnitude", type=opt.real(ge=0, le=180), default=5.0, help="loops: degrees, 0..180 (0 = hold still; default 5)")
     p.add_argument("--period", type=opt.seconds(gt=0, le=3600), default=4.0, help="loops: period in seconds (default 4)")
-    p.add_argument("--methods", default="none,naive,ours")
+    p.add_argument("--methods", default="none,naive,ours",
+                   help="comma-separated warp methods to compare (none, naive, diffuse, ours; default none,naive,ours)")
     _add_guard_band(p)
-    p.add_argument("--out", default="simulate-out")
+    p.add_argument("--out", default="simulate-out", help="results folder (default simulate-out)")
     p.set_defaults(func=run_simulate)
 
 

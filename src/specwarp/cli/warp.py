@@ -20,7 +20,9 @@ def register(sub) -> None:
     p.add_argument("tree", help="ray tree file (.exr, from `specwarp render`)")
     p.add_argument("--camera", required=True, help="new camera (camera.json); must have the tree's size")
     p.add_argument("-o", "--output", required=True, help="output image (.png or .exr)")
-    p.add_argument("--method", choices=["ours", "diffuse", "naive", "none"], default="ours")
+    p.add_argument("--method", choices=["ours", "diffuse", "naive", "none"], default="ours",
+                   help="ours (every node its own flow, default), diffuse (every node through the diffuse flow), "
+                        "naive (the old composite through the diffuse flow: depth-based timewarp), none (the old frame)")
     p.add_argument("--solver", choices=["gn", "gd"], default="gn", help="specular solver: Gauss-Newton/LM (gn) or the paper's gradient descent (gd)")
     p.add_argument("--nodes", metavar="DIR", help="also write every warped, hole-filled node as DIR/<node>.png")
     p.add_argument("--flow", metavar="PNG", help="write a colour-wheel visualisation of the flows (one panel per node)")
