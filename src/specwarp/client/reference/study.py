@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...camera import Camera
+from ...metrics import psnr  # noqa: F401 (the one PSNR, docs/conventions.md §9)
 
 
 def positions(camera: Camera, z: np.ndarray) -> np.ndarray:
@@ -95,17 +96,6 @@ def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Per-pixel angle in degrees between unit vectors (NaN where either is undefined)."""
     c = np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)
     return np.degrees(np.arccos(c))
-
-
-def psnr(ref: np.ndarray, img: np.ndarray, mask: np.ndarray | None = None) -> float:
-    """PSNR in dB of images clipped to [0, 1] (peak 1)."""
-    a = np.clip(np.asarray(ref, np.float64), 0, 1)
-    b = np.clip(np.asarray(img, np.float64), 0, 1)
-    d = (a - b) ** 2
-    if mask is not None:
-        d = d[mask]
-    mse = float(np.mean(d)) if d.size else 0.0
-    return float("inf") if mse == 0 else 10 * np.log10(1.0 / mse)
 
 
 def study_motion(cam: Camera, scale: float) -> Camera:
