@@ -201,7 +201,7 @@ class RayPool:
     async def start(self):
         from .. import backend
         from ..cluster import connect
-        from .server import ServerConfigError
+        from .server_config import ServerConfigError
 
         cfg = self.cfg
         scene, runtime_env = cfg.scene, None

@@ -14,7 +14,7 @@ import logging
 
 from .netsim import DelayLine, NetworkConditions
 from ..netaddr import is_loopback
-from .server import ServerConfigError
+from .server_config import ServerConfigError
 
 log = logging.getLogger("specwarp.streaming.proxy")
 
