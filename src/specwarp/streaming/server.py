@@ -141,41 +141,14 @@ class StreamServer:
 
         cfg = self.cfg
         s = Session(next(self._ids), ws)
-        sock = ws.transport.get_extra_info("socket") if ws.transport is not None else None
-        if sock is not None:
-            try:
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, self.sndbuf)
-            except OSError:
-                pass
+        self._set_sndbuf(ws)
         try:
-            try:
-                first = await asyncio.wait_for(ws.recv(), cfg.open_timeout)
-                hello = P.parse_client_message(first)
-                if not isinstance(hello, P.Hello):
-                    raise P.ProtocolError("message: expected hello first", "bad-message")
-            except asyncio.TimeoutError:
-                await ws.close(1008, "no hello")
-                return
-            except P.ProtocolError as e:
-                self.c["bad_messages"] += 1
-                await ws.send(P.error_message(e.code, str(e)))
-                await ws.close(1002, "expected hello")
-                return
-            if hello.version != P.VERSION:
-                self.c["rejected_version"] += 1
-                await ws.send(P.error_message("version", f"hello.version: expected {P.VERSION}, got {hello.version}"))
-                await ws.close(1002, "protocol version")
+            if not await self._hello(ws):
                 return
             self.sessions[s.id] = s
             self.c["connections"] += 1
             self.c["peak_clients"] = max(self.c["peak_clients"], len(self.sessions))
-            await ws.send(json.dumps({
-                "type": "welcome", "version": P.VERSION, "session": s.id, "scene": self.info.name,
-                "width": cfg.width, "height": cfg.height, "depth": cfg.depth, "fps": cfg.fps,
-                "max_frame_bytes": self.max_frame_bytes, "camera": self.info.camera.to_dict(),
-                "guard_band": cfg.guard_band, "tree_size": list(tree_size(cfg.width, cfg.height, cfg.guard_band)),
-                "scale": self.info.scale,
-            }))
+            await ws.send(self._welcome(s))
             if cfg.network.active:  # simulated network on the uplink (pose) direction
                 async def arrive(p: P.Pose) -> None:
                     s.put_pose(p)
@@ -192,6 +165,46 @@ class StreamServer:
         finally:
             if self.sessions.pop(s.id, None) is not None:
                 self.c["frames_superseded"] += s.c["frames_superseded"]
+
+    def _set_sndbuf(self, ws) -> None:
+        sock = ws.transport.get_extra_info("socket") if ws.transport is not None else None
+        if sock is not None:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, self.sndbuf)
+            except OSError:
+                pass
+
+    async def _hello(self, ws) -> bool:
+        """The first message must be a hello of this protocol version; False: refused (and closed)."""
+        try:
+            first = await asyncio.wait_for(ws.recv(), self.cfg.open_timeout)
+            hello = P.parse_client_message(first)
+            if not isinstance(hello, P.Hello):
+                raise P.ProtocolError("message: expected hello first", "bad-message")
+        except asyncio.TimeoutError:
+            await ws.close(1008, "no hello")
+            return False
+        except P.ProtocolError as e:
+            self.c["bad_messages"] += 1
+            await ws.send(P.error_message(e.code, str(e)))
+            await ws.close(1002, "expected hello")
+            return False
+        if hello.version != P.VERSION:
+            self.c["rejected_version"] += 1
+            await ws.send(P.error_message("version", f"hello.version: expected {P.VERSION}, got {hello.version}"))
+            await ws.close(1002, "protocol version")
+            return False
+        return True
+
+    def _welcome(self, s: Session) -> str:
+        cfg = self.cfg
+        return json.dumps({
+            "type": "welcome", "version": P.VERSION, "session": s.id, "scene": self.info.name,
+            "width": cfg.width, "height": cfg.height, "depth": cfg.depth, "fps": cfg.fps,
+            "max_frame_bytes": self.max_frame_bytes, "camera": self.info.camera.to_dict(),
+            "guard_band": cfg.guard_band, "tree_size": list(tree_size(cfg.width, cfg.height, cfg.guard_band)),
+            "scale": self.info.scale,
+        })
 
     async def _receive_loop(self, s: Session) -> None:
         cfg = self.cfg
