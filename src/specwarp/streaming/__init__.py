@@ -2,11 +2,13 @@
 client's newest pose, and a client warping the newest tree to its current pose at display rate.
 
 * :mod:`.protocol` — message schema (version 1), frame envelope, validation.
-* :mod:`.server` — :class:`StreamServer` / ``specwarp serve``.
-* :mod:`.client` — :func:`run_client` / ``specwarp client``.
+* :mod:`.server` — :class:`StreamServer` / ``specwarp serve`` (settings: :mod:`.server_config`; one
+  connection: :mod:`.session`; render workers: :mod:`.pool`, :mod:`.render`).
+* :mod:`.client` — :func:`run_client` / ``specwarp client`` (settings: :mod:`.client_config`; network
+  thread: :mod:`.netside`; ``--record`` / ``--window``: :mod:`.recorder`).
 * :mod:`.netsim` — reproducible latency / jitter / loss (in process); :mod:`.proxy` — ``specwarp netem-proxy``.
-* :mod:`.simulate` — the pipeline on a simulated clock (``specwarp simulate``).
-* :mod:`.poses` — trajectories and generated head motion.
+* :mod:`.simulate` — the pipeline on a simulated clock (``specwarp simulate``); pose sources are
+  :mod:`specwarp.poses`.
 
 Protocol, CLI and measurements: ``docs/streaming.md``.
 """
