@@ -273,6 +273,27 @@ def fresnel_dielectric_dr(cos_theta_i, eta):
     return F, cos_t, eta_it, eta_ti
 
 
+def fresnel_reflectance_dr(cos_theta_i, eta):
+    """F alone of :func:`fresnel_dielectric` on Dr.Jit arrays of any type, written as the NumPy
+    reference is (plain products and divisions; no fused multiply-adds): the client's kernels'
+    formula. In float32 it rounds differently from :func:`fresnel_dielectric_dr` (Mitsuba's): on a
+    third of the cosines, by up to 5e-4 near grazing incidence and the critical angle (measured on
+    10^6 cosines, η 1.33 to 2.5), and for ``eta == 1`` it returns 1 where ``|cos| < 2.4e-4`` (the
+    TIR test ``1 − cos² >= 1`` in float32; Mitsuba's gives 0). Each side keeps the formula its
+    images were made with: replacing one by the other changes renders or warped images."""
+    import drjit as dr
+
+    outside = cos_theta_i >= 0.0
+    eta_it = dr.select(outside, eta, dr.rcp(eta))
+    c = dr.abs(cos_theta_i)
+    sin2_t = (1.0 - c * c) / (eta_it * eta_it)
+    tir = sin2_t >= 1.0
+    cos_t = dr.safe_sqrt(1.0 - sin2_t)
+    rs = (c - eta_it * cos_t) / dr.maximum(c + eta_it * cos_t, 1e-12)
+    rp = (eta_it * c - cos_t) / dr.maximum(eta_it * c + cos_t, 1e-12)
+    return dr.select(tir, 1.0, 0.5 * (rs * rs + rp * rp))
+
+
 def fresnel_conductor_dr(cos_theta_i, eta, k):
     """:func:`fresnel_conductor` on Dr.Jit arrays of any type (``eta``/``k`` may be per-channel
     arrays such as ``Color3f`` or one channel's ``Float``). Used by the server's and the client's

@@ -336,13 +336,15 @@ def test_drjit_fresnel_agrees_with_numpy_reference(backend_name):
     import mitsuba as mi
 
     from specwarp import backend
-    from specwarp.materials import fresnel_conductor_dr, fresnel_dielectric_dr
+    from specwarp.materials import fresnel_conductor_dr, fresnel_dielectric_dr, fresnel_reflectance_dr
 
     rng = np.random.default_rng(1)
     cos = np.concatenate([rng.uniform(-1, 1, 2000), [-1, -1e-3, 0.0, 1e-3, 1.0]]).astype(np.float32)
     for eta in (1.33, 1.5, 2.4, 1 / 1.5):
         F, _, _, _ = fresnel_dielectric_dr(mi.Float(cos), mi.Float(eta))
         np.testing.assert_allclose(np.asarray(F.numpy()), fresnel_dielectric(cos, eta), atol=1e-5)  # float32 near the critical angle
+        F2 = fresnel_reflectance_dr(mi.Float(cos), mi.Float(eta))  # the client's formula
+        np.testing.assert_allclose(np.asarray(F2.numpy()), fresnel_dielectric(cos, eta), atol=1e-5)
     m = backend.dr_module(backend_name)
     for eta in (1.33, 1.5, 2.4, 1 / 1.5, 1.0):
         # operation for operation Mitsuba's mi.fresnel (bit-identical), on Mitsuba's and on plain Dr.Jit arrays
