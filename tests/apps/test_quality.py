@@ -15,6 +15,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow  # renders pool with 6 exposures and their ground truth: ~8 s of setup
+
 SCENE = "pool"
 W, H = 160, 90
 S = 6

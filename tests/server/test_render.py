@@ -408,6 +408,7 @@ def test_plastic_and_thin_dielectric_composites(name, backend_name):
     assert (res.weights["R"][plastic] < 1).all() and (res.weights["R"][plastic] > 0.03).all()
 
 
+@pytest.mark.slow
 def test_principal_point_and_deep_trees(backend_name):
     """Sheared frusta (principal point) keep Z exact; depth 0..3 trees are complete and valid."""
     from specwarp import server

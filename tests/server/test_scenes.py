@@ -151,6 +151,7 @@ def test_unknown_and_broken_scenes_give_scene_errors(backend_name, tmp_path):
         server.load_scene(str(unknown))
 
 
+@pytest.mark.slow
 def test_builtins_have_cameras_and_specular_coverage(backend_name):
     """Every built-in loads, has a default camera with a good specular share, and its tree is valid."""
     from specwarp import server
