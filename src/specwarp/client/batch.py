@@ -120,7 +120,7 @@ def _samples(ctx, opts, stages, prepared, cameras, method, solver, mean, per_sam
 
     def call(key, fn, *args):
         if frozen:
-            return ctx.frozen(("batch", key, method, solver, shape), fn)(*args)
+            return ctx.frozen(("batch", key, method, solver, shape, opts), fn)(*args)
         return fn(*args)
 
     def finish(i, nn):  # per-sample hole filling, composite and statistics, as a single warp

@@ -140,7 +140,6 @@ class Stages:
 
 def _naive_image(ctx: Context, inp: StageInputs, rootw: NewNode, filled: dict | None):
     """The old composite read through the root's diffuse flow, hole-filled (``naive``)."""
-    m = ctx.m
     taps = Taps(ctx, inp.nodes["D"].key, rootw.loc.x, rootw.loc.y, TAU_DIFFUSE, rootw.valid, pk=inp.old_composite_k)
     ok = rootw.valid & taps.valid
     img = dr.select(ok, taps.lerp_p(inp.old_composite), 0.0)
@@ -199,8 +198,8 @@ def stat_fractions(method: str, paths, cols: dict, n_pixels: int):
 
 
 def tree_shape(opts: WarpOptions, inp: StageInputs) -> tuple:
-    """What a recording depends on besides the method and solver: the paths, which have materials,
-    the leaves read through the parent's flow, the leaf rule."""
+    """What a recording depends on besides the method, the solver and the options (all in its key):
+    the paths, which have materials, the leaves read through the parent's flow, the leaf rule."""
     paths = preorder(inp.nodes)
     return tuple(paths) + tuple(p for p in paths if inp.nodes[p].material is not None) \
         + tuple("leaf:" + p for p in inp.leaf_specular) + (opts.leaf_flow,)
@@ -231,7 +230,7 @@ def run(ctx: Context, opts: WarpOptions, stages: Stages, inp: StageInputs, metho
 
     def call(name, fn, *args):
         if frozen:
-            return ctx.frozen((name, method, solver, shape), fn)(*args)
+            return ctx.frozen((name, method, solver, shape, opts), fn)(*args)
         return fn(*args)
 
     if method == "none":
