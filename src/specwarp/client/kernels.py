@@ -1,5 +1,6 @@
 """Low-level Dr.Jit building blocks of the client: camera as data, pixel grids, reductions,
-reflect/refract, the material table with its Fresnel weights. Conventions: docs/conventions.md §3
+reflect/refract, the material table with its composite weights (the Fresnel formulas of
+:mod:`specwarp.materials`). Conventions: docs/conventions.md §3
 (OpenGL camera, y-down pixels, centres at +0.5). Image fetches: :mod:`specwarp.client.taps`.
 
 Every image is a flat Dr.Jit array of ``N = H·W`` entries in row-major order (index ``y·W + x``).
@@ -15,7 +16,7 @@ import numpy as np
 from drjit.llvm import Array3f, Float  # (annotations; the arrays are of the warper's backend)
 
 from ..camera import Camera
-from ..materials import KINDS, fresnel_conductor_dr
+from ..materials import KINDS, fresnel_conductor_dr, fresnel_reflectance_dr, thin_dielectric_dr
 
 KIND_DIFFUSE = KINDS.index("diffuse")
 KIND_CONDUCTOR = KINDS.index("conductor")
@@ -157,21 +158,7 @@ def angle_deg(a, b):
     return dr.rad2deg(2.0 * dr.safe_asin(dr.minimum(dr.norm(a - b) * 0.5, 1.0)))
 
 
-# ---------------------------------------------------------------------------------- Fresnel
-def fresnel_dielectric(m, cos_i, eta):
-    """Unpolarised dielectric Fresnel reflectance (same formula as
-    :func:`specwarp.materials.fresnel_dielectric`); ``cos_i < 0``: viewer inside, IOR 1/eta."""
-    outside = cos_i >= 0.0
-    eta_it = dr.select(outside, eta, dr.rcp(eta))
-    c = dr.abs(cos_i)
-    sin2_t = (1.0 - c * c) / (eta_it * eta_it)
-    tir = sin2_t >= 1.0
-    cos_t = dr.safe_sqrt(1.0 - sin2_t)
-    rs = (c - eta_it * cos_t) / dr.maximum(c + eta_it * cos_t, 1e-12)
-    rp = (eta_it * c - cos_t) / dr.maximum(eta_it * c + cos_t, 1e-12)
-    return dr.select(tir, 1.0, 0.5 * (rs * rs + rp * rp))
-
-
+# ---------------------------------------------------------------------------------- materials
 class MaterialArrays:
     """The material table as small Dr.Jit arrays (``MaterialTable.arrays()``), gathered per pixel."""
 
@@ -208,13 +195,13 @@ class MaterialArrays:
 
     def weights(self, mat, cos_i, active=True):
         """Composite weights ``(w_R, w_T)`` (Array3f each) of a surface of material ``mat`` seen at
-        ``cos_i`` (docs/conventions.md §3 table; the formulas of :func:`specwarp.materials.child_weights`)."""
+        ``cos_i`` (docs/conventions.md §3 table; the formulas of :func:`specwarp.materials.child_weights`,
+        in Dr.Jit: ``materials.fresnel_reflectance_dr``, ``thin_dielectric_dr``, ``fresnel_conductor_dr``)."""
         m = self.m
         k = self.kind_of(mat, active)
         eta = dr.select(active, self.eta_of(mat, active), 1.0)
-        f = fresnel_dielectric(m, cos_i, eta)
-        f_thin = fresnel_dielectric(m, dr.abs(cos_i), eta)
-        r_thin = f_thin + (1.0 - f_thin) ** 2 * f_thin / dr.maximum(1.0 - f_thin * f_thin, 1e-12)
+        f = fresnel_reflectance_dr(cos_i, eta)
+        r_thin = thin_dielectric_dr(fresnel_reflectance_dr(dr.abs(cos_i), eta))
         ce = dr.gather(m.Array3f, self.cond_eta, mat, active)
         ck = dr.gather(m.Array3f, self.cond_k, mat, active)
         perfect = dr.gather(m.Bool, self.perfect, mat, active)
