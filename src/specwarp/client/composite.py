@@ -41,7 +41,15 @@ def local_radiance(ctx: Context, mats: MaterialArrays, p: str, nodes: dict, fill
     kids = [(e, child_path(p, e)) for e in "RT" if child_path(p, e) in filled_children]
     if not kids or node.material is None:
         return c
-    def add_children(c):
+    # a symbolic ``if``: SIMD packets of diffuse surfaces only (no child needed anywhere in them)
+    # skip the Fresnel weights and the children's reads (in a frozen warp, also their last push)
+    return _add_children(mats, node, nodes, kids, filled_children, m.Array3f(c))
+
+
+@dr.syntax
+def _add_children(mats: MaterialArrays, node: NewNode, nodes: dict, kids, filled_children: dict, c):
+    """``c + Σ_c w_c·F(c)`` on the node's non-diffuse pixels (a symbolic ``if``), ``c`` elsewhere."""
+    if dr.hint(node.valid & (mats.kind_of(node.material, node.valid) != KIND_DIFFUSE), label="composite children"):
         cos_i = dr.abs(dr.dot(node.dir_in, node.normal))
         cos_i = dr.select(node.inside, -cos_i, cos_i)
         w_r, w_t = mats.weights(node.material, cos_i, node.valid)
@@ -49,13 +57,7 @@ def local_radiance(ctx: Context, mats: MaterialArrays, p: str, nodes: dict, fill
             # (``NewNode.weight``: given weights, the error budget's Fresnel oracle)
             wgt = nodes[cp].weight if nodes[cp].weight is not None else (w_r if e == "R" else w_t)
             c = c + dr.select(nodes[cp].needed, wgt * filled_children[cp], 0.0)
-        return c
-
-    # a symbolic ``if``: SIMD packets of diffuse surfaces only (no child needed anywhere in them)
-    # skip the Fresnel weights and the children's reads (in a frozen warp, also their last push)
-    has_kids = node.valid & (mats.kind_of(node.material, node.valid) != KIND_DIFFUSE)
-    return dr.if_stmt(args=(m.Array3f(c),), cond=has_kids, true_fn=add_children, false_fn=lambda c: c,
-                      label="composite children")
+    return c
 
 
 def rigid_share(ctx: Context, paths, nodes: dict, agree_mode: str = AGREE_MODE):

@@ -57,6 +57,11 @@ def splat(ctx: Context, target, dist, ok, buf=None):
     return buf
 
 
+#: the eight neighbours of a pixel, ``(dx, dy)``
+_NEIGHBOURS = [(dx, dy) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dx, dy) != (0, 0)]
+
+
+@dr.syntax
 def close_holes(ctx: Context, buf):
     """3×3 nearest hole closing: a pixel nothing landed in takes the nearest (smallest key) of its
     3×3 neighbourhood (paper §3.4, Fig. 4c)."""
@@ -65,22 +70,16 @@ def close_holes(ctx: Context, buf):
     yi = m.Int32(idx // width)
     xi = m.Int32(idx) - yi * width
     hole = buf == U64_MAX
-
-    def nearest(xi, yi):
-        best = m.UInt64(U64_MAX)
-        for dy in (-1, 0, 1):
-            for dx in (-1, 0, 1):
-                if dx == 0 and dy == 0:
-                    continue
-                inb = hole & (xi + dx >= 0) & (xi + dx < width) & (yi + dy >= 0) & (yi + dy < height)
-                j = m.UInt32(m.Int32(idx) + dy * width + dx)
-                k = dr.gather(m.UInt64, buf, j, inb)
-                best = dr.select(inb & (k < best), k, best)
-        return best
+    best = m.UInt64(buf)  # the key the pixel keeps
 
     # a symbolic ``if``: SIMD packets without a hole (most) skip the eight gathers
-    return dr.if_stmt(args=(xi, yi), cond=hole, true_fn=nearest, false_fn=lambda xi, yi: m.UInt64(buf),
-                      label="close holes")
+    if dr.hint(hole, label="close holes"):
+        best = m.UInt64(U64_MAX)
+        for dx, dy in _NEIGHBOURS:
+            inb = hole & (xi + dx >= 0) & (xi + dx < width) & (yi + dy >= 0) & (yi + dy < height)
+            k = dr.gather(m.UInt64, buf, m.UInt32(m.Int32(idx) + dy * width + dx), inb)
+            best = dr.select(inb & (k < best), k, best)
+    return best
 
 
 def fixed_point(ctx: Context, buf, tk, fwd_key, iterations: int = 4, tol: float = 0.5):

@@ -76,17 +76,17 @@ def _gd_delta(ctx: Context, old: OldNode, w, omega, p, act):
     return dr.select(ok, angle_deg(d, omega), 1e9), ok
 
 
+@dr.syntax
 def _gd_difference(ctx: Context, old: OldNode, w, omega, p, e, off, hh, act):
     """``(∂Δ, ok)`` along ``off`` by a forward difference, backward where the forward fetch is
     invalid (rarely needed: skipped by packets with no such lane, a symbolic ``if``)."""
     m = ctx.m
     ef, okf = _gd_delta(ctx, old, w, omega, p + off, act)
     back = act & ~okf
-    eb, okb = dr.if_stmt(
-        args=(p - off, back), cond=back,
-        true_fn=lambda q, a: _gd_delta(ctx, old, w, omega, q, a),
-        false_fn=lambda q, a: (dr.zeros(m.Float, dr.width(q)), dr.zeros(m.Bool, dr.width(q))),
-        label="GD backward difference")
+    eb = dr.zeros(m.Float, dr.width(p))  # Δ of the backward difference
+    okb = dr.zeros(m.Bool, dr.width(p))  # its fetch is valid
+    if dr.hint(back, label="GD backward difference"):
+        eb, okb = _gd_delta(ctx, old, w, omega, p - off, back)
     return dr.select(okf, (ef - e) / hh, (e - eb) / hh), act & (okf | okb)
 
 
