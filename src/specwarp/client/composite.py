@@ -99,19 +99,20 @@ def keep_naive_where_rigid(ctx: Context, paths, nodes: dict, old_root: OldNode, 
     node: recomposing the nodes would only add their separate resampling and Fresnel weights
     recomputed from interpolated normals): ``a·naive + (1 − a)·img`` with ``a`` of
     :func:`rigid_share`, ``naive`` of :func:`naive_read` (a symbolic ``if`` on ``a > 0``)."""
-    m = ctx.m
     a = rigid_share(ctx, paths, nodes, agree_mode)
     if a is None:
         return img
-    rootw = nodes["D"]
+    return _blend_naive(ctx, nodes["D"], old_root, old_composite, ctx.m.Array3f(img), a)
+
+
+@dr.syntax
+def _blend_naive(ctx: Context, rootw: NewNode, old_root: OldNode, old_composite, img, a):
+    """``a·naive + (1 − a)·img`` where ``a > 0`` (a symbolic ``if``: packets with no rigid pixel skip
+    the naive read), ``img`` elsewhere."""
     use = a > 0.0
-
-    def blend(img, a):
-        nv = naive_read(ctx, rootw, old_root, old_composite, use)
-        return a * nv + (1.0 - a) * img
-
-    return dr.if_stmt(args=(m.Array3f(img), a), cond=use, true_fn=blend, false_fn=lambda img, a: img,
-                      label="keep naive where rigid")
+    if dr.hint(use, label="keep naive where rigid"):
+        img = a * naive_read(ctx, rootw, old_root, old_composite, use) + (1.0 - a) * img
+    return img
 
 
 def fill_and_composite(ctx: Context, mats: MaterialArrays, paths: list[str], nodes: dict, mark=None,

@@ -104,15 +104,18 @@ def fixed_point(ctx: Context, buf, tk, fwd_key, iterations: int = 4, tol: float 
     # a lane that stopped on a step below FPI_STEP_TOL moved by that step towards the fixed point: its
     # residual needs no second fetch. A lane that ran out of iterations (or left the surface) is
     # tested at its final location, as a symbolic ``if``: packets without such a lane skip it
-    recheck = seeded & (rn > FPI_STEP_TOL * FPI_STEP_TOL)
-
-    def final_residual(l, a):
-        taps = Taps(ctx, fwd_key, l.x, l.y, TAU_DIFFUSE, a, pk=tk)
-        return dr.select(a & taps.valid, dr.squared_norm(xnew - _lerp_target(m, taps)), 1e9)
-
-    rn = dr.if_stmt(args=(l, recheck), cond=recheck, true_fn=final_residual, false_fn=lambda l, a: rn,
-                    label="diffuse FPI check")
+    rn = _final_residual(ctx, xnew, l, tk, fwd_key, rn, seeded & (rn > FPI_STEP_TOL * FPI_STEP_TOL))
     return l, seeded & (rn < tol * tol)
+
+
+@dr.syntax
+def _final_residual(ctx: Context, xnew, l, tk, fwd_key, rn, recheck):
+    """The squared residual ``|x − F(l)|²`` re-read where ``recheck`` (a symbolic ``if``: packets
+    without such a lane skip the fetch), ``rn`` elsewhere."""
+    if dr.hint(recheck, label="diffuse FPI check"):
+        taps = Taps(ctx, fwd_key, l.x, l.y, TAU_DIFFUSE, recheck, pk=tk)
+        rn = dr.select(recheck & taps.valid, dr.squared_norm(xnew - _lerp_target(ctx.m, taps)), 1e9)
+    return rn
 
 
 def _lerp_target(m, taps: Taps):
@@ -207,34 +210,46 @@ def warp_root(ctx: Context, cam_new: CamParams, root: OldNode, loc, valid, mats:
     ok = valid & taps.valid
     inf = taps.nearest_inf()  # = select(ok, nearest(inf), False): ok = taps.valid
     material = dr.select(ok, taps.nearest(m.UInt32, root.material), 0)
-    _, x, y = pixel_grid(m, width, height)
-
     # with ``spec_old`` the colour read through ``pk`` is the old composite (the naive warp's
     # value); the root's own colour is that minus the old children's contribution, read on
     # non-diffuse pixels only. On a diffuse new pixel the root keeps the composite's read: where
     # its taps reach a specular neighbour on the same surface that is the naive warp's value
     comp_aos = root.spec_old is not None
     rgb_read = taps.lerp_p(root.rgb) if not comp_aos else taps.lerp_p(None)
-
-    def geometry(x, y):
-        geo_aos = root.pn is not None
-        P = taps.lerp_aos(root.pn, 8, 0) if geo_aos else taps.lerp(m.Array3f, root.P)
-        v = dr.select(inf, cam_new.ray_dir(x, y), dr.normalize(P - cam_new.eye))
-        n = taps.lerp_aos(root.pn, 8, 4) if geo_aos else taps.lerp(m.Array3f, root.normal)
-        n = dr.select(dr.squared_norm(n) > 1e-12, dr.normalize(n), 0.0)
-        s = taps.lerp(m.Array3f, root.spec_old) if comp_aos else m.Array3f(0.0)
-        return P, v, dr.select(dr.dot(n, v) > 0.0, -n, n), s
-
-    geo = ok & (mats.kind_of(material, ok) != KIND_DIFFUSE)
-    P, v, n, s = dr.if_stmt(args=(x, y), cond=geo, true_fn=geometry,
-                            false_fn=lambda x, y: (m.Array3f(0.0), m.Array3f(0.0), m.Array3f(0.0), m.Array3f(0.0)),
-                            label="root geometry")
+    P, v, n, s = _root_geometry(ctx, cam_new, root, taps, inf, ok & (mats.kind_of(material, ok) != KIND_DIFFUSE))
     return NewNode(
         valid=ok, needed=m.Bool(True) | ok, loc=loc, P=P, inf=inf, dir_in=v,
         rgb=dr.select(ok, rgb_read - s, 0.0), material=material, normal=n,
         inside=dr.zeros(m.Bool, width * height), delta=dr.zeros(m.Float, width * height),
         naive=dr.select(ok, rgb_read, 0.0) if comp_aos else None,
     )
+
+
+def _geometry_at(ctx: Context, cam_new: CamParams, root: OldNode, taps: Taps, inf, x, y):
+    """The root's warped hit, new view ray, normal (facing the ray) and old specular part."""
+    m = ctx.m
+    geo_aos = root.pn is not None
+    P = taps.lerp_aos(root.pn, 8, 0) if geo_aos else taps.lerp(m.Array3f, root.P)
+    v = dr.select(inf, cam_new.ray_dir(x, y), dr.normalize(P - cam_new.eye))
+    n = taps.lerp_aos(root.pn, 8, 4) if geo_aos else taps.lerp(m.Array3f, root.normal)
+    n = dr.select(dr.squared_norm(n) > 1e-12, dr.normalize(n), 0.0)
+    s = taps.lerp(m.Array3f, root.spec_old) if root.spec_old is not None else m.Array3f(0.0)
+    return P, v, dr.select(dr.dot(n, v) > 0.0, -n, n), s
+
+
+@dr.syntax
+def _root_geometry(ctx: Context, cam_new: CamParams, root: OldNode, taps: Taps, inf, geo):
+    """:func:`_geometry_at` where ``geo`` (a symbolic ``if``: SIMD packets of diffuse pixels skip
+    its gathers), 0 elsewhere."""
+    m = ctx.m
+    _, x, y = pixel_grid(m, ctx.width, ctx.height)
+    P = m.Array3f(0.0)  # warped hit
+    v = m.Array3f(0.0)  # new view ray
+    n = m.Array3f(0.0)  # normal facing v
+    s = m.Array3f(0.0)  # old specular part of the colour read
+    if dr.hint(geo, label="root geometry"):
+        P, v, n, s = _geometry_at(ctx, cam_new, root, taps, inf, x, y)
+    return P, v, n, s
 
 
 def _warp_root_all(ctx: Context, cam_new: CamParams, root: OldNode, loc, valid) -> NewNode:
