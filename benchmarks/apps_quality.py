@@ -50,7 +50,8 @@ def main(argv=None) -> int:
     from specwarp.client import Warper
     from specwarp.evaluation.figures import comparison_grid
     from specwarp.metrics import all_metrics
-    from specwarp.server import load_scene, render
+    from specwarp.roundtrip import render
+    from specwarp.server import load_scene
 
     be = backend.init(args.backend)
     rows = []

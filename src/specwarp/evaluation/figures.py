@@ -17,6 +17,18 @@ from ..metrics import display, error_maps, to_uint8
 from ..atomic import atomic_path
 
 
+
+def _save(fig, path, title: str, dpi: int) -> None:
+    """The figure's title, tight layout, written atomically to ``path``, closed."""
+    import matplotlib.pyplot as plt
+
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    with atomic_path(path, "figure") as tmp:
+        fig.savefig(tmp, dpi=dpi)
+    plt.close(fig)
+
 def _plt():
     import matplotlib
 
@@ -81,12 +93,7 @@ def comparison_grid(path: str | os.PathLike, ref: np.ndarray, images: dict[str, 
         for a in (top, bot):
             a.set_xticks([])
             a.set_yticks([])
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    with atomic_path(path, "figure") as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    _save(fig, path, title, dpi=110)
 
 
 # ---------------------------------------------------------------------------------------- Fig. 8
@@ -153,12 +160,7 @@ def convergence_plot(path: str | os.PathLike, curves: dict[str, np.ndarray], pix
     ax2.set_ylim(0, 100)
     ax.set_title(f"distribution over {c.shape[1]} specular pixels", fontsize=9)
     ax.legend(fontsize=6, loc="upper right")
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    with atomic_path(path, "figure") as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    _save(fig, path, title, dpi=110)
 
 
 # ---------------------------------------------------------------------------------------- flows
@@ -229,12 +231,7 @@ def flow_figure(path: str | os.PathLike, flows: dict[str, np.ndarray], valid: di
     a.set_title(f"key (full colour = {vmax:.1f} px)", fontsize=8)
     a.set_xticks([])
     a.set_yticks([])
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    with atomic_path(path, "figure") as tmp:
-        fig.savefig(tmp, dpi=100)
-    plt.close(fig)
+    _save(fig, path, title, dpi=100)
 
 
 # ---------------------------------------------------------------------------------------- sweeps
@@ -260,12 +257,7 @@ def sweep_plot(path: str | os.PathLike, sweep: dict[str, list[tuple[float, dict]
             ax.set_xscale("log")  # the magnitudes are a geometric series
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    with atomic_path(path, "figure") as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    _save(fig, path, title, dpi=110)
 
 
 # ---------------------------------------------------------------------------------------- animation

@@ -233,6 +233,9 @@ def pose_source(spec: str, base: Camera, scale: float = 1.0, magnitude: float = 
         return generated(spec, base, scale, magnitude, period)
     if spec in MOTIONS:
         return timed(spec, base, scale)
+    if not os.path.isfile(spec):
+        raise TrajectoryError(f"trajectory: expected a trajectory file, a loop ({', '.join(LOOPS)}) or a motion "
+                              f"({', '.join(MOTIONS)}), got {spec!r} (no such file)")
     traj = Trajectory.load(spec).with_size(base.width, base.height)
     t0 = traj.times[0]
     return lambda t: traj(t0 + t)

@@ -196,7 +196,7 @@ def write_outputs(cfg: SimConfig, result: dict, frames_out) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .client import to_srgb8
+    from ..color import to_srgb8
 
     os.makedirs(cfg.out, exist_ok=True)
     rows = result["rows"]

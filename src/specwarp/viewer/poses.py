@@ -19,6 +19,7 @@ import math
 import numpy as np
 
 from ..camera import Camera
+from ..poses.interpolate import quaternion_to_rotation
 
 _FLIP = np.diag([1.0, -1.0, -1.0])
 
@@ -29,12 +30,7 @@ def quat_to_matrix(wxyz) -> np.ndarray:
     n = float(np.linalg.norm(q))
     if q.shape != (4,) or not math.isfinite(n) or n < 1e-12:
         raise ValueError(f"wxyz: expected a non-zero finite quaternion, got {q.tolist()}")
-    w, x, y, z = q / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return quaternion_to_rotation(q)  # the one quaternion -> matrix (specwarp.poses.interpolate)
 
 
 def viser_to_cam_to_world(wxyz, position) -> np.ndarray:
