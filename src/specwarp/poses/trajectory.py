@@ -53,6 +53,7 @@ PoseSource = Callable[[float], Camera]
 interpolate = interpolate_camera
 """The camera between two samples (:func:`specwarp.poses.interpolate.interpolate_camera`)."""
 
+
 def save_trajectory(path: str | os.PathLike, cameras: list[Camera], t: list[float] | None = None) -> None:
     """Write a trajectory file (module doc). ``t`` defaults to ``i / (n-1) · 0.15`` s (a motion's duration)."""
     if not cameras:
@@ -126,6 +127,9 @@ def parse_poses(data, source: str = "trajectory") -> tuple[list[float], list[Cam
 
 @dataclass(frozen=True)
 class Trajectory:
+    """Timed camera samples as a pose source: ``traj(t)`` interpolates between the samples around
+    ``t`` and holds the first / last pose outside them (module doc)."""
+
     times: tuple[float, ...]
     cameras: tuple[Camera, ...]
 
