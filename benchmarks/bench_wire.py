@@ -141,8 +141,13 @@ def _client():
 
 
 def client_normals(warper, tree) -> np.ndarray:
-    """(H, W, 3) the client's reconstructed D normals (Warper.prepare: docs/conventions.md §4.2 in Dr.Jit)."""
-    n = warper.prepare(tree).nodes["D"].normal
+    """(H, W, 3) the client's reconstructed D normals at every pixel (docs/conventions.md §4.2 in Dr.Jit).
+
+    ``Warper.prepare`` forms normals only where a warp reads them (pixels with a specular child and
+    their taps), so this asks the client's normal stage for all of them (``used=None``)."""
+    from specwarp.client.normals import reconstruct_normals
+
+    n = reconstruct_normals(warper.ctx, warper.prepare(tree).nodes["D"])
     return np.stack([np.asarray(c, np.float64) for c in (n.x, n.y, n.z)], -1).reshape(tree.shape + (3,))
 
 
