@@ -88,3 +88,16 @@ def test_readme_commands_are_the_ones_ci_runs():
     last = _commands(ROOT / "scripts" / "test.sh")[-1]
     assert last[:4] == ["exec", ".venv/bin/python", "-m", "pytest"] and last[-1] == "$@", last
     assert any(re.fullmatch(r"--durations=\d+", a) for a in last), last
+
+
+def test_heap_arrays_threshold(monkeypatch):
+    """``specwarp._malloc.configure`` sets glibc's mmap threshold on Linux (mallopt returns 1)
+    and leaves it alone when ``$SPECWARP_HEAP_ARRAYS`` is 0."""
+    import sys
+
+    from specwarp import _malloc
+
+    monkeypatch.setenv(_malloc.ENV_VAR, "0")
+    assert _malloc.configure() is False
+    monkeypatch.delenv(_malloc.ENV_VAR)
+    assert _malloc.configure() is sys.platform.startswith("linux")

@@ -8,9 +8,10 @@ specwarp *before* drjit or mitsuba.
 """
 from __future__ import annotations
 
-from . import _llvm
+from . import _llvm, _malloc
 
 _llvm.configure()
+_malloc.configure()
 
 from .errors import (  # noqa: E402
     BackendError,

@@ -147,6 +147,15 @@ def _with_given(nd: OldNode, rec, given):
     return dr.select(n_ok, n_up, rec)
 
 
+def _mark_node(ctx: Context, nd: OldNode, used=None) -> None:
+    """Evaluate a decoded node's fields as kernels that write at most 8 arrays each (an Array3f is
+    3): on the 2-core AMD EPYC (Zen 3) of this project a kernel writing more than 8 full-size
+    arrays ran 5–10× slower (its streaming stores no longer combine: 8 → 12 Float outputs of one
+    multiply at 720p, 2.0 → 19 ms); the positions and directions first, then what reads them."""
+    ctx.mark("specular_positions", nd.valid, nd.inf, nd.P, nd.dir_in)
+    ctx.mark("specular_positions", *(a for a in (nd.key, nd.z, nd.rgb, nd.inside, nd.material, used) if a is not None))
+
+
 def decode_tree(ctx: Context, up: dict, cam: CamParams, mats: MaterialArrays, paths: list[str], internal: list[str],
                 leaf_flow: str = "parent", normals: dict | None = None) -> Decoded:
     """Stages 1–3 of an uploaded tree (``up``: {path: (rgb Array3f, z Float, valid Bool, material
@@ -165,8 +174,7 @@ def decode_tree(ctx: Context, up: dict, cam: CamParams, mats: MaterialArrays, pa
         if p in internal:
             used = nd.valid & (mats.kind_of(nd.material, nd.valid) != KIND_DIFFUSE)
             if p != "D":
-                dr.eval(nd.P, nd.valid, nd.inf, nd.material, nd.dir_in, used)
-                ctx.mark("specular_positions")
+                _mark_node(ctx, nd, used)
             nd.normal = _normals(ctx, nd, used, (normals or {}).get(p))
             ctx.mark("normals", nd.normal)
         elif nd.material is not None:
@@ -177,13 +185,10 @@ def decode_tree(ctx: Context, up: dict, cam: CamParams, mats: MaterialArrays, pa
                 leaf_mat[p] = nd.material
                 counts[p] = sum1(m, 1.0, leaf_refr[p])
             nd.material = None
-    comp, comp_k = _interleave(ctx, mats, paths, nodes)
-    root = nodes["D"]
-    outs = [comp, comp_k, root.pn, list(leaf_refr.values()), list(counts.values()), root.spec_old]
     for nd in nodes.values():
-        outs += [nd.valid, nd.key, nd.z, nd.inf, nd.P, nd.dir_in, nd.rgb, nd.inside, nd.pk]
-        outs += [a for a in (nd.material, nd.normal) if a is not None]
-    ctx.mark("specular_positions", *outs)
+        _mark_node(ctx, nd)
+    ctx.mark("specular_positions", *leaf_refr.values(), *counts.values())
+    comp, comp_k = _interleave(ctx, mats, paths, nodes)
     return Decoded(nodes=nodes, comp=comp, comp_k=comp_k, leaf_refr=leaf_refr, leaf_mat=leaf_mat, counts=counts)
 
 
@@ -200,10 +205,12 @@ def _interleave(ctx: Context, mats: MaterialArrays, paths, nodes):
     old = {p: as_view(ctx, nodes, mats, p) for p in paths}
     comp = node_radiance(ctx, mats, paths, old, {p: nodes[p].rgb for p in paths})
     comp_k = interleave(m, [comp.x, comp.y, comp.z, root.key])
+    ctx.mark("specular_positions", comp, comp_k, *(nodes[p].pk for p in paths[1:]))
     root.pk, root.spec_old = comp_k, comp - root.rgb
     if root.normal is not None:
         zero = m.Float(0.0) * root.key
         root.pn = interleave(m, [root.P.x, root.P.y, root.P.z, zero, root.normal.x, root.normal.y, root.normal.z, zero])
+    ctx.mark("specular_positions", root.spec_old, root.pn, *(nd.normal for nd in nodes.values() if nd.normal is not None))
     return comp, comp_k
 
 
