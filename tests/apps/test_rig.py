@@ -16,14 +16,12 @@ from specwarp.apps.rig import (
     lens_cameras,
     multiview_cameras,
     path_cameras,
-    quaternion_to_rotation,
-    rotation_to_quaternion,
     shifted_pinhole,
     shutter_times,
-    slerp,
     stereo_cameras,
 )
 from specwarp.camera import Camera
+from specwarp.poses.interpolate import quaternion_to_rotation, rotation_to_quaternion, slerp
 
 
 @pytest.fixture

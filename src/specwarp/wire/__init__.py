@@ -31,18 +31,8 @@ from .format import (
 )
 from .header import frame_length, inspect
 from .depth import MAPPINGS as DEPTH_MAPPINGS
-from .errors import (
-    BadCamera,
-    BadMagic,
-    ChecksumMismatch,
-    CorruptHeader,
-    CorruptPlane,
-    FrameTooLarge,
-    InconsistentTree,
-    TruncatedFrame,
-    UnsupportedVersion,
-    WireError,
-)
+from . import errors
+from .errors import *  # noqa: F403  (WireError and its subclasses, errors.__all__)
 
 __all__ = [
     "encode",
@@ -64,14 +54,5 @@ __all__ = [
     "DEFAULT_MAX_NODES",
     "HARD_MAX_PIXELS",
     "HARD_MAX_BYTES",
-    "WireError",
-    "TruncatedFrame",
-    "BadMagic",
-    "UnsupportedVersion",
-    "ChecksumMismatch",
-    "FrameTooLarge",
-    "CorruptHeader",
-    "BadCamera",
-    "CorruptPlane",
-    "InconsistentTree",
+    *errors.__all__,
 ]
