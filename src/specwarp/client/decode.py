@@ -127,7 +127,7 @@ def _child_node(ctx: Context, mats: MaterialArrays, event: str, parent: OldNode,
     rgb, z, valid, mat = up
     valid = valid & (z > 0.0) & ~dr.isnan(z)
     P, d, inf, inside, ok = specular_positions(ctx, mats, event, parent, z, valid)
-    valid = valid & ok
+    valid = ok  # (``ok`` includes ``valid``; the same variable as ``inf``'s and ``P``'s, evaluated once)
     return OldNode(valid=valid, key=dr.select(valid, z, -1.0), z=z, inf=inf, P=P, dir_in=d,
                    rgb=dr.select(valid, rgb, 0.0), material=mat, inside=inside)
 
@@ -147,13 +147,20 @@ def _with_given(nd: OldNode, rec, given):
     return dr.select(n_ok, n_up, rec)
 
 
+#: the most full-size arrays one decode kernel writes (an Array3f is 3): on the 2-core AMD EPYC
+#: (Zen 3) of this project a kernel writing more ran 5–15× slower, its streaming stores no longer
+#: combining (one multiply into k Float images at 720p: 4 → 0.8 ms, 5 → 1.2, 6 → 1.6, 7 → 19 ms
+#: with the machine loaded; quiet, the step was at 8 → 12 outputs, 2 → 19 ms)
+MAX_OUTPUTS = 4
+
+
 def _mark_node(ctx: Context, nd: OldNode, used=None) -> None:
-    """Evaluate a decoded node's fields as kernels that write at most 8 arrays each (an Array3f is
-    3): on the 2-core AMD EPYC (Zen 3) of this project a kernel writing more than 8 full-size
-    arrays ran 5–10× slower (its streaming stores no longer combine: 8 → 12 Float outputs of one
-    multiply at 720p, 2.0 → 19 ms); the positions and directions first, then what reads them."""
-    ctx.mark("specular_positions", nd.valid, nd.inf, nd.P, nd.dir_in)
-    ctx.mark("specular_positions", *(a for a in (nd.key, nd.z, nd.rgb, nd.inside, nd.material, used) if a is not None))
+    """Evaluate a decoded node's fields as kernels of at most :data:`MAX_OUTPUTS` outputs: the
+    direction first, then what reads it."""
+    ctx.mark("specular_positions", nd.dir_in, nd.valid)
+    ctx.mark("specular_positions", nd.P, nd.inf)
+    ctx.mark("specular_positions", *(a for a in (nd.key, nd.z, nd.inside, nd.material) if a is not None))
+    ctx.mark("specular_positions", nd.rgb, *(() if used is None else (used,)))
 
 
 def decode_tree(ctx: Context, up: dict, cam: CamParams, mats: MaterialArrays, paths: list[str], internal: list[str],
@@ -201,16 +208,21 @@ def _interleave(ctx: Context, mats: MaterialArrays, paths, nodes):
     for p in paths[1:]:
         nd = nodes[p]
         nd.pk = interleave(m, [nd.P.x, nd.P.y, nd.P.z, nd.key])
+    # (an interleave is a scatter, run by the next evaluation whatever it evaluates: each is
+    # evaluated before the next one's inputs are formed, so that none of them is computed twice)
+    ctx.mark("specular_positions", *(nodes[p].pk for p in paths[1:]))
     root = nodes["D"]
     old = {p: as_view(ctx, nodes, mats, p) for p in paths}
     comp = node_radiance(ctx, mats, paths, old, {p: nodes[p].rgb for p in paths})
+    ctx.mark("specular_positions", comp)
     comp_k = interleave(m, [comp.x, comp.y, comp.z, root.key])
-    ctx.mark("specular_positions", comp, comp_k, *(nodes[p].pk for p in paths[1:]))
+    ctx.mark("specular_positions", comp_k)
     root.pk, root.spec_old = comp_k, comp - root.rgb
+    ctx.mark("specular_positions", root.spec_old)
     if root.normal is not None:
         zero = m.Float(0.0) * root.key
         root.pn = interleave(m, [root.P.x, root.P.y, root.P.z, zero, root.normal.x, root.normal.y, root.normal.z, zero])
-    ctx.mark("specular_positions", root.spec_old, root.pn, *(nd.normal for nd in nodes.values() if nd.normal is not None))
+    ctx.mark("specular_positions", root.pn, *(nd.normal for nd in nodes.values() if nd.normal is not None))
     return comp, comp_k
 
 

@@ -159,6 +159,18 @@ def angle_deg(a, b):
 
 
 # ---------------------------------------------------------------------------------- materials
+def take(tp, table, index, active=True):
+    """``dr.gather(tp, table, index, active)`` of a small table without a masked gather (the same
+    values): an unmasked gather at ``select(active, index, 0)`` whose inactive entries are set to
+    zero. On a CPU without fast gathers (AMD's with AVX2) LLVM turns a masked gather into a branch
+    per lane, mispredicted wherever ``active`` is incoherent (720p, a random mask: 4.1 against
+    0.8 ms)."""
+    if active is True:
+        return dr.gather(tp, table, index)
+    g = dr.gather(tp, table, dr.select(active, index, 0))
+    return dr.select(active, g, dr.zeros(tp))
+
+
 class MaterialArrays:
     """The material table as small Dr.Jit arrays (``MaterialTable.arrays()``), gathered per pixel."""
 
@@ -181,10 +193,10 @@ class MaterialArrays:
         return {k: getattr(self, k) for k in ("kind", "eta", "cond_eta", "cond_k", "perfect")}
 
     def kind_of(self, mat, active=True):
-        return dr.gather(self.m.UInt32, self.kind, mat, active)
+        return take(self.m.UInt32, self.kind, mat, active)
 
     def eta_of(self, mat, active=True):
-        return dr.gather(self.m.Float, self.eta, mat, active)
+        return take(self.m.Float, self.eta, mat, active)
 
     def has_child(self, mat, event: str, active=True):
         """Whether a surface of material ``mat`` spawns the ``event`` child (``R`` or ``T``)."""
@@ -202,9 +214,9 @@ class MaterialArrays:
         eta = dr.select(active, self.eta_of(mat, active), 1.0)
         f = fresnel_reflectance_dr(cos_i, eta)
         r_thin = thin_dielectric_dr(fresnel_reflectance_dr(dr.abs(cos_i), eta))
-        ce = dr.gather(m.Array3f, self.cond_eta, mat, active)
-        ck = dr.gather(m.Array3f, self.cond_k, mat, active)
-        perfect = dr.gather(m.Bool, self.perfect, mat, active)
+        ce = take(m.Array3f, self.cond_eta, mat, active)
+        ck = take(m.Array3f, self.cond_k, mat, active)
+        perfect = take(m.Bool, self.perfect, mat, active)
         fc = m.Array3f(*(fresnel_conductor_dr(cos_i, ce[c], ck[c]) for c in range(3)))
         fc = dr.select(perfect, 1.0, fc)
         w_r = dr.select(k == KIND_CONDUCTOR, fc, m.Array3f(dr.select(k == KIND_THIN, r_thin, f)))
