@@ -118,7 +118,9 @@ def _root_node(ctx: Context, cam: CamParams, up) -> OldNode:
     P, d, inf = decode_positions(ctx, cam, z, valid)
     root = OldNode(valid=valid, key=dr.select(valid, z, -1.0), z=z, inf=inf, P=P, dir_in=d,
                    rgb=dr.select(valid, rgb, 0.0), material=mat, inside=dr.zeros(m.Bool, ctx.n))
-    ctx.mark("decode_positions", P, inf, root.key)
+    ctx.mark("decode_positions", d, valid)  # (kernels of at most MAX_OUTPUTS outputs)
+    ctx.mark("decode_positions", P, inf)
+    ctx.mark("decode_positions", root.key, root.z)
     return root
 
 
@@ -173,7 +175,7 @@ def decode_tree(ctx: Context, up: dict, cam: CamParams, mats: MaterialArrays, pa
     material once)."""
     m = ctx.m
     nodes: dict[str, OldNode] = {"D": _root_node(ctx, cam, up["D"])}
-    leaf_refr, leaf_mat, counts = {}, {}, {}
+    leaf_refr, leaf_mat = {}, {}
     for p in paths:
         if p != "D":
             nodes[p] = _child_node(ctx, mats, p[-1], nodes[parent_of(p)], up[p])
@@ -190,11 +192,13 @@ def decode_tree(ctx: Context, up: dict, cam: CamParams, mats: MaterialArrays, pa
                 kind = mats.kind_of(nd.material, nd.valid)
                 leaf_refr[p] = nd.valid & ~nd.inf & ((kind == KIND_DIELECTRIC) | (kind == KIND_THIN))
                 leaf_mat[p] = nd.material
-                counts[p] = sum1(m, 1.0, leaf_refr[p])
             nd.material = None
     for nd in nodes.values():
         _mark_node(ctx, nd)
-    ctx.mark("specular_positions", *leaf_refr.values(), *counts.values())
+    ctx.mark("specular_positions", *leaf_refr.values())
+    # (after the masks: a reduction is a side effect, run by the next evaluation whatever it is)
+    counts = {p: sum1(m, 1.0, r) for p, r in leaf_refr.items()}
+    ctx.mark("specular_positions", *counts.values())
     comp, comp_k = _interleave(ctx, mats, paths, nodes)
     return Decoded(nodes=nodes, comp=comp, comp_k=comp_k, leaf_refr=leaf_refr, leaf_mat=leaf_mat, counts=counts)
 
