@@ -23,15 +23,13 @@ import statistics
 import sys
 import time
 
+import _common as C  # first: puts src/ on sys.path
 import specwarp  # noqa: F401  (libLLVM before drjit)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scene", default="pool")
-    ap.add_argument("--tree", default=None, help="use this ray tree (.exr) instead of rendering --scene")
-    ap.add_argument("--width", type=int, default=1280)
-    ap.add_argument("--height", type=int, default=720)
+    C.add_tree_args(ap, width=1280, height=720)
     ap.add_argument("--samples", type=int, default=16)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--method", default="ours")
@@ -53,18 +51,11 @@ def main(argv=None) -> int:
     from specwarp.apps import Exposure, eye_offsets
     from specwarp.apps.views import scene_depth
     from specwarp.client import Warper
-    from specwarp.raytree import RayTree
 
     be = backend.init(args.backend)
     if args.threads is not None:
         dr.set_thread_count(args.threads)
-    if args.tree:
-        tree = RayTree.load(args.tree)
-    else:
-        from specwarp.server import load_scene, render
-
-        scene = load_scene(args.scene)
-        tree = render(scene, scene.default_camera(args.width, args.height), depth=1).tree
+    tree = C.load_tree(args)
     cam = tree.camera
     depth = scene_depth(tree)
     s = args.samples
@@ -127,10 +118,7 @@ def main(argv=None) -> int:
             dr.set_flag(dr.JitFlag.KernelHistory, True)
             try:
                 for k, fn in variants.items():
-                    dr.kernel_history()  # clear
-                    fn(groups)
-                    dr.sync_thread()
-                    kernel_ms[k] = sum(h.get("execution_time", 0.0) for h in dr.kernel_history())
+                    kernel_ms[k] = C.kernel_work(lambda: fn(groups))[0]
             finally:
                 dr.set_flag(dr.JitFlag.KernelHistory, False)
         warps = sum(len(c) for c in groups)

@@ -21,43 +21,24 @@ import asyncio
 import json
 import os
 import platform
-import signal
-import subprocess
-import sys
 import time
 
 import numpy as np
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-SRC = os.path.join(os.path.dirname(HERE), "src")
-sys.path.insert(0, SRC)
-
-from specwarp.camera import Camera  # noqa: E402
-from specwarp.streaming import protocol as P  # noqa: E402
-from specwarp.streaming.client import request_stats  # noqa: E402
+import _common as C  # first: puts src/ on sys.path
+from specwarp.streaming import protocol as P
+from specwarp.streaming.client import request_stats
 
 
 async def client(url: str, i: int, stop: asyncio.Event, measure: asyncio.Event, rate: float, tick: float,
                  out: dict) -> None:
-    from websockets.asyncio.client import connect
-
-    ws = await connect(url, proxy=None, compression=None, open_timeout=60, max_size=P.MAX_HEADER, ping_interval=None)
-    await ws.send(P.hello_message(f"bench-{i}"))
-    w = json.loads(await ws.recv())
-    ws.protocol.max_message_size = w["max_frame_bytes"]
-    cam = Camera.from_dict(w["camera"])
+    ws = await C.connect(url, open_timeout=60)
+    cam = await C.hello(ws, f"bench-{i}")
     r = out.setdefault(i, {"frames": 0, "ages": [], "out_of_order": 0, "duplicate": 0})
     newest = [None]  # pose_t of the newest tree
 
-    async def poses():
-        k = 0
-        while not stop.is_set():
-            m = cam.cam_to_world.copy()
-            m[0, 3] += 0.05 * np.sin(2 * np.pi * 0.25 * time.monotonic() + i)  # a sideways sway
-            await ws.send(P.pose_message(k, time.monotonic(), Camera.from_cam_to_world(
-                m, width=cam.width, height=cam.height, fov_y_deg=cam.fov_y_deg)))
-            k += 1
-            await asyncio.sleep(1.0 / rate)
+    def sway(k: int) -> float:  # sideways
+        return 0.05 * np.sin(2 * np.pi * 0.25 * time.monotonic() + i)
 
     async def ticks():
         while not stop.is_set():
@@ -65,16 +46,10 @@ async def client(url: str, i: int, stop: asyncio.Event, measure: asyncio.Event, 
             if measure.is_set() and newest[0] is not None:
                 r["ages"].append((time.monotonic() - newest[0]) * 1e3)
 
-    tasks = [asyncio.ensure_future(poses()), asyncio.ensure_future(ticks())]
+    tasks = [asyncio.ensure_future(C.send_poses(ws, cam, stop, rate, sway)), asyncio.ensure_future(ticks())]
     last = -1
     try:
-        while not stop.is_set():
-            try:
-                m = await asyncio.wait_for(ws.recv(), 0.5)
-            except asyncio.TimeoutError:
-                continue
-            if not isinstance(m, bytes):
-                continue
+        async for m in C.frames(ws, stop):
             fr = P.unpack_frame(m)
             if fr.seq == last:
                 r["duplicate"] += 1
@@ -120,16 +95,13 @@ async def run_n(url: str, n: int, warm: float, seconds: float, rate: float, tick
             "render_errors": s2["render_errors"] - s1["render_errors"]}
 
 
-def start_server(args, setting: str) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
+def start_server(args, setting: str):
+    env = C.subprocess_env()
     env["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
     env.pop("RAY_ADDRESS", None)
-    cmd = [sys.executable, "-m", "specwarp", "serve", args.scene, "--port", "0", "--width", str(args.width),
-           "--height", str(args.height), "--fps", str(args.fps), "--guard-band", "0", "--max-clients", "32",
-           "--idle-timeout", "120", "--quiet"]
-    if setting.startswith("ray-"):
-        cmd += ["--workers", setting[4:]]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
+    extra = ["--workers", setting[4:]] if setting.startswith("ray-") else []
+    return C.start_process(C.serve_args(args, "--guard-band", "0", "--max-clients", "32", "--idle-timeout", "120",
+                                        "--quiet", *extra), env)
 
 
 def table(rows: list[dict]) -> str:
@@ -145,10 +117,7 @@ def table(rows: list[dict]) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scene", default="pool")
-    ap.add_argument("--width", type=int, default=320)
-    ap.add_argument("--height", type=int, default=180)
-    ap.add_argument("--fps", type=float, default=30.0)
+    C.add_stream_args(ap, width=320, height=180, fps=30.0)
     ap.add_argument("--servers", default="in-process,ray-1,ray-2")
     ap.add_argument("--clients", default="1,4,8")
     ap.add_argument("--warm", type=float, default=3.0)
@@ -158,15 +127,14 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     ns = [int(v) for v in args.clients.split(",")]
-    cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")), "?")
+    cpu = C.cpu_name()
     meta = {"cpu": cpu, "cores": os.cpu_count(), "machine": platform.node(), "args": vars(args),
             "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "load_before": os.getloadavg()}
     rows = []
     for setting in args.servers.split(","):
         t = time.monotonic()
-        srv = start_server(args, setting)
+        srv, info = start_server(args, setting)
         try:
-            info = json.loads(srv.stdout.readline())
             url = info["listening"]
             print(f"# {setting}: up in {time.monotonic() - t:.1f} s ({info.get('workers')} worker(s))", flush=True)
             for n in ns:
@@ -176,19 +144,12 @@ def main() -> None:
                 rows.append(r)
                 print(json.dumps(r), flush=True)
         finally:
-            srv.send_signal(signal.SIGTERM)
-            try:
-                srv.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                srv.kill()
-                srv.wait()
+            C.stop_process(srv, timeout=60)
     meta["load_after"] = os.getloadavg()
     print(f"\n{cpu}, {os.cpu_count()} cores; load average before {meta['load_before'][0]:.1f}, "
           f"after {meta['load_after'][0]:.1f}; {meta['started']}\n")
     print(table(rows))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({**meta, "rows": rows}, f, indent=2)
+    C.write_json(args.json, {**meta, "rows": rows}, indent=2)
 
 
 if __name__ == "__main__":

@@ -7,12 +7,13 @@ and N instrumented warps per round, rounds interleaved A/B/A/B.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
 import sys
 import time
+
+import _common as C  # puts src/ on sys.path
 
 
 def main() -> int:
@@ -83,9 +84,7 @@ def main() -> int:
     print("stages (instrumented, median ms, before -> after): " + ", ".join(
         f"{k} {out['before']['stages_median_ms'].get(k, 0):.1f} -> {out['after']['stages_median_ms'].get(k, 0):.1f}"
         for k in out["after"]["stages_median_ms"] if k != "total"))
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(out, f, indent=1)
+    C.write_json(a.json, out)
     return 0
 
 

@@ -28,14 +28,12 @@ holding a pixel whose ground-truth root has an R or T child.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src"))
+import _common as C  # first: puts src/ on sys.path
 from specwarp.evaluation.custom_scenes import MOTIONS, custom_scene, move  # noqa: E402
 from specwarp.metrics import box2, box2_mask, psnr  # noqa: E402
 
@@ -270,12 +268,8 @@ def main() -> int:
     rows = run(a.scenes.split(","), a.motions.split(","), oracles, (w, h), depth_of, a.solver, before=before)
     md = markdown(rows, oracles)
     print(md)
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(rows, f, indent=1)
-    if a.markdown:
-        with open(a.markdown, "w") as f:
-            f.write(md + "\n")
+    C.write_json(a.json, rows)
+    C.write_text(a.markdown, md)
     return 0
 
 

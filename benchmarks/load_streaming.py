@@ -13,54 +13,23 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import os
 import platform
-import signal
-import subprocess
-import sys
-import time
 
 import numpy as np
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-SRC = os.path.join(os.path.dirname(HERE), "src")
-sys.path.insert(0, SRC)
-
-from specwarp.camera import Camera  # noqa: E402
-from specwarp.streaming import protocol as P  # noqa: E402
-from specwarp.streaming.client import request_stats  # noqa: E402
+import _common as C  # first: puts src/ on sys.path
+from specwarp.streaming import protocol as P
+from specwarp.streaming.client import request_stats
 
 
 async def client(url: str, stop: asyncio.Event, rate: float, counts: dict, i: int) -> None:
-    from websockets.asyncio.client import connect
-
-    ws = await connect(url, proxy=None, compression=None, open_timeout=30, max_size=P.MAX_HEADER,
-                       ping_interval=None)
-    await ws.send(P.hello_message(f"load-{i}"))
-    w = json.loads(await ws.recv())
-    ws.protocol.max_message_size = w["max_frame_bytes"]
-    cam = Camera.from_dict(w["camera"])
-
-    async def poses():
-        k = 0
-        while not stop.is_set():
-            m = cam.cam_to_world.copy()
-            m[0, 3] += 0.01 * np.sin(k * 0.1 + i)
-            await ws.send(P.pose_message(k, time.monotonic(), Camera.from_cam_to_world(
-                m, width=cam.width, height=cam.height, fov_y_deg=cam.fov_y_deg)))
-            k += 1
-            await asyncio.sleep(1.0 / rate)
-
-    task = asyncio.ensure_future(poses())
+    ws = await C.connect(url)
+    cam = await C.hello(ws, f"load-{i}")
+    task = asyncio.ensure_future(C.send_poses(ws, cam, stop, rate, lambda k: 0.01 * np.sin(k * 0.1 + i)))
     try:
-        while not stop.is_set():
-            try:
-                m = await asyncio.wait_for(ws.recv(), 0.5)
-            except asyncio.TimeoutError:
-                continue
-            if isinstance(m, bytes):
-                P.unpack_frame(m)
-                counts[i] = counts.get(i, 0) + 1
+        async for m in C.frames(ws, stop):
+            P.unpack_frame(m)
+            counts[i] = counts.get(i, 0) + 1
     finally:
         task.cancel()
         await ws.close()
@@ -95,22 +64,16 @@ async def run_n(url: str, n: int, seconds: float, rate: float) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scene", default="pool")
-    ap.add_argument("--width", type=int, default=160)
-    ap.add_argument("--height", type=int, default=90)
-    ap.add_argument("--fps", type=float, default=10.0)
+    C.add_stream_args(ap, width=160, height=90, fps=10.0)
     ap.add_argument("--clients", default="1,2,4,8,16,32")
     ap.add_argument("--seconds", type=float, default=6.0)
     ap.add_argument("--pose-rate", type=float, default=30.0)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     ns = [int(v) for v in args.clients.split(",")]
-    env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    srv = subprocess.Popen([sys.executable, "-m", "specwarp", "serve", args.scene, "--port", "0", "--width", str(args.width),
-                            "--height", str(args.height), "--fps", str(args.fps), "--max-clients", str(max(ns) + 2),
-                            "--quiet"], stdout=subprocess.PIPE, text=True, env=env)
+    srv, info = C.start_process(C.serve_args(args, "--max-clients", str(max(ns) + 2), "--quiet"))
     try:
-        url = json.loads(srv.stdout.readline())["listening"]
+        url = info["listening"]
         rows = []
         for n in ns:
             r = asyncio.run(run_n(url, n, args.seconds, args.pose_rate))
@@ -121,15 +84,9 @@ def main() -> None:
             y = np.array([r["rss_mib"] for r in rows])
             slope = float(np.polyfit(x, y, 1)[0])
             print(json.dumps({"rss_mib_per_client": slope}))
-        if args.json:
-            with open(args.json, "w") as f:
-                json.dump({"machine": platform.node(), "args": vars(args), "rows": rows}, f, indent=2)
+        C.write_json(args.json, {"machine": platform.node(), "args": vars(args), "rows": rows}, indent=2)
     finally:
-        srv.send_signal(signal.SIGTERM)
-        try:
-            srv.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            srv.kill()
+        C.stop_process(srv, timeout=20)
 
 
 if __name__ == "__main__":

@@ -11,15 +11,13 @@ import argparse
 import statistics
 import sys
 
+import _common as C  # first: puts src/ on sys.path
 import specwarp  # noqa: F401  (libLLVM before drjit)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scene", default="pool")
-    ap.add_argument("--tree", default=None, help="use this ray tree (.exr) instead of rendering --scene")
-    ap.add_argument("--width", type=int, default=1280)
-    ap.add_argument("--height", type=int, default=720)
+    C.add_tree_args(ap, width=1280, height=720)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--backend", default=None)
     args = ap.parse_args(argv)
@@ -33,16 +31,10 @@ def main(argv=None) -> int:
     from specwarp.client import batch as B
     from specwarp.client.kernels import CamParams
     from specwarp.client.pipeline import StageInputs
-    from specwarp.raytree import RayTree, parent_of
+    from specwarp.raytree import parent_of
 
     backend.init(args.backend)
-    if args.tree:
-        tree = RayTree.load(args.tree)
-    else:
-        from specwarp.server import load_scene, render
-
-        scene = load_scene(args.scene)
-        tree = render(scene, scene.default_camera(args.width, args.height), depth=1).tree
+    tree = C.load_tree(args)
     W, H = tree.camera.width, tree.camera.height
     d = scene_depth(tree)
     cam = Exposure(samples=4, aperture=0.02 * d, focus_distance=d).cameras(tree.camera)[1]
@@ -78,11 +70,7 @@ def main(argv=None) -> int:
     res = {k: [] for k in fns}
     for _ in range(args.repeat):
         for k, f in fns.items():
-            dr.kernel_history()
-            f()
-            dr.sync_thread()
-            h = dr.kernel_history()
-            res[k].append((sum(x.get("execution_time", 0.0) for x in h), len(h)))
+            res[k].append(C.kernel_work(f))
     dr.set_flag(dr.JitFlag.KernelHistory, False)
     print(f"{W}x{H}, one sample, single thread, {args.repeat} runs")
     for k, v in res.items():

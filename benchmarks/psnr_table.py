@@ -11,11 +11,9 @@ leaf whose hit is refractive is warped).
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src"))
+import _common as C  # first: puts src/ on sys.path
 
 SCENES = ["coated-floor", "chrome-sphere", "glass-slab", "pool"]
 #: tree depth per scene: glass-slab is a thick free-standing box whose depth-1 T leaf carries
@@ -71,9 +69,7 @@ def main() -> int:
         rows[name] = row
         print(f"| {name} | {depth} | " + " | ".join(f"{row[m][0]:.2f}" for m in cols) + " | "
               + " | ".join(f"{row[m][1]:.2f}" for m in cols) + " |", flush=True)
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(rows, f, indent=1)
+    C.write_json(a.json, rows)
     return 0
 
 

@@ -9,11 +9,9 @@ docs/evaluation.md, "Server-sent normals".
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src"))
+import _common as C  # first: puts src/ on sys.path
 
 import specwarp  # noqa: E402,F401
 
@@ -55,9 +53,7 @@ def main(argv=None) -> int:
             head = f"| {name} | {depth} | {n0:,} / {n1:,} (+{100 * (n1 / n0 - 1):.0f} %)" if i == 0 else "| | |"
             print(f"{head} | {motion} | {s['naive']:.2f} | {s['ours-gn']:.2f} | {s['naive+normals']:.2f} | "
                   f"{s['ours-gn+normals']:.2f} |", flush=True)
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(rows, f, indent=1)
+    C.write_json(a.json, rows)
     return 0
 
 

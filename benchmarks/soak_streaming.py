@@ -27,20 +27,13 @@ import asyncio
 import json
 import os
 import platform
-import signal
-import subprocess
-import sys
 import time
 
 import numpy as np
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-SRC = os.path.join(os.path.dirname(HERE), "src")
-sys.path.insert(0, SRC)
-
-from specwarp.camera import Camera  # noqa: E402
-from specwarp.streaming import protocol as P  # noqa: E402
-from specwarp.streaming.client import request_stats  # noqa: E402
+import _common as C  # first: puts src/ on sys.path
+from specwarp.streaming import protocol as P
+from specwarp.streaming.client import request_stats
 
 
 def rss_mib(pid: int) -> float:
@@ -49,17 +42,6 @@ def rss_mib(pid: int) -> float:
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024
     return float("nan")
-
-
-def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 class Client:
@@ -72,41 +54,20 @@ class Client:
         self.error: str | None = None
 
     async def run(self, stop: asyncio.Event) -> None:
-        from websockets.asyncio.client import connect
-
         try:
-            ws = await connect(self.url, proxy=None, compression=None, open_timeout=30, max_size=P.MAX_HEADER,
-                               ping_interval=None)
+            ws = await C.connect(self.url)
         except Exception as e:  # noqa: BLE001 - reported in the table
             self.error = f"{type(e).__name__}: {e}"
             return
         try:
-            await ws.send(P.hello_message(f"soak-{self.i}"))
-            w = json.loads(await asyncio.wait_for(ws.recv(), 30))
-            ws.protocol.max_message_size = w["max_frame_bytes"]
-            cam = Camera.from_dict(w["camera"])
-
-            async def poses():
-                k = 0
-                while not stop.is_set():
-                    m = cam.cam_to_world.copy()
-                    m[0, 3] += 0.01 * np.sin(k * 0.1 + self.i)
-                    await ws.send(P.pose_message(k, time.monotonic(), Camera.from_cam_to_world(
-                        m, width=cam.width, height=cam.height, fov_y_deg=cam.fov_y_deg)))
-                    k += 1
-                    await asyncio.sleep(1.0 / self.rate)
-
-            task = asyncio.ensure_future(poses())
+            cam = await C.hello(ws, f"soak-{self.i}", timeout=30)
+            task = asyncio.ensure_future(C.send_poses(ws, cam, stop, self.rate,
+                                                      lambda k: 0.01 * np.sin(k * 0.1 + self.i)))
             try:
-                while not stop.is_set():
-                    try:
-                        m = await asyncio.wait_for(ws.recv(), 0.5)
-                    except asyncio.TimeoutError:
-                        continue
-                    if isinstance(m, bytes):
-                        pose_t = P.unpack_frame(m).pose_t  # envelope checked
-                        self.frames += 1
-                        self.lat_ms.append((time.monotonic() - pose_t) * 1e3)
+                async for m in C.frames(ws, stop):
+                    pose_t = P.unpack_frame(m).pose_t  # envelope checked
+                    self.frames += 1
+                    self.lat_ms.append((time.monotonic() - pose_t) * 1e3)
             finally:
                 task.cancel()
                 await asyncio.gather(task, return_exceptions=True)
@@ -187,25 +148,6 @@ async def phase(url: str, stats_url: str, n: int, seconds: float, rate: float, s
     }
 
 
-def _start(args: list[str], env) -> tuple[subprocess.Popen, dict]:
-    p = subprocess.Popen([sys.executable, "-m", "specwarp", *args], stdout=subprocess.PIPE, text=True, env=env)
-    line = p.stdout.readline()
-    if not line:
-        raise SystemExit(f"{args[0]} did not start (exit {p.wait()})")
-    return p, json.loads(line)
-
-
-def _stop(p: subprocess.Popen) -> str:
-    if p.poll() is None:
-        p.send_signal(signal.SIGTERM)
-    try:
-        out, _ = p.communicate(timeout=30)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        out, _ = p.communicate()
-    return out or ""
-
-
 def table(doc: dict) -> str:
     rows = ["| phase | clients | s | frames served | superseded | dropped (proxy) | received | per client fps median (min) "
             "| pose→frame p50 / p99 ms | server RSS MiB | 33rd client |",
@@ -221,10 +163,7 @@ def table(doc: dict) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scene", default="pool")
-    ap.add_argument("--width", type=int, default=160)
-    ap.add_argument("--height", type=int, default=90)
-    ap.add_argument("--fps", type=float, default=10.0)
+    C.add_stream_args(ap, width=160, height=90, fps=10.0)
     ap.add_argument("--clients", default="1,4,16,32")
     ap.add_argument("--seconds", type=float, default=15.0, help="measured seconds per load phase")
     ap.add_argument("--pose-rate", type=float, default=10.0)
@@ -239,12 +178,10 @@ def main() -> None:
     args = ap.parse_args()
     ns = [int(v) for v in args.clients.split(",")]
     max_clients = max(ns)
-    env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
     t_all = time.monotonic()
-    srv, info = _start(["serve", args.scene, "--port", "0", "--width", str(args.width), "--height", str(args.height),
-                        "--fps", str(args.fps), "--max-clients", str(max_clients), "--quiet"], env)
+    srv, info = C.start_process(C.serve_args(args, "--max-clients", str(max_clients), "--quiet"))
     url = info["listening"]
-    doc = {"machine": {"node": platform.node(), "cpu": cpu_name(), "cores": os.cpu_count()}, "args": vars(args),
+    doc = {"machine": {"node": platform.node(), "cpu": C.cpu_name(), "cores": os.cpu_count()}, "args": vars(args),
            "load": [], "soak": None}
     proxy = None
     try:
@@ -257,11 +194,11 @@ def main() -> None:
             doc["load"].append(r)
             print(json.dumps({k: v for k, v in r.items() if k != "rss_series"}), flush=True)
         if args.soak_seconds > 0:
-            proxy, pinfo = _start(["netem-proxy", "--listen", "127.0.0.1:0", "--to", url, "--latency", args.latency,
-                                   "--jitter", args.jitter, "--drop", args.drop, "--seed", "1"], env)
+            proxy, pinfo = C.start_process(["netem-proxy", "--listen", "127.0.0.1:0", "--to", url, "--latency",
+                                            args.latency, "--jitter", args.jitter, "--drop", args.drop, "--seed", "1"])
             r = asyncio.run(phase(pinfo["listening"], url, args.soak_clients, args.soak_seconds, args.pose_rate, srv.pid,
                                   sample=args.sample, pids={"server": srv.pid, "proxy": proxy.pid}))
-            out = _stop(proxy)
+            out = C.stop_process(proxy)
             proxy = None
             c = json.loads(out.strip().splitlines()[-1])
             r["dropped"] = c["down_dropped"]
@@ -276,8 +213,8 @@ def main() -> None:
             print(json.dumps({k: v for k, v in r.items() if k != "rss_series"}), flush=True)
     finally:
         if proxy is not None:
-            _stop(proxy)
-        _stop(srv)
+            C.stop_process(proxy)
+        C.stop_process(srv)
     doc["wall_s"] = round(time.monotonic() - t_all, 1)
     md = table(doc)
     if doc["soak"]:
@@ -288,12 +225,8 @@ def main() -> None:
                f"proxy {doc['soak'].get('proxy_rss_slope_mib_per_min', float('nan')):+.2f} MiB/min")
     md += f"\n\n{doc['machine']['cpu']}, {doc['machine']['cores']} cores; whole run {doc['wall_s']:.0f} s"
     print(md)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(doc, f, indent=2)
-    if args.md:
-        with open(args.md, "w") as f:
-            f.write(md + "\n")
+    C.write_json(args.json, doc, indent=2)
+    C.write_text(args.md, md)
 
 
 if __name__ == "__main__":
