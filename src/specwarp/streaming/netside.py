@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from . import protocol as P
 from .client_config import ClientConfig, ClientError
 from .netsim import DelayLine
+from .tasks import cancel_all
 
 log = logging.getLogger("specwarp.streaming.client")
 
@@ -264,9 +265,7 @@ class Link:
         try:
             await self.receive(stopper)
         finally:
-            for t in tasks:
-                t.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
+            await cancel_all(tasks)
             for line in (self.up, self.down):
                 if line is not None:
                     await line.close()

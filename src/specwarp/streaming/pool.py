@@ -22,6 +22,8 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 
+from .tasks import cancel_all
+
 log = logging.getLogger("specwarp.streaming.pool")
 
 MAX_RESTARTS = 16  # per actor (Ray's max_restarts)
@@ -297,9 +299,7 @@ class RayPool:
                 "worker_info": [w.describe() for w in self.workers]}
 
     async def stop(self) -> None:
-        for t in list(self._recovering):
-            t.cancel()
-        await asyncio.gather(*self._recovering, return_exceptions=True)
+        await cancel_all(self._recovering)
         import sys
 
         ray = sys.modules.get("ray")

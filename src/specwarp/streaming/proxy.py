@@ -15,6 +15,7 @@ import logging
 from .netsim import DelayLine, NetworkConditions
 from ..netaddr import is_loopback
 from .server_config import ServerConfigError
+from .tasks import cancel_all
 
 log = logging.getLogger("specwarp.streaming.proxy")
 
@@ -88,9 +89,7 @@ class Relay:
         except ConnectionClosed:
             pass
         finally:
-            for t in tasks:
-                t.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
+            await cancel_all(tasks)
             self.c["up_dropped"] += up.stats.dropped_random + up.stats.dropped_overflow
             self.c["down_dropped"] += down.stats.dropped_random + down.stats.dropped_overflow
             await up.close()

@@ -33,6 +33,7 @@ from .pool import LocalPool, WorkerLost
 from .render import SceneRenderer
 from .server_config import ServerConfig, ServerConfigError, check_port_free, tree_size  # noqa: F401 - public here
 from .session import Session
+from .tasks import cancel_all
 from ..atomic import atomic_open
 from ..memory import rss_bytes
 
@@ -157,9 +158,7 @@ class StreamServer:
             try:
                 await self._receive_loop(s)
             finally:
-                for t in tasks:
-                    t.cancel()
-                await asyncio.gather(*tasks, return_exceptions=True)
+                await cancel_all(tasks)
         except ConnectionClosed:
             pass
         finally:
