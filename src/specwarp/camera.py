@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from .errors import CameraError
+from .jsonfile import read_json
 
 _REQUIRED = ("width", "height", "fov_y_deg")
 
@@ -372,15 +373,7 @@ class Camera:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Camera":
         """Read a camera.json; a missing file, bad JSON or bad value is a :class:`CameraError`."""
-        try:
-            with open(path) as f:
-                text = f.read(1 << 20)
-        except OSError as e:
-            raise CameraError(f"{path}: cannot read camera file ({e.strerror})") from None
-        try:
-            d = json.loads(text, parse_constant=lambda c: float(c))
-        except json.JSONDecodeError as e:
-            raise CameraError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
+        d = read_json(path, "camera", CameraError, 1 << 20, parse_constant=lambda c: float(c))
         return cls.from_dict(d, source=str(path))
 
     def __eq__(self, other: object) -> bool:

@@ -40,6 +40,7 @@ import numpy as np
 from ..atomic import atomic_open
 from ..camera import Camera
 from ..errors import CameraError
+from ..jsonfile import read_json
 from .interpolate import interpolate_camera
 from .motions import HEAD_DURATION_S, MOTIONS, MotionError, timed
 
@@ -84,17 +85,7 @@ def _check_times(ts: list, source: str) -> None:
 
 def load_trajectory(path: str | os.PathLike) -> tuple[list[float], list[Camera]]:
     """Read a trajectory file: ``(times in seconds, cameras)``; errors name the pose and field."""
-    source = str(path)
-    try:
-        with open(path) as f:
-            text = f.read(64 << 20)
-    except OSError as e:
-        raise TrajectoryError(f"{source}: cannot read trajectory file ({e.strerror})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise TrajectoryError(f"{source}: not valid JSON ({e.msg} at line {e.lineno})") from None
-    return parse_poses(data, source)
+    return parse_poses(read_json(path, "trajectory", TrajectoryError, 64 << 20), str(path))
 
 
 def parse_poses(data, source: str = "trajectory") -> tuple[list[float], list[Camera]]:
