@@ -7,8 +7,9 @@ such array starts at the same offset within a 4 KiB page. A kernel that reads a 
 writes two others, all at the same page offset, ran 10–50× slower on the 2-core AMD EPYC (Zen 3)
 of this project (720p: 7.8 ms against 0.14 ms; the decode's ``valid``/``used`` kernel 15 → 4.8 ms);
 from glibc's heap, consecutive blocks start at different offsets. :func:`configure` sets the
-threshold to 2 MiB (``mallopt(M_MMAP_THRESHOLD)``), so that every array Dr.Jit allocates with
-``posix_memalign`` comes from the heap. The values computed are unchanged.
+threshold to 32 MiB (``mallopt(M_MMAP_THRESHOLD)``, see :data:`THRESHOLD`), so that every array Dr.Jit allocates with
+``posix_memalign`` comes from the heap, and keeps up to :data:`TRIM` of free heap (see there).
+The values computed are unchanged.
 """
 from __future__ import annotations
 
@@ -17,10 +18,15 @@ import ctypes.util
 import os
 import sys
 
-#: glibc's ``M_MMAP_THRESHOLD`` parameter of ``mallopt``
-M_MMAP_THRESHOLD = -3
-#: Dr.Jit's boundary between ``posix_memalign`` and ``mmap`` allocations
-THRESHOLD = 2 * 1024 * 1024
+#: glibc's ``M_TRIM_THRESHOLD`` and ``M_MMAP_THRESHOLD`` parameters of ``mallopt``
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+#: the mmap threshold: glibc's largest dynamic one (64-bit), which it reaches by itself once a
+#: block that large is freed (with 2 MiB, Dr.Jit's boundary, NumPy's larger temporaries were
+#: mapped afresh at every decode: 2 700 page faults, 8–15 ms at 720p)
+THRESHOLD = 32 * 1024 * 1024
+#: the free memory at the heap's top that glibc keeps: twice the threshold, glibc's dynamic rule
+#: (a fixed mmap threshold also fixes this one at its 128 KiB default)
+TRIM = 2 * THRESHOLD
 #: set to ``0`` to leave glibc's default
 ENV_VAR = "SPECWARP_HEAP_ARRAYS"
 
@@ -32,6 +38,6 @@ def configure() -> bool:
         return False
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        return bool(libc.mallopt(M_MMAP_THRESHOLD, THRESHOLD))
+        return bool(libc.mallopt(M_MMAP_THRESHOLD, THRESHOLD)) and bool(libc.mallopt(M_TRIM_THRESHOLD, TRIM))
     except (OSError, AttributeError):
         return False

@@ -160,8 +160,7 @@ class Warper:
                 m.Bool(np.asarray(nd.valid, bool).reshape(-1)),
                 m.UInt32(tree.material[p].astype(np.uint32).reshape(-1)) if p in tree.material else None,
             )
-        for t in up.values():  # (a kernel per node: see decode.MAX_OUTPUTS)
-            clock.mark("upload", *[a for a in t if a is not None])
+        clock.mark("upload", *[a for t in up.values() for a in t if a is not None])
         internal = [p for p in paths if tree.children(p) and p in tree.material]
         # (not recorded with dr.freeze: tried, it re-recorded on every tree; the normals, whose
         # tracing cost the most, are a recording of their own)
