@@ -13,6 +13,8 @@ import tempfile
 import threading
 import time
 
+from specwarp.viewer.serverproc import terminate
+
 SRC = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "src")
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -99,13 +101,7 @@ def viewer_process(*args: str, timeout: float = 240.0):
             raise RuntimeError(f"specwarp view did not print its URL: {''.join(err)[-2000:]}")
         yield proc, url, err
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(10)
+        terminate(proc, 30, 10)
 
 
 @contextlib.contextmanager

@@ -18,6 +18,17 @@ from collections import deque
 from .config import ViewerConfig, ViewerError
 
 
+def terminate(p: subprocess.Popen, wait_s: float = 10.0, kill_wait_s: float = 5.0) -> None:
+    """SIGTERM ``p`` if it still runs; SIGKILL it if it has not exited ``wait_s`` seconds later."""
+    if p.poll() is None:
+        p.terminate()
+        try:
+            p.wait(wait_s)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(kill_wait_s)
+
+
 class ServerProcess:
     """``specwarp serve`` on a loopback port with a random token; ``welcome`` is its first welcome."""
 
@@ -92,11 +103,5 @@ class ServerProcess:
             pass
 
     def stop(self) -> None:
-        p = self.proc
-        if p is not None and p.poll() is None:
-            p.terminate()
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(5)
+        if self.proc is not None:
+            terminate(self.proc)
