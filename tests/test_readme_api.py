@@ -7,25 +7,18 @@ view's image is (ours must beat showing the stale frame).
 """
 from __future__ import annotations
 
-import json
 import os
-import re
-import subprocess
-import sys
 
 import numpy as np
 
-from conftest import subprocess_env
+from doc_blocks import python_block, run_for_result
 
 README = os.path.join(os.path.dirname(__file__), os.pardir, "README.md")
 W, H = 64, 36
 
 
 def api_block() -> str:
-    text = open(README, encoding="utf-8").read()
-    m = re.search(r"^## Python API\n+```python\n(.*?)^```", text, re.S | re.M)
-    assert m, "README.md has no '## Python API' python block"
-    code = m.group(1)
+    code = python_block(README)
     assert "..." not in code, "the README's API block has a placeholder"
     assert code.count("640, 360") == 3, "the README's API block changed its image size; update this test"
     return code.replace("640, 360", f"{W}, {H}")
@@ -47,12 +40,7 @@ print("RESULT " + _json.dumps(_out))
 
 
 def test_readme_python_api_block_runs():
-    code = api_block() + CHECK
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=subprocess_env())
-    assert r.returncode == 0, r.stderr[-3000:]
-    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("RESULT ")]
-    assert len(lines) == 1, r.stdout[-2000:]
-    out = json.loads(lines[0][len("RESULT "):])
+    out = run_for_result(api_block() + CHECK)
     assert out["image"] == [[H, W, 3], "float32", True]
     assert out["mean"] == [[H, W, 3], True]
     assert out["gt"] == [H, W, 3]

@@ -9,23 +9,16 @@ of the same tree bit for bit; ``Warper(frozen=False)`` is the instrumented path 
 """
 from __future__ import annotations
 
-import json
 import os
-import re
-import subprocess
-import sys
 
-from conftest import subprocess_env
+from doc_blocks import python_block, run_for_result
 
 DOC = os.path.join(os.path.dirname(__file__), os.pardir, os.pardir, "docs", "client.md")
 W, H = 320, 180
 
 
 def api_block() -> str:
-    text = open(DOC, encoding="utf-8").read()
-    m = re.search(r"^## Python API\n+```python\n(.*?)^```", text, re.S | re.M)
-    assert m, "docs/client.md has no '## Python API' python block"
-    code = m.group(1)
+    code = python_block(DOC)
     assert "(...)" not in code, "docs/client.md's API block has a placeholder"
     return code
 
@@ -47,12 +40,7 @@ print("RESULT " + _json.dumps(_out))
 
 
 def test_client_doc_python_api_block_runs():
-    r = subprocess.run([sys.executable, "-c", api_block() + CHECK], capture_output=True, text=True, timeout=300,
-                       env=subprocess_env())
-    assert r.returncode == 0, r.stderr[-3000:]
-    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("RESULT ")]
-    assert len(lines) == 1, r.stdout[-2000:]
-    out = json.loads(lines[0][len("RESULT "):])
+    out = run_for_result(api_block() + CHECK)
     assert out["image"] == [[H, W, 3], "float32", True]
     assert out["eye_err"] < 1e-12 and out["same_intrinsics"], out
     assert out["delta_pixels"] > 1000 and out["delta_worse"] <= 1e-6, out
