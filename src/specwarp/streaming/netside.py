@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from . import protocol as P
 from .client_config import ClientConfig, ClientError
 from .netsim import DelayLine
-from .tasks import cancel_all
+from .tasks import Newest, cancel_all
 
 log = logging.getLogger("specwarp.streaming.client")
 
@@ -246,8 +246,7 @@ class Link:
 
     def __init__(self, side: NetworkSide, ws):
         self.side, self.ws, self.cfg, self.c = side, ws, side.cfg, side.c
-        self.newest: tuple | None = None  # (frame message, arrival time) waiting for the decoder
-        self.wake = asyncio.Event()
+        self.newest: Newest[tuple] = Newest()  # (frame message, arrival time) waiting for the decoder
         self.last_seq = -1  # frame ids of this connection must increase (a new connection starts again at 0)
         self.up: DelayLine | None = None  # simulated network, if any: poses
         self.down: DelayLine | None = None  # and frames
@@ -357,21 +356,14 @@ class Link:
                 self.side.server_errors.append(str(m.get("message")))
 
     async def arrive(self, msg: bytes) -> None:
-        if self.newest is not None:
+        if self.newest.put((msg, self.side.now())):
             self.c["frames_replaced_before_decode"] += 1
-        self.newest = (msg, self.side.now())
-        self.wake.set()
 
     async def decode_frames(self) -> None:
         loop = asyncio.get_running_loop()
         side = self.side
         while True:
-            await self.wake.wait()
-            self.wake.clear()
-            item, self.newest = self.newest, None
-            if item is None:
-                continue
-            msg, arrived = item
+            msg, arrived = await self.newest.take()
             try:
                 fr = P.unpack_frame(msg)
             except P.ProtocolError as e:

@@ -312,11 +312,7 @@ class StreamServer:
         line = DelayLine(cfg.network, send, stream=2 * s.id + 1, capacity=8).start() if cfg.network.active else None
         try:
             while True:
-                await s.frame_event.wait()
-                s.frame_event.clear()
-                msg, s.frame = s.frame, None
-                if msg is None:
-                    continue
+                msg = await s.frame.take()
                 if line is not None:
                     before = line.stats.dropped_random + line.stats.dropped_overflow
                     line.put(msg)

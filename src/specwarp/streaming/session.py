@@ -6,6 +6,7 @@ import time
 
 from . import protocol as P
 from .netsim import DelayLine
+from .tasks import Newest
 
 
 class Session:
@@ -16,8 +17,7 @@ class Session:
         self.ws = ws
         self.pose: P.Pose | None = None  # the newest pose (the render queue of length one)
         self.pose_event = asyncio.Event()
-        self.frame: bytes | None = None  # the newest encoded frame not yet sent
-        self.frame_event = asyncio.Event()
+        self.frame: Newest[bytes] = Newest()  # the newest encoded frame not yet sent
         self.next_seq = 0
         self.errors = 0
         self.c = dict(poses=0, poses_replaced=0, bad_messages=0, frames_rendered=0, frames_sent=0,
@@ -33,7 +33,5 @@ class Session:
             self.pose_event.set()
 
     def put_frame(self, msg: bytes) -> None:
-        if self.frame is not None:
+        if self.frame.put(msg):
             self.c["frames_superseded"] += 1
-        self.frame = msg
-        self.frame_event.set()
