@@ -45,6 +45,17 @@ FALLBACK_DEG = 1e8
 #: under the pure turn; gating it by the Δ at the parent's flow, −0.15 dB there too.)
 AGREE_PX = 0.25
 AGREE_MODE = "parallax"
+#: with the parallax rule on: a node also counts as rigid where the parent flow's candidate (the
+#: naive warp's location) already meets the acceptance threshold, ``Δ(p_d) < eps_deg`` (blended out
+#: linearly up to 2·eps_deg): that candidate is then as verified as the solved one, and the naive
+#: warp reads it with the old view's own composite weights instead of weights recomputed from
+#: normals estimated out of depth. Measured (320×180, specular PSNR gain over naive, off -> on):
+#: glass-torus depth 1 head −0.36 -> +0.06, 3% sideways −0.22 -> −0.11, depth 2 head −1.18 -> −0.95;
+#: room-xml depth 1 3% −0.10 -> −0.04, head −0.28 -> −0.18, depth 2 3% −0.92 -> −0.81, head −1.11 ->
+#: −1.03; chrome-sphere depth 2 head +1.67 -> +1.33; every other row of docs/evaluation_results.md
+#: tried (10% sideways, pure turn, pool, coated floor, glass panes, curved mirrors) within 0.01 dB.
+#: ``Warper(verify_parent=False)``: off.
+VERIFY_PARENT = True
 AGREE_MODES = ("parallax", "distance")
 
 
@@ -58,7 +69,7 @@ class WarpOptions:
         fpi_iterations: fixed-point iterations of the diffuse flow.
         leaf_flow: one of :data:`LEAF_FLOWS`. px_tol: ``gn``'s location tolerance in pixels, or None.
         fallback_deg: :data:`FALLBACK_DEG`. agree_px, agree_mode: :data:`AGREE_PX` (0: the rigid
-            rule off), :data:`AGREE_MODE`.
+            rule off), :data:`AGREE_MODE`. verify_parent: :data:`VERIFY_PARENT`.
     """
 
     eps_deg: float = 1.0
@@ -69,6 +80,7 @@ class WarpOptions:
     fallback_deg: float = FALLBACK_DEG
     agree_px: float = AGREE_PX
     agree_mode: str = AGREE_MODE
+    verify_parent: bool = VERIFY_PARENT
 
     def iterations(self, solver: str) -> int:
         """The iteration cap of ``solver``: ``max_iter``, or its default (``gd`` 10, ``gn`` ``GN_MAX_ITER``)."""

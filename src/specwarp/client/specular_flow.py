@@ -11,7 +11,7 @@ import drjit as dr
 
 from .decode import specular_direction
 from .kernels import CamParams, MaterialArrays, angle_deg
-from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG
+from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG, VERIFY_PARENT
 from .specular_solve import (GN_TOL_DEG, _direction_at, _direction_from_taps, _direction_jacobian,
                              _direction_jacobian_from_taps, solve_gd, solve_gn)
 from .taps import TAU_DIFFUSE, TAU_SPECULAR, Taps
@@ -164,9 +164,12 @@ def _solve(ctx: Context, cam_old, old, event, ln: Lanes, omega, act, solver, max
     raise ValueError(solver)  # validated at the boundary
 
 
-def _rigidity(cam_old, cam_new, ln: Lanes, zs_d, p, cand, agree_px: float, agree_mode: str):
+def _rigidity(cam_old, cam_new, ln: Lanes, zs_d, p, cand, agree_px: float, agree_mode: str, e_d=None,
+              verify_deg: float = 0.0):
     """How rigidly the node moves with its parent on each lane, in [0, 1] (see
-    :func:`specwarp.client.composite.keep_naive_where_rigid`); None where the rule is off."""
+    :func:`specwarp.client.composite.keep_naive_where_rigid`); None where the rule is off.
+    ``parallax`` mode with ``verify_deg`` > 0: also 1 where the parent flow's candidate has
+    ``Δ = e_d < verify_deg`` (blended out up to twice that)."""
     if agree_px <= 0:
         return None
     if agree_mode == "parallax" and cam_new is not None:
@@ -177,7 +180,13 @@ def _rigidity(cam_old, cam_new, ln: Lanes, zs_d, p, cand, agree_px: float, agree
         far = dr.select(dr.isinf(zs_d), 0.0, dr.select(zs_d > 0.0, dr.rcp(d + zs_d), 0.0))
         par = cam_old.f * dr.norm(cam_new.eye - cam_old.eye) * (dr.rcp(d) - far)
         # (on every needed lane: one the solve skipped, as total internal reflection, too)
-        return dr.select(ln.act, dr.clip(2.0 - par * (1.0 / agree_px), 0.0, 1.0), 0.0)
+        a = dr.select(ln.act, dr.clip(2.0 - par * (1.0 / agree_px), 0.0, 1.0), 0.0)
+        if verify_deg > 0 and e_d is not None:
+            # the parent flow's candidate (the naive warp's location) already meets the acceptance
+            # threshold: it is as verified as the solve's, and the naive warp reads it with the old
+            # view's own weights (see VERIFY_PARENT)
+            a = dr.maximum(a, dr.select(ln.act, dr.clip(2.0 - e_d * (1.0 / verify_deg), 0.0, 1.0), 0.0))
+        return a
     # the solve stayed within agree_px of the parent's flow
     return dr.select(cand, dr.clip(2.0 - dr.norm(p - ln.p_d) * (1.0 / agree_px), 0.0, 1.0), 0.0)
 
@@ -233,7 +242,8 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
                   old: OldNode, solver: str = "gn", eps_deg: float = 1.0, max_iter: int = 10,
                   px_tol: float | None = None, leaf=None, share: str | None = None, sibling: NewNode | None = None,
                   parent_delta: bool = False, cam_new: CamParams | None = None, fallback_deg: float = FALLBACK_DEG,
-                  agree_px: float = AGREE_PX, agree_mode: str = AGREE_MODE) -> NewNode:
+                  agree_px: float = AGREE_PX, agree_mode: str = AGREE_MODE,
+                  verify_parent: bool = VERIFY_PARENT) -> NewNode:
     """Stage 5: warp child node ``old`` (event ``R``/``T``) of the warped ``parent`` (paper §3.4).
 
     At every new pixel where the parent is valid and its material has this child, compute the new
@@ -247,7 +257,8 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     ``mode "parent"``: those lanes skip the solve; ``"fallback"``: only where the solve did not
     converge. ``px_tol`` (``gn``): see :func:`solve_gn`. ``parent_delta``: also return, in
     ``NewNode.delta_parent``, the Δ of the parent flow's candidate ``p_d`` (1e9 where undefined).
-    ``fallback_deg``, ``agree_px``, ``agree_mode``: see :data:`FALLBACK_DEG` and :data:`AGREE_PX`.
+    ``fallback_deg``, ``agree_px``, ``agree_mode``, ``verify_parent``: see :data:`FALLBACK_DEG`,
+    :data:`AGREE_PX` and :data:`VERIFY_PARENT`.
 
     Siblings (the R and T children of one parent) share one compaction: ``share`` (the sibling's
     event) compacts the lanes where either is needed and keeps them, with the sibling's ``needed``,
@@ -284,7 +295,8 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     delta = dr.select(act, e, 1e9)
     it_f = m.Float(dr.select(act, it, 0))
     valid, loc = cand, p
-    rigid = _rigidity(cam_old, cam_new, ln, ig_out["zs"], p, cand, agree_px, agree_mode)
+    rigid = _rigidity(cam_old, cam_new, ln, ig_out["zs"], p, cand, agree_px, agree_mode, ig_out["e_d"],
+                      eps_deg if verify_parent else 0.0)
     if use_par is not None:
         valid, conv, rgb, loc, delta, it_f, rigid = _with_leaf_read(leaf[1], use_par, rgb_l, ln.p_d, cand, conv, rgb,
                                                                     p, delta, it_f, rigid)
