@@ -22,9 +22,10 @@ from specwarp.metrics import psnr_box2
 W, H = 160, 90
 CASES = {"chrome-sphere": 1, "au-torus": 1, "glass-sphere": 2}
 #: required ours − naive on the specular pixels at 10% sideways (dB, display values after the 2×2
-#: box filter). Measured at 160×90: chrome sphere +2.26, gold torus +0.36, glass ball (depth 2)
-#: +0.34; the 320×180 budget is docs/evaluation.md, "Error budget"
-MIN_GAIN_SIDE10 = {"chrome-sphere": 2.0, "au-torus": 0.25, "glass-sphere": 0.0}
+#: box filter). Measured at 160×90: chrome sphere +2.26, gold torus +0.35, glass ball (depth 2)
+#: +2.38 (issue 12 asks +1 there; +0.34 before an internal node whose child is missing took its old
+#: subtree through the parent's flow); the 320×180 budget is docs/evaluation.md, "Error budget"
+MIN_GAIN_SIDE10 = {"chrome-sphere": 2.0, "au-torus": 0.25, "glass-sphere": 1.0}
 
 
 @pytest.fixture(scope="module")
@@ -95,15 +96,15 @@ def test_chosen_delta_never_above_parent_flow_delta(curved, name):
 
 @pytest.mark.parametrize("name", ["au-torus"])
 def test_verified_parent_flow_keeps_naive(curved, name):
-    """Where the parent flow's candidate of every needed node already meets ε (Δ(p_d) < 1°:
-    ``options.VERIFY_PARENT``), ours shows the naive warp's value (its candidate is as verified as
-    the solved one); with ``verify_parent=False`` it recomposes there."""
+    """``Warper(verify_parent=True)``: where the parent flow's candidate of every needed node
+    already meets ε (Δ(p_d) < 1°: ``options.VERIFY_PARENT``), ours shows the naive warp's value;
+    without it (the default) ours recomposes there."""
     from specwarp.client import Warper
 
     warper, cases = curved
     sc, cam, old, prep = cases[name]
     cam2 = move(cam, sc.scale, "side3turn2")
-    res = warper.warp(prep, cam2, return_flows=True)
+    res = Warper(W, H, verify_parent=True).warp(prep, cam2, return_flows=True)
     nv = warper.warp(prep, cam2, method="naive").image
     sel = np.ones((H, W), bool)
     anyk = np.zeros((H, W), bool)
@@ -115,7 +116,7 @@ def test_verified_parent_flow_keeps_naive(curved, name):
     assert sel.sum() > 20, int(sel.sum())
     same = np.all(np.abs(res.image - nv) <= 1e-4, axis=-1)
     assert same[sel].mean() >= 0.99, float(same[sel].mean())
-    off = Warper(W, H, verify_parent=False).warp(prep, cam2).image
+    off = warper.warp(prep, cam2).image
     assert np.abs(off - res.image)[sel].max() > 1e-3  # the rule, not the solve, made them equal
 
 

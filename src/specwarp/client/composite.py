@@ -16,19 +16,24 @@ from .types import NewNode, OldNode
 from .context import Context
 
 
-def _radiance(ctx: Context, mats: MaterialArrays, p: str, nodes: dict, filled: dict):
-    kids = {cp: _radiance(ctx, mats, cp, nodes, filled) for cp in (child_path(p, e) for e in "RT") if cp in nodes}
-    return local_radiance(ctx, mats, p, nodes, kids, base=filled[p])
+def _radiance(ctx: Context, mats: MaterialArrays, p: str, nodes: dict, filled: dict, out: dict | None = None):
+    kids = {cp: _radiance(ctx, mats, cp, nodes, filled, out) for cp in (child_path(p, e) for e in "RT") if cp in nodes}
+    rad = local_radiance(ctx, mats, p, nodes, kids, base=filled[p])
+    if out is not None:
+        out[p] = rad
+    return rad
 
 
-def node_radiance(ctx: Context, mats: MaterialArrays, paths: list[str], nodes: dict, filled: dict):
+def node_radiance(ctx: Context, mats: MaterialArrays, paths: list[str], nodes: dict, filled: dict,
+                  out: dict | None = None):
     """Stage 7: ``I(node) = rgb(node) + Σ_c w_c·I(c)`` from the leaves up (docs/conventions.md §3), with Fresnel
     weights of the node's material at ``cos θ = −dir_in·n`` (negative when the ray travels inside
-    the medium). ``filled``: hole-filled rgb per path. Returns the root radiance (Array3f).
+    the medium). ``filled``: hole-filled rgb per path. Returns the root radiance (Array3f);
+    ``out``: also receives every node's subtree radiance ({path: Array3f}).
 
     (A module-level recursion, not a recursive closure: a closure that refers to itself is a
     reference cycle that would keep every array of the frame alive until the next GC pass.)"""
-    return _radiance(ctx, mats, "D", nodes, filled)
+    return _radiance(ctx, mats, "D", nodes, filled, out)
 
 
 def local_radiance(ctx: Context, mats: MaterialArrays, p: str, nodes: dict, filled_children: dict, base=None):
@@ -115,6 +120,31 @@ def _blend_naive(ctx: Context, rootw: NewNode, old_root: OldNode, old_composite,
     return img
 
 
+def _unverified_subtree(p: str, nodes: dict, rad):
+    """An internal node's subtree radiance ``rad``, replaced where the node was found but a needed
+    child of it was not (its warped geometry is then unverified: the children's holes, filled by
+    push–pull across the node's silhouette, and Fresnel weights from its estimated normal cost more
+    than naive shows) by its old subtree radiance read through the parent's flow (``NewNode.sub``,
+    :func:`specwarp.client.specular_flow.specular_flow`): the old view's own recomposition of that
+    subtree, from the same node of the same object. Measured on docs/evaluation_results.md's rows
+    at depth 2 (320×180, specular PSNR gain over naive, before -> after): glass-sphere head −0.16 ->
+    +0.25, glass-torus 3% sideways −0.54 -> −0.49, head −1.18 -> −1.07, 10% +0.15 -> +0.48;
+    room-xml 3% −0.92 -> −0.74, head −1.11 -> −0.91, 10% +0.46 -> +0.64; glass-panes 10% +5.42 ->
+    +5.55; every other row tried within 0.01 dB (160×90 glass ball at 10%: +0.77 -> +1.92)."""
+    node = nodes[p]
+    if node.sub is None:
+        return rad
+    miss = None
+    for e in "RT":
+        cp = child_path(p, e)
+        if cp in nodes:
+            m_ = nodes[cp].needed & ~nodes[cp].valid
+            miss = m_ if miss is None else (miss | m_)
+    if miss is None:
+        return rad
+    return dr.select(node.valid & miss, node.sub, rad)
+
+
 def fill_and_composite(ctx: Context, mats: MaterialArrays, paths: list[str], nodes: dict, mark=None,
                        before_composite=None):
     """Stages 6 + 7 bottom-up: for the deepest level first, every node's subtree radiance
@@ -128,7 +158,7 @@ def fill_and_composite(ctx: Context, mats: MaterialArrays, paths: list[str], nod
     depth = max((node_depth(p) for p in paths), default=0)
     for lv in range(depth, 0, -1):
         level = [p for p in paths if node_depth(p) == lv]
-        rad = [local_radiance(ctx, mats, p, nodes, filled) for p in level]
+        rad = [_unverified_subtree(p, nodes, local_radiance(ctx, mats, p, nodes, filled)) for p in level]
         outs = push_pull_many(ctx, [(r, nodes[p].valid) for r, p in zip(rad, level)])
         filled.update(zip(level, outs))
         if mark is not None:

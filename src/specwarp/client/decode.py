@@ -217,7 +217,13 @@ def _interleave(ctx: Context, mats: MaterialArrays, paths, nodes):
     ctx.mark("specular_positions", *(nodes[p].pk for p in paths[1:]))
     root = nodes["D"]
     old = {p: as_view(ctx, nodes, mats, p) for p in paths}
-    comp = node_radiance(ctx, mats, paths, old, {p: nodes[p].rgb for p in paths})
+    subs: dict = {}
+    comp = node_radiance(ctx, mats, paths, old, {p: nodes[p].rgb for p in paths}, out=subs)
+    # the internal children's subtree radiance (``OldNode.sub``), deepest first: comp reads them
+    for p in reversed(paths[1:]):
+        if nodes[p].material is not None:
+            nodes[p].sub = subs[p]
+            ctx.mark("specular_positions", nodes[p].sub)
     ctx.mark("specular_positions", comp)
     comp_k = interleave(m, [comp.x, comp.y, comp.z, root.key])
     ctx.mark("specular_positions", comp_k)

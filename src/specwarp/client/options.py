@@ -47,15 +47,15 @@ AGREE_PX = 0.25
 AGREE_MODE = "parallax"
 #: with the parallax rule on: a node also counts as rigid where the parent flow's candidate (the
 #: naive warp's location) already meets the acceptance threshold, ``Δ(p_d) < eps_deg`` (blended out
-#: linearly up to 2·eps_deg): that candidate is then as verified as the solved one, and the naive
-#: warp reads it with the old view's own composite weights instead of weights recomputed from
-#: normals estimated out of depth. Measured (320×180, specular PSNR gain over naive, off -> on):
-#: glass-torus depth 1 head −0.36 -> +0.06, 3% sideways −0.22 -> −0.11, depth 2 head −1.18 -> −0.95;
-#: room-xml depth 1 3% −0.10 -> −0.04, head −0.28 -> −0.18, depth 2 3% −0.92 -> −0.81, head −1.11 ->
-#: −1.03; chrome-sphere depth 2 head +1.67 -> +1.33; every other row of docs/evaluation_results.md
-#: tried (10% sideways, pure turn, pool, coated floor, glass panes, curved mirrors) within 0.01 dB.
-#: ``Warper(verify_parent=False)``: off.
-VERIFY_PARENT = True
+#: linearly up to 2·eps_deg, as the parallax rule): the naive warp then reads it with the old view's
+#: own composite weights instead of weights recomputed from normals estimated out of depth. Off by
+#: default: measured (320×180, specular PSNR gain over naive, off -> on) glass-torus depth 1 head
+#: −0.36 -> +0.06, 3% sideways −0.22 -> −0.11, depth 2 head −1.07 -> −0.85; room-xml depth 1 3%
+#: −0.10 -> −0.04, head −0.28 -> −0.18, depth 2 3% −0.74 -> −0.62, head −0.91 -> −0.83; but
+#: chrome-sphere depth 2 head +1.67 -> +1.33 (its gain comes from lanes with Δ(p_d) in [ε, 2ε]: a
+#: band ending at ε instead gains nothing); the other rows tried (10% sideways, pure turn, pool,
+#: coated floor, glass panes, curved mirrors) within 0.01 dB. ``Warper(verify_parent=True)``: on.
+VERIFY_PARENT = False
 AGREE_MODES = ("parallax", "distance")
 
 

@@ -313,4 +313,12 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     if old.material is not None:  # an internal node: its children need its warped geometry
         for k, val in _warped_geometry(m, N, ln, old, taps, omega, cand, child_inside).items():
             setattr(res, k, val)
+        if old.sub is not None:
+            # the node's subtree radiance as the old view saw it, read through the parent's flow (as
+            # a leaf whose hit is refractive, see ``Warper``'s leaf_flow), else at p*: what the
+            # composite takes where a needed child of this node was not found
+            # (:func:`specwarp.client.composite.fill_and_composite`)
+            nt = Taps(ctx, old.key, ln.p_d.x, ln.p_d.y, TAU_DIFFUSE, cand, pk=old.pk)
+            res.sub = _put(m, N, ln, dr.select(cand & nt.valid, nt.lerp(m.Array3f, old.sub),
+                                               taps.lerp(m.Array3f, old.sub)))
     return res

@@ -53,6 +53,8 @@ class OldNode:
     pk: Float | None = None
     pn: Float | None = None
     spec_old: Array3f | None = None
+    #: an internal child node: its subtree radiance at the old view (``I(p)`` of the old composite)
+    sub: Array3f | None = None
 
 
 @dataclass
@@ -98,6 +100,9 @@ class NewNode:
     sibling_needed: Bool | None = None
     naive: Array3f | None = None
     weight: Array3f | None = None
+    #: an internal child node: ``OldNode.sub`` read through the parent's flow (else at ``loc``),
+    #: where ``valid``; the composite's fallback where a needed child was not found
+    sub: Array3f | None = None
 
     def found(self) -> Bool:
         """Where the node counts as found (``converged``, else ``valid``)."""
