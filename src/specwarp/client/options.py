@@ -13,8 +13,13 @@ SOLVERS = ("gn", "gd")
 #: the leaf: view-dependent radiance whose Z is not the depth of what it shows), see ``Warper``
 LEAF_FLOWS = ("parent", "fallback", "specular")
 #: a refractive-hit T leaf whose exit ray is within this angle of the primary ray looks through a
-#: window (parallel faces) and keeps its specular flow (measured: 2–5° alike, 10° worse)
-WINDOW_DEG = 5.0
+#: window (parallel faces) and keeps its specular flow. A slab's exit ray is the primary ray (up to
+#: the estimated normals), while a lens's (a ball, a torus tube) is only near its axis, where it
+#: focuses all the same. Measured (320×180, specular PSNR gain over naive, 5° -> 1°): glass-torus
+#: head −0.36 -> −0.02, 3% sideways −0.22 -> −0.02, 10% +0.03 -> −0.00; glass-slab 10% +0.36 ->
+#: +0.35, head +0.37 -> +0.37; glass-panes 10% +1.95 -> +2.00, head +1.10 -> +1.10; showcase 10%
+#: +0.63 -> +0.66; room-xml head −0.28 -> −0.26; 0° (no window): glass-slab +0.02 at 10%
+WINDOW_DEG = 1.0
 #: ``Warper.warp_many``'s hole filling of a batch (see :mod:`specwarp.client.batch`)
 FILLS = ("each", "once")
 #: a leaf's lane that did not reach Δ < ε still takes its best candidate (the smallest Δ the
