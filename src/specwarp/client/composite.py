@@ -69,7 +69,8 @@ def rigid_share(ctx: Context, paths, nodes: dict, agree_mode: str = AGREE_MODE):
     """The share ``a`` in [0, 1] of the naive warp's value at each new pixel (see
     :func:`keep_naive_where_rigid`): the smallest ``NewNode.rigid`` of the needed child nodes
     (:func:`specwarp.client.specular_flow.specular_flow`, ``agree_mode`` as there:
-    ``clip(2 − parallax/agree_px, 0, 1)``); 0 where the root was not found or no child is needed.
+    ``clip(2 − parallax/agree_px, 0, 1)``), or the largest ``NewNode.hole_naive`` of a needed node
+    that was not found, if larger; 0 where the root was not found or no child is needed.
     None where the rule is off (``agree_px`` 0: no ``rigid``) or the tree has no children."""
     m, width, height = ctx.m, ctx.width, ctx.height
     rootw = nodes["D"]
@@ -77,14 +78,17 @@ def rigid_share(ctx: Context, paths, nodes: dict, agree_mode: str = AGREE_MODE):
     if not kids or any(nodes[p].rigid is None for p in kids):
         return None
     a = m.Float(1.0)
+    hole = m.Float(0.0)
     anyk = dr.zeros(m.Bool, width * height)
     for p in kids:
         nw = nodes[p]
         # (each node against its parent: the product over a path is its rigidity against the root)
         r = nw.rigid if agree_mode == "parallax" else dr.select(nw.valid, nw.rigid, 0.0)
         a = dr.minimum(a, dr.select(nw.needed, r, 1.0))
+        if nw.hole_naive is not None:  # a needed node not found (options.HOLE_NAIVE)
+            hole = dr.maximum(hole, dr.select(nw.needed, nw.hole_naive, 0.0))
         anyk |= nw.needed
-    return dr.select(rootw.valid & anyk, a, 0.0)
+    return dr.select(rootw.valid & anyk, dr.maximum(a, hole), 0.0)
 
 
 def naive_read(ctx: Context, rootw: NewNode, old_root: OldNode, old_composite, active):
