@@ -94,6 +94,29 @@ def test_chosen_delta_never_above_parent_flow_delta(curved, name):
     assert n > 100
 
 
+@pytest.mark.parametrize("name", ["au-torus", "chrome-sphere"])
+def test_hole_with_small_parallax_keeps_naive(curved, name):
+    """``options.HOLE_NAIVE``: where a child of the root is needed but its solve did not reach Δ < ε
+    (its best candidate, or a hole) and the eye's translation subtends less than ε at the root's hit
+    (|t|/d < 1°), ours shows the naive warp's value."""
+    from specwarp.poses.motions import make
+
+    warper, cases = curved
+    sc, cam, old, prep = cases[name]
+    cams = make("sideways", sc, 0.01, width=W, height=H)  # 1% of the scene scale: |t|/d about 0.55°
+    assert np.allclose(cams[0].world_to_cam, cam.world_to_cam)
+    cam2 = cams[-1]
+    res = warper.warp(prep, cam2, return_flows=True, return_nodes=True)
+    nv = warper.warp(prep, cam2, method="naive").image
+    d = np.linalg.norm(res.node_data["D"]["P"] - np.asarray(cam.eye), axis=-1)
+    ang = np.degrees(np.linalg.norm(np.asarray(cam2.eye) - np.asarray(cam.eye)) / np.maximum(d, 1e-6))
+    hole = np.isfinite(res.delta["R"]) & ~res.nodes["R"][1] & res.nodes["D"][1]
+    sel = hole & (ang < 0.95)
+    assert sel.sum() > 10, int(sel.sum())
+    same = np.all(np.abs(res.image - nv) <= 1e-4, axis=-1)
+    assert same[sel].mean() >= 0.99, float(same[sel].mean())
+
+
 @pytest.mark.parametrize("name", ["au-torus"])
 def test_verified_parent_flow_keeps_naive(curved, name):
     """``Warper(verify_parent=True)``: where the parent flow's candidate of every needed node

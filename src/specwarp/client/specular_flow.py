@@ -191,17 +191,17 @@ def _rigidity(cam_old, cam_new, ln: Lanes, zs_d, p, cand, agree_px: float, agree
     return dr.select(cand, dr.clip(2.0 - dr.norm(p - ln.p_d) * (1.0 / agree_px), 0.0, 1.0), 0.0)
 
 
-def _hole_naive(cam_old, cam_new, ln: Lanes, valid, eps_deg: float):
-    """The share of the naive warp's value where the node is needed but was not found at all (no
-    candidate on its old image: a hole that push–pull would fill from its neighbours, across
-    silhouettes): 1 where the eye's translation ``t`` subtends less than ``eps_deg`` at the parent's
+def _hole_naive(cam_old, cam_new, ln: Lanes, conv, eps_deg: float):
+    """The share of the naive warp's value where the node is needed but its solve did not reach
+    Δ < ε (unverified: a best candidate with a larger Δ, or a hole that push–pull would fill from its
+    neighbours, across silhouettes): 1 where the eye's translation ``t`` subtends less than ``eps_deg`` at the parent's
     hit (``|t|/d``: the most parallax the naive value can have against any virtual image behind
     it, as an angle), blended out linearly up to twice that (see :data:`options.HOLE_NAIVE`)."""
     if not HOLE_NAIVE or cam_new is None:
         return None
     d = dr.maximum(dr.norm(ln.w - cam_old.eye), 1e-6)
     ang = dr.rad2deg(dr.norm(cam_new.eye - cam_old.eye) / d)
-    return dr.select(ln.act & ~valid, dr.clip(2.0 - ang * (1.0 / eps_deg), 0.0, 1.0), 0.0)
+    return dr.select(ln.act & ~conv, dr.clip(2.0 - ang * (1.0 / eps_deg), 0.0, 1.0), 0.0)
 
 
 def _put(m, n_pix: int, ln: Lanes, val):
@@ -313,7 +313,7 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     if use_par is not None:
         valid, conv, rgb, loc, delta, it_f, rigid = _with_leaf_read(leaf[1], use_par, rgb_l, ln.p_d, cand, conv, rgb,
                                                                     p, delta, it_f, rigid)
-    hole_naive = _hole_naive(cam_old, cam_new, ln, valid, eps_deg) if rigid is not None and agree_mode == "parallax" \
+    hole_naive = _hole_naive(cam_old, cam_new, ln, conv, eps_deg) if rigid is not None and agree_mode == "parallax" \
         else None
     # ``valid``: the node was read here (converged, or its best candidate, see FALLBACK_DEG);
     # ``converged``: Δ < ε (the statistics and the reported flows)
