@@ -117,32 +117,6 @@ def test_hole_with_small_parallax_keeps_naive(curved, name):
     assert same[sel].mean() >= 0.99, float(same[sel].mean())
 
 
-@pytest.mark.parametrize("name", ["au-torus"])
-def test_verified_parent_flow_keeps_naive(curved, name):
-    """``Warper(verify_parent=True)``: where the parent flow's candidate of every needed node
-    already meets ε (Δ(p_d) < 1°: ``options.VERIFY_PARENT``), ours shows the naive warp's value;
-    without it (the default) ours recomposes there."""
-    from specwarp.client import Warper
-
-    warper, cases = curved
-    sc, cam, old, prep = cases[name]
-    cam2 = move(cam, sc.scale, "side3turn2")
-    res = Warper(W, H, verify_parent=True).warp(prep, cam2, return_flows=True)
-    nv = warper.warp(prep, cam2, method="naive").image
-    sel = np.ones((H, W), bool)
-    anyk = np.zeros((H, W), bool)
-    for p, dp in res.delta_parent.items():
-        ok = np.isfinite(dp) & (dp < 1.0)
-        sel &= ok | (~np.isfinite(dp) & ~np.isfinite(res.delta[p]))
-        anyk |= ok
-    sel &= anyk
-    assert sel.sum() > 20, int(sel.sum())
-    same = np.all(np.abs(res.image - nv) <= 1e-4, axis=-1)
-    assert same[sel].mean() >= 0.99, float(same[sel].mean())
-    off = warper.warp(prep, cam2).image
-    assert np.abs(off - res.image)[sel].max() > 1e-3  # the rule, not the solve, made them equal
-
-
 @pytest.mark.slow
 def test_server_sent_normals_roundtrip_and_gain(curved):
     """``wire.encode(normals=...)``: each internal node's normal as an octahedral 2×16-bit plane on

@@ -62,17 +62,6 @@ AGREE_MODE = "parallax"
 #: other row of docs/evaluation_results.md tried (10% sideways, pure turn, pool, coated floor,
 #: showcase) within 0.01 dB. (Applied to holes only, no candidate at all: about a quarter of that.)
 HOLE_NAIVE = True
-#: with the parallax rule on: a node also counts as rigid where the parent flow's candidate (the
-#: naive warp's location) already meets the acceptance threshold, ``Δ(p_d) < eps_deg`` (blended out
-#: linearly up to 2·eps_deg, as the parallax rule): the naive warp then reads it with the old view's
-#: own composite weights instead of weights recomputed from normals estimated out of depth. Off by
-#: default: measured (320×180, specular PSNR gain over naive, off -> on) glass-torus depth 1 head
-#: −0.36 -> +0.06, 3% sideways −0.22 -> −0.11, depth 2 head −1.07 -> −0.85; room-xml depth 1 3%
-#: −0.10 -> −0.04, head −0.28 -> −0.18, depth 2 3% −0.74 -> −0.62, head −0.91 -> −0.83; but
-#: chrome-sphere depth 2 head +1.67 -> +1.33 (its gain comes from lanes with Δ(p_d) in [ε, 2ε]: a
-#: band ending at ε instead gains nothing); the other rows tried (10% sideways, pure turn, pool,
-#: coated floor, glass panes, curved mirrors) within 0.01 dB. ``Warper(verify_parent=True)``: on.
-VERIFY_PARENT = False
 AGREE_MODES = ("parallax", "distance")
 
 
@@ -86,7 +75,7 @@ class WarpOptions:
         fpi_iterations: fixed-point iterations of the diffuse flow.
         leaf_flow: one of :data:`LEAF_FLOWS`. px_tol: ``gn``'s location tolerance in pixels, or None.
         fallback_deg: :data:`FALLBACK_DEG`. agree_px, agree_mode: :data:`AGREE_PX` (0: the rigid
-            rule off), :data:`AGREE_MODE`. verify_parent: :data:`VERIFY_PARENT`.
+            rule off), :data:`AGREE_MODE`.
     """
 
     eps_deg: float = 1.0
@@ -97,7 +86,6 @@ class WarpOptions:
     fallback_deg: float = FALLBACK_DEG
     agree_px: float = AGREE_PX
     agree_mode: str = AGREE_MODE
-    verify_parent: bool = VERIFY_PARENT
 
     def iterations(self, solver: str) -> int:
         """The iteration cap of ``solver``: ``max_iter``, or its default (``gd`` 10, ``gn`` ``GN_MAX_ITER``)."""

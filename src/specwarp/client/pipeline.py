@@ -106,7 +106,7 @@ class Stages:
         nw = specular_flow(ctx, mats, inp.cam_old, p[-1], parent, old, solver, opts.eps_deg, opts.iterations(solver),
                            px_tol=opts.px_tol, leaf=leaf, share=share, sibling=sibling, parent_delta=parent_delta,
                            cam_new=inp.cam_new, fallback_deg=opts.fallback_deg, agree_px=opts.agree_px,
-                           agree_mode=opts.agree_mode, verify_parent=opts.verify_parent)
+                           agree_mode=opts.agree_mode)
         if leaf is not None:
             ctx.mark(f"specular_flow.{p}", nw.rgb, nw.valid, nw.loc, nw.delta, nw.iters)
         else:

@@ -11,7 +11,7 @@ import drjit as dr
 
 from .decode import specular_direction
 from .kernels import CamParams, MaterialArrays, angle_deg
-from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG, HOLE_NAIVE, VERIFY_PARENT
+from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG, HOLE_NAIVE
 from .specular_solve import (GN_TOL_DEG, _direction_at, _direction_from_taps, _direction_jacobian,
                              _direction_jacobian_from_taps, solve_gd, solve_gn)
 from .taps import TAU_DIFFUSE, TAU_SPECULAR, Taps
@@ -164,12 +164,9 @@ def _solve(ctx: Context, cam_old, old, event, ln: Lanes, omega, act, solver, max
     raise ValueError(solver)  # validated at the boundary
 
 
-def _rigidity(cam_old, cam_new, ln: Lanes, zs_d, p, cand, agree_px: float, agree_mode: str, e_d=None,
-              verify_deg: float = 0.0):
+def _rigidity(cam_old, cam_new, ln: Lanes, zs_d, p, cand, agree_px: float, agree_mode: str):
     """How rigidly the node moves with its parent on each lane, in [0, 1] (see
-    :func:`specwarp.client.composite.keep_naive_where_rigid`); None where the rule is off.
-    ``parallax`` mode with ``verify_deg`` > 0: also 1 where the parent flow's candidate has
-    ``Δ = e_d < verify_deg`` (blended out up to twice that)."""
+    :func:`specwarp.client.composite.keep_naive_where_rigid`); None where the rule is off."""
     if agree_px <= 0:
         return None
     if agree_mode == "parallax" and cam_new is not None:
@@ -180,23 +177,18 @@ def _rigidity(cam_old, cam_new, ln: Lanes, zs_d, p, cand, agree_px: float, agree
         far = dr.select(dr.isinf(zs_d), 0.0, dr.select(zs_d > 0.0, dr.rcp(d + zs_d), 0.0))
         par = cam_old.f * dr.norm(cam_new.eye - cam_old.eye) * (dr.rcp(d) - far)
         # (on every needed lane: one the solve skipped, as total internal reflection, too)
-        a = dr.select(ln.act, dr.clip(2.0 - par * (1.0 / agree_px), 0.0, 1.0), 0.0)
-        if verify_deg > 0 and e_d is not None:
-            # the parent flow's candidate (the naive warp's location) already meets the acceptance
-            # threshold: it is as verified as the solve's, and the naive warp reads it with the old
-            # view's own weights (see VERIFY_PARENT)
-            a = dr.maximum(a, dr.select(ln.act, dr.clip(2.0 - e_d * (1.0 / verify_deg), 0.0, 1.0), 0.0))
-        return a
+        return dr.select(ln.act, dr.clip(2.0 - par * (1.0 / agree_px), 0.0, 1.0), 0.0)
     # the solve stayed within agree_px of the parent's flow
     return dr.select(cand, dr.clip(2.0 - dr.norm(p - ln.p_d) * (1.0 / agree_px), 0.0, 1.0), 0.0)
 
 
 def _hole_naive(cam_old, cam_new, ln: Lanes, conv, eps_deg: float):
     """The share of the naive warp's value where the node is needed but its solve did not reach
-    Δ < ε (unverified: a best candidate with a larger Δ, or a hole that push–pull would fill from its
-    neighbours, across silhouettes): 1 where the eye's translation ``t`` subtends less than ``eps_deg`` at the parent's
-    hit (``|t|/d``: the most parallax the naive value can have against any virtual image behind
-    it, as an angle), blended out linearly up to twice that (see :data:`options.HOLE_NAIVE`)."""
+    Δ < ε (unverified: a best candidate with a larger Δ, or a hole that push–pull would fill from
+    its neighbours, across silhouettes): 1 where the eye's translation ``t`` subtends less than
+    ``eps_deg`` at the parent's hit (``|t|/d``: the most parallax the naive value can have against
+    any virtual image behind it, as an angle), blended out linearly up to twice that (see
+    :data:`options.HOLE_NAIVE`); None where that rule is off."""
     if not HOLE_NAIVE or cam_new is None:
         return None
     d = dr.maximum(dr.norm(ln.w - cam_old.eye), 1e-6)
@@ -218,15 +210,25 @@ def _put(m, n_pix: int, ln: Lanes, val):
     return out
 
 
-def _warped_geometry(m, n_pix, ln: Lanes, old: OldNode, taps: Taps, omega, cand, child_inside) -> dict:
-    """An internal node's warped geometry at ``p*`` (its children need it), full size."""
+def _warped_geometry(ctx: Context, ln: Lanes, old: OldNode, taps: Taps, omega, cand, child_inside) -> dict:
+    """An internal node's warped geometry at ``p*`` (its children need it), full size; with
+    ``old.sub``, also ``sub``: the node's subtree radiance as the old view saw it, read through the
+    parent's flow (as a leaf whose hit is refractive, see ``Warper``'s leaf_flow), else at ``p*``,
+    which the composite takes where a needed child of this node was not found
+    (:func:`specwarp.client.composite.fill_and_composite`)."""
+    m, n_pix = ctx.m, ctx.n
     nn = taps.lerp(m.Array3f, old.normal)
     nn = dr.select(dr.squared_norm(nn) > 1e-12, dr.normalize(nn), -omega)
     nn = dr.select(dr.dot(nn, omega) > 0.0, -nn, nn)
-    return dict(P=_put(m, n_pix, ln, taps.lerp_p(old.P)), inf=_put(m, n_pix, ln, taps.nearest_inf() & cand),
-                dir_in=_put(m, n_pix, ln, omega),
-                material=_put(m, n_pix, ln, dr.select(cand, taps.nearest(m.UInt32, old.material), 0)),
-                normal=_put(m, n_pix, ln, nn), inside=_put(m, n_pix, ln, child_inside & cand))
+    out = dict(P=_put(m, n_pix, ln, taps.lerp_p(old.P)), inf=_put(m, n_pix, ln, taps.nearest_inf() & cand),
+               dir_in=_put(m, n_pix, ln, omega),
+               material=_put(m, n_pix, ln, dr.select(cand, taps.nearest(m.UInt32, old.material), 0)),
+               normal=_put(m, n_pix, ln, nn), inside=_put(m, n_pix, ln, child_inside & cand))
+    if old.sub is not None:
+        nt = Taps(ctx, old.key, ln.p_d.x, ln.p_d.y, TAU_DIFFUSE, cand, pk=old.pk)
+        out["sub"] = _put(m, n_pix, ln, dr.select(cand & nt.valid, nt.lerp(m.Array3f, old.sub),
+                                                  taps.lerp(m.Array3f, old.sub)))
+    return out
 
 
 def _leaf_read(ctx: Context, old: OldNode, ln: Lanes, spec_leaf):
@@ -255,8 +257,7 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
                   old: OldNode, solver: str = "gn", eps_deg: float = 1.0, max_iter: int = 10,
                   px_tol: float | None = None, leaf=None, share: str | None = None, sibling: NewNode | None = None,
                   parent_delta: bool = False, cam_new: CamParams | None = None, fallback_deg: float = FALLBACK_DEG,
-                  agree_px: float = AGREE_PX, agree_mode: str = AGREE_MODE,
-                  verify_parent: bool = VERIFY_PARENT) -> NewNode:
+                  agree_px: float = AGREE_PX, agree_mode: str = AGREE_MODE) -> NewNode:
     """Stage 5: warp child node ``old`` (event ``R``/``T``) of the warped ``parent`` (paper §3.4).
 
     At every new pixel where the parent is valid and its material has this child, compute the new
@@ -270,8 +271,8 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     ``mode "parent"``: those lanes skip the solve; ``"fallback"``: only where the solve did not
     converge. ``px_tol`` (``gn``): see :func:`solve_gn`. ``parent_delta``: also return, in
     ``NewNode.delta_parent``, the Δ of the parent flow's candidate ``p_d`` (1e9 where undefined).
-    ``fallback_deg``, ``agree_px``, ``agree_mode``, ``verify_parent``: see :data:`FALLBACK_DEG`,
-    :data:`AGREE_PX` and :data:`VERIFY_PARENT`.
+    ``fallback_deg``, ``agree_px``, ``agree_mode``: see :data:`FALLBACK_DEG`, :data:`AGREE_PX` (and,
+    with the parallax rule, :data:`HOLE_NAIVE`).
 
     Siblings (the R and T children of one parent) share one compaction: ``share`` (the sibling's
     event) compacts the lanes where either is needed and keeps them, with the sibling's ``needed``,
@@ -308,13 +309,11 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     delta = dr.select(act, e, 1e9)
     it_f = m.Float(dr.select(act, it, 0))
     valid, loc = cand, p
-    rigid = _rigidity(cam_old, cam_new, ln, ig_out["zs"], p, cand, agree_px, agree_mode, ig_out["e_d"],
-                      eps_deg if verify_parent else 0.0)
+    rigid = _rigidity(cam_old, cam_new, ln, ig_out["zs"], p, cand, agree_px, agree_mode)
     if use_par is not None:
         valid, conv, rgb, loc, delta, it_f, rigid = _with_leaf_read(leaf[1], use_par, rgb_l, ln.p_d, cand, conv, rgb,
                                                                     p, delta, it_f, rigid)
-    hole_naive = _hole_naive(cam_old, cam_new, ln, conv, eps_deg) if rigid is not None and agree_mode == "parallax" \
-        else None
+    hole_naive = None if rigid is None or agree_mode != "parallax" else _hole_naive(cam_old, cam_new, ln, conv, eps_deg)
     # ``valid``: the node was read here (converged, or its best candidate, see FALLBACK_DEG);
     # ``converged``: Δ < ε (the statistics and the reported flows)
     res = NewNode(
@@ -327,14 +326,6 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     if share is not None and sibling is None:
         res.lanes, res.sibling_needed = ln.idx, ln.sibling_needed
     if old.material is not None:  # an internal node: its children need its warped geometry
-        for k, val in _warped_geometry(m, N, ln, old, taps, omega, cand, child_inside).items():
+        for k, val in _warped_geometry(ctx, ln, old, taps, omega, cand, child_inside).items():
             setattr(res, k, val)
-        if old.sub is not None:
-            # the node's subtree radiance as the old view saw it, read through the parent's flow (as
-            # a leaf whose hit is refractive, see ``Warper``'s leaf_flow), else at p*: what the
-            # composite takes where a needed child of this node was not found
-            # (:func:`specwarp.client.composite.fill_and_composite`)
-            nt = Taps(ctx, old.key, ln.p_d.x, ln.p_d.y, TAU_DIFFUSE, cand, pk=old.pk)
-            res.sub = _put(m, N, ln, dr.select(cand & nt.valid, nt.lerp(m.Array3f, old.sub),
-                                               taps.lerp(m.Array3f, old.sub)))
     return res

@@ -25,8 +25,7 @@ from .context import Clock, Context
 from .decode import decode_tree, leaf_specular, upload_rgb
 from .holes import push_pull
 from .kernels import CamParams, MaterialArrays, concat
-from .options import (AGREE_MODE, AGREE_MODES, AGREE_PX, FALLBACK_DEG, LEAF_FLOWS, METHODS, SOLVERS, VERIFY_PARENT,
-                      WINDOW_DEG, WarpOptions)
+from .options import AGREE_MODE, AGREE_MODES, AGREE_PX, FALLBACK_DEG, LEAF_FLOWS, METHODS, SOLVERS, WINDOW_DEG, WarpOptions
 from .pipeline import Stages, StageInputs, check_camera, run, stat_fractions
 from .types import BatchResult, Prepared, WarpResult
 
@@ -42,8 +41,7 @@ def _check_int(name: str, v, lo: int, hi: int | None = None, none_ok: bool = Fal
     return int(v)
 
 
-def _options(eps_deg, max_iter, fpi_iterations, leaf_flow, px_tol, fallback_deg, agree_px, agree_mode,
-             verify_parent=VERIFY_PARENT) -> WarpOptions:
+def _options(eps_deg, max_iter, fpi_iterations, leaf_flow, px_tol, fallback_deg, agree_px, agree_mode) -> WarpOptions:
     """The validated options (``WarpError`` naming the field)."""
     if not (np.isfinite(eps_deg) and 0 < eps_deg < 90):
         raise WarpError(f"eps_deg: expected a value in (0, 90), got {eps_deg!r}")
@@ -60,7 +58,7 @@ def _options(eps_deg, max_iter, fpi_iterations, leaf_flow, px_tol, fallback_deg,
     return WarpOptions(eps_deg=float(eps_deg), max_iter=_check_int("max_iter", max_iter, 0, none_ok=True),
                        fpi_iterations=int(fpi_iterations), leaf_flow=leaf_flow,
                        px_tol=None if px_tol is None else float(px_tol), fallback_deg=float(fallback_deg),
-                       agree_px=float(agree_px), agree_mode=agree_mode, verify_parent=bool(verify_parent))
+                       agree_px=float(agree_px), agree_mode=agree_mode)
 
 
 class Warper:
@@ -101,8 +99,6 @@ class Warper:
             value where the parallax between the surface and each needed node's virtual image
             (``"parallax"``) or each node's distance from its parent's flow (``"distance"``) is
             below ``agree_px`` pixels; 0: off.
-        verify_parent: with the parallax rule, also keep the naive warp's value where the parent
-            flow's candidate of every needed node already has Δ < ``eps_deg`` (``options.VERIFY_PARENT``).
         stages: the stage functions (:class:`~specwarp.client.pipeline.Stages`, the default); a
             subclass replaces one (the error budget's oracles).
     """
@@ -110,11 +106,10 @@ class Warper:
     def __init__(self, width: int, height: int, backend: str | None = None, *, eps_deg: float = 1.0,
                  max_iter: int | None = None, fpi_iterations: int = 4, frozen: bool = True, leaf_flow: str = "parent",
                  px_tol: float | None = None, fallback_deg: float = FALLBACK_DEG, agree_px: float = AGREE_PX,
-                 agree_mode: str = AGREE_MODE, stages: Stages | None = None, verify_parent: bool = VERIFY_PARENT):
+                 agree_mode: str = AGREE_MODE, stages: Stages | None = None):
         self.width = _check_int("width", width, 1, 16384)
         self.height = _check_int("height", height, 1, 16384)
-        self.options = _options(eps_deg, max_iter, fpi_iterations, leaf_flow, px_tol, fallback_deg, agree_px, agree_mode,
-                                verify_parent)
+        self.options = _options(eps_deg, max_iter, fpi_iterations, leaf_flow, px_tol, fallback_deg, agree_px, agree_mode)
         self.backend = _backend.init(backend) if backend is not None else _backend.current()
         self.m = _backend.dr_module(self.backend)
         self.ctx = Context(m=self.m, width=self.width, height=self.height)
