@@ -96,8 +96,8 @@ def test_chosen_delta_never_above_parent_flow_delta(curved, name):
 
 @pytest.mark.parametrize("name", ["au-torus", "chrome-sphere"])
 def test_hole_with_small_parallax_keeps_naive(curved, name):
-    """``options.HOLE_NAIVE``: where a child of the root is needed but its solve did not reach Δ < ε
-    (its best candidate, or a hole) and the eye's translation subtends less than ε at the root's hit
+    """The parallax rule's unverified-node fallback (``specular_flow._hole_naive``): where a child
+    of the root is needed but its solve did not reach Δ < ε (its best candidate, or a hole) and the eye's translation subtends less than ε at the root's hit
     (|t|/d < 1°), ours shows the naive warp's value."""
     from specwarp.poses.motions import make
 

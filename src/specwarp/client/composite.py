@@ -85,7 +85,7 @@ def rigid_share(ctx: Context, paths, nodes: dict, agree_mode: str = AGREE_MODE):
         # (each node against its parent: the product over a path is its rigidity against the root)
         r = nw.rigid if agree_mode == "parallax" else dr.select(nw.valid, nw.rigid, 0.0)
         a = dr.minimum(a, dr.select(nw.needed, r, 1.0))
-        if nw.hole_naive is not None:  # a needed node not found (options.HOLE_NAIVE)
+        if nw.hole_naive is not None:  # a needed node not found (specular_flow._hole_naive)
             hole = dr.maximum(hole, dr.select(nw.needed, nw.hole_naive, 0.0))
         anyk |= nw.needed
     return dr.select(rootw.valid & anyk, dr.maximum(a, hole), 0.0)

@@ -50,18 +50,6 @@ FALLBACK_DEG = 1e8
 #: under the pure turn; gating it by the Δ at the parent's flow, −0.15 dB there too.)
 AGREE_PX = 0.25
 AGREE_MODE = "parallax"
-#: with the parallax rule on: where a needed node's solve did not reach Δ < ε (unverified: its best
-#: candidate, or a hole that push–pull would fill from its neighbours, across silhouettes and
-#: objects), the pixel takes the naive warp's value if the eye's translation ``t`` subtends less
-#: than ``eps_deg`` at the parent's hit, ``|t|/d`` (the most parallax the naive value can have
-#: against a virtual image anywhere behind the surface), blended out linearly up to twice that (the
-#: parallax rule's blend). Measured (320×180, specular PSNR gain over naive, off -> on): depth 2
-#: glass-torus 3% sideways −0.49 -> +0.21, head −1.07 -> −0.23; room-xml 3% −0.74 -> −0.15, head
-#: −0.91 -> −0.12; glass-sphere head +0.25 -> +0.65; chrome-sphere head +1.67 -> +1.71; depth 1
-#: room-xml 3% −0.08 -> +0.04, head −0.26 -> −0.03; glass-panes and glass-slab head +0.03; every
-#: other row of docs/evaluation_results.md tried (10% sideways, pure turn, pool, coated floor,
-#: showcase) within 0.01 dB. (Applied to holes only, no candidate at all: about a quarter of that.)
-HOLE_NAIVE = True
 AGREE_MODES = ("parallax", "distance")
 
 

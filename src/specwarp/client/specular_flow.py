@@ -11,7 +11,7 @@ import drjit as dr
 
 from .decode import specular_direction
 from .kernels import CamParams, MaterialArrays, angle_deg
-from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG, HOLE_NAIVE
+from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG
 from .specular_solve import (GN_TOL_DEG, _direction_at, _direction_from_taps, _direction_jacobian,
                              _direction_jacobian_from_taps, solve_gd, solve_gn)
 from .taps import TAU_DIFFUSE, TAU_SPECULAR, Taps
@@ -187,9 +187,16 @@ def _hole_naive(cam_old, cam_new, ln: Lanes, conv, eps_deg: float):
     Δ < ε (unverified: a best candidate with a larger Δ, or a hole that push–pull would fill from
     its neighbours, across silhouettes): 1 where the eye's translation ``t`` subtends less than
     ``eps_deg`` at the parent's hit (``|t|/d``: the most parallax the naive value can have against
-    any virtual image behind it, as an angle), blended out linearly up to twice that (see
-    :data:`options.HOLE_NAIVE`); None where that rule is off."""
-    if not HOLE_NAIVE or cam_new is None:
+    any virtual image behind it, as an angle), blended out linearly up to twice that; None without
+    a new camera. Part of the parallax rule (``agree_mode="parallax"``, ``agree_px > 0``).
+
+    Measured (320×180, specular PSNR gain over naive, without -> with this rule): depth 2
+    glass-torus 3% sideways −0.49 -> +0.21, head −1.07 -> −0.23; room-xml 3% −0.74 -> −0.15, head
+    −0.91 -> −0.12; glass-sphere head +0.25 -> +0.65; chrome-sphere head +1.67 -> +1.71; depth 1
+    room-xml 3% −0.08 -> +0.04, head −0.26 -> −0.03; every other row of docs/evaluation_results.md
+    (10% sideways, pure turn, pool, coated floor, showcase) within 0.01 dB. (Applied to holes
+    only, no candidate at all: about a quarter of that.)"""
+    if cam_new is None:
         return None
     d = dr.maximum(dr.norm(ln.w - cam_old.eye), 1e-6)
     ang = dr.rad2deg(dr.norm(cam_new.eye - cam_old.eye) / d)
@@ -272,7 +279,7 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     converge. ``px_tol`` (``gn``): see :func:`solve_gn`. ``parent_delta``: also return, in
     ``NewNode.delta_parent``, the Δ of the parent flow's candidate ``p_d`` (1e9 where undefined).
     ``fallback_deg``, ``agree_px``, ``agree_mode``: see :data:`FALLBACK_DEG`, :data:`AGREE_PX` (and,
-    with the parallax rule, :data:`HOLE_NAIVE`).
+    with the parallax rule, :func:`_hole_naive`).
 
     Siblings (the R and T children of one parent) share one compaction: ``share`` (the sibling's
     event) compacts the lanes where either is needed and keeps them, with the sibling's ``needed``,

@@ -95,7 +95,7 @@ class NewNode:
     iters: Float | None = None
     converged: Bool | None = None
     rigid: Float | None = None
-    #: the share in [0, 1] of the naive warp's value where the node is a hole (``options.HOLE_NAIVE``)
+    #: the share in [0, 1] of the naive warp's value where the node is a hole (``specular_flow._hole_naive``)
     hole_naive: Float | None = None
     delta_parent: Float | None = None
     lanes: UInt32 | None = None
