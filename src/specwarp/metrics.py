@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from .color import srgb_encode, to_srgb8
+from .color import display, to_srgb8
 from .errors import SpecwarpError
 
 PSNR_CAP = 100.0
@@ -55,11 +55,6 @@ class MetricError(SpecwarpError, ValueError):
 
 
 # ---------------------------------------------------------------------------------------- inputs
-def display(img: np.ndarray) -> np.ndarray:
-    """The display image of the module convention: ``srgb_encode(clip(img, 0, 1))``, (H, W, 3) float32."""
-    return srgb_encode(np.clip(np.asarray(img, dtype=np.float32), 0.0, 1.0))
-
-
 def to_uint8(img: np.ndarray) -> np.ndarray:
     """(H, W, 3) uint8 of :func:`display` (what PNGs and figures show): :func:`specwarp.color.to_srgb8`."""
     return to_srgb8(img)
