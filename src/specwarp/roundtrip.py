@@ -158,8 +158,6 @@ def warp(warper, prepared, camera: Camera, label: str, *, solver: str | None = N
     return warper.warp(prepared, camera, **kw)
 
 
-do_warp = warp
-
 
 def _timings(res) -> dict[str, float]:
     t = getattr(res, "timings", None) or {}
@@ -189,7 +187,7 @@ class MethodResult:
         return jsonable({
             **self.metrics,
             "timings_ms": self.timings_ms,
-            "total_ms": sum(v for k, v in self.timings_ms.items() if k != "total") if "total" not in self.timings_ms else self.timings_ms["total"],
+            "total_ms": self.timings_ms.get("total", sum(self.timings_ms.values())),
             "wall_ms": self.wall_ms,
             "converged": self.converged,
             "holes": self.holes,

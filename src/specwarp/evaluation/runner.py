@@ -20,7 +20,7 @@ from .. import metrics as M
 from ..camera import Camera
 from ..errors import SpecwarpError
 from ..poses import motions as MO
-from ..roundtrip import (DEFAULT_METHODS, METHODS, MethodResult, Renderer, do_warp, jsonable, warp_and_score,  # noqa: F401
+from ..roundtrip import (DEFAULT_METHODS, METHODS, MethodResult, Renderer, jsonable, warp, warp_and_score,  # noqa: F401
                          warp_kwargs)
 from ..roundtrip import warper_for as _warper
 
@@ -188,7 +188,7 @@ def node_scores(warper, prepared, camera: Camera, label: str, gt_tree) -> dict:
     valid in both (:func:`specwarp.client.treeout.node_metrics`)."""
     from ..client.treeout import node_metrics
 
-    res = do_warp(warper, prepared, camera, label, **warp_kwargs(warper, return_nodes=True))
+    res = warp(warper, prepared, camera, label, **warp_kwargs(warper, return_nodes=True))
     data = getattr(res, "node_data", None) or {}
     if not data:
         return {}
