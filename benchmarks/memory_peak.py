@@ -15,11 +15,9 @@ import subprocess
 import sys
 import tempfile
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-SRC = os.path.join(os.path.dirname(HERE), "src")
-sys.path.insert(0, SRC)
+from _common import subprocess_env
 
-from specwarp import memory  # noqa: E402
+from specwarp import memory
 
 
 def peak_mib(args: list[str], env) -> float:
@@ -38,7 +36,7 @@ def main() -> None:
     ap.add_argument("--sizes", default="320x180,640x360,1280x720,2560x1440")
     ap.add_argument("--depths", default="1,2,3", help="depths > 1 are measured at the second size only")
     args = ap.parse_args()
-    env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = subprocess_env()
     sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes.split(",")]
     depths = [int(d) for d in args.depths.split(",")]
     jobs = [(w, h, 1) for w, h in sizes if 1 in depths] + [(*sizes[min(1, len(sizes) - 1)], d) for d in depths if d > 1]

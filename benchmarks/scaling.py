@@ -23,8 +23,7 @@ import subprocess
 import sys
 import tempfile
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-SRC = os.path.join(HERE, "..", "src")
+from _common import cpu_name, subprocess_env
 
 
 def _render(scene: str, w: int, h: int, depth: int, out: str) -> None:
@@ -105,7 +104,7 @@ def main(argv=None) -> int:
         return 0
     sizes = [tuple(map(int, s.split("x"))) for s in a.sizes.split(",")]
     depths = [int(d) for d in a.depths.split(",")]
-    env = dict(os.environ, PYTHONPATH=os.path.abspath(SRC) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = subprocess_env()
     rows = []
     load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
@@ -122,12 +121,7 @@ def main(argv=None) -> int:
                 print(f"depth {d} {w}x{h}: decode {r['decode_ms']:.1f} ms, ours-gn {r['ours-gn_ms']:.1f} ms, naive "
                       f"{r['naive_ms']:.1f} ms, peak +{r['peak_mib']:.0f} MiB ({mp:.2f} MP)", file=sys.stderr, flush=True)
     load1 = os.getloadavg()[0]
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
+    cpu = cpu_name() or platform.machine()
     print(f"{a.scene}, sideways-turn, median of {a.runs} runs, frozen warp (the default Warper), backend llvm; "
           f"{cpu}, {os.cpu_count()} cores, load average {load0:.1f} before / {load1:.1f} after\n")
     print("| depth | nodes | size | MP | decode ms | ours-gn ms | naive ms | decode+ours ms/MP | peak MiB | MiB/MP |")
