@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import math
 import re
-import sys
 
 #: The one per-side image size limit of every command (render, warp, serve, simulate, demo, eval,
 #: bench, ...). Whether a size also fits in memory is checked by :func:`specwarp.memory.check`.
@@ -112,7 +111,7 @@ def seconds(*, gt=None, ge=None, lt=None, le=None, unit: str = "s", zero: str | 
     ``unit`` (``s``, or ``ms`` for network latencies). Bounds are in seconds."""
     b = _bounds_text(*(None if x is None else x / _UNITS[unit] for x in (gt, ge, lt, le)))
     eg = "100ms, 0.1s or 100" if unit == "ms" else "2, 2s or 1500ms"
-    what = (f"a finite duration" + (f" {b} {unit}" if b else "") + f" (like {eg})"
+    what = ("a finite duration" + (f" {b} {unit}" if b else "") + f" (like {eg})"
             + (f" (or 0: {zero})" if zero else ""))
 
     def conv(text: str) -> float:

@@ -34,9 +34,9 @@ from ..atomic import atomic_open
 from ..color import to_srgb8  # the recorded PNGs' bytes (docs/conventions.md §3)
 from ..poses.trajectory import pose_source
 from . import protocol as P
-from .client_config import METHODS, ClientConfig, ClientError  # noqa: F401 - the client's public names
-from .netside import NetworkSide, Received, Slot  # noqa: F401
-from .recorder import DisplayRecord, Recorder, Window  # noqa: F401
+from .client_config import ClientConfig, ClientError
+from .netside import NetworkSide, Received
+from .recorder import DisplayRecord, Recorder, Window
 
 log = logging.getLogger("specwarp.streaming.client")
 

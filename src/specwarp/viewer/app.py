@@ -33,7 +33,7 @@ import numpy as np
 from ..camera import Camera
 from ..errors import SpecwarpError
 from . import poses as PO
-from .config import METHODS, SOLVERS, VIEWS, ViewerConfig, ViewerError  # noqa: F401 - the viewer's public names
+from .config import VIEWS, ViewerConfig, ViewerError  # noqa: F401 - the viewer's public names
 from ..color import to_srgb8_fast  # noqa: F401 (the one 8-bit path; its old home was here)
 from .engine import Engine, crop_tree  # noqa: F401
 from .serverproc import ServerProcess

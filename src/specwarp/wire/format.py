@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 from ..camera import Camera
 from ..materials import Material, MaterialTable
-from .depth import HALF, MAX_DEPTH  # noqa: F401  (MAX_DEPTH: the largest depth a frame carries)
+from .depth import HALF
 from .depth import NAMES as DEPTH_NAMES
 from .errors import CorruptHeader
 
