@@ -47,10 +47,10 @@ import numpy as np
 
 from ..errors import WarpError
 from ..raytree import child_path, node_depth, preorder
-from .composite import local_radiance, naive_read, rigid_share
+from .composite import fresnel_weights, local_radiance, naive_read, rigid_share
 from .context import Context
 from .holes import push_pull_many
-from .kernels import CamParams, MaterialArrays, concat, sum1
+from .kernels import CamParams, MaterialArrays, concat, finite3, sum1
 from .options import FILLS, METHODS, SOLVERS, WarpOptions
 from .pipeline import Stages, StageInputs, check_camera, node_stats, stat_fractions, tree_shape, warp_nodes
 from .taps import TAU_DIFFUSE, Taps
@@ -157,10 +157,6 @@ def _samples(ctx, opts, stages, prepared, cameras, method, solver, mean, per_sam
     return acc, images_dr, stats, sample_ms
 
 
-def _finite(m, img):
-    return m.Array3f(*(dr.select(dr.isfinite(img[c]), img[c], 0.0) for c in range(3)))
-
-
 def _download(ctx, prepared, method, mean, per_sample, acc, images_dr, stats, n_s, timings) -> dict:
     """The mean (or the S images) and the statistics, in one host copy each: BatchResult's fields."""
     m, W, H, N = ctx.m, ctx.width, ctx.height, ctx.n
@@ -175,7 +171,7 @@ def _download(ctx, prepared, method, mean, per_sample, acc, images_dr, stats, n_
             image_dr = acc * inv
         else:
             image_dr, coverage = _finish_mean(ctx, acc, inv)
-        image_dr = _finite(m, image_dr)
+        image_dr = finite3(m, image_dr)
         dr.eval(image_dr)
         dr.sync_thread()
         timings["fill"] = (time.perf_counter() - t) * 1e3
@@ -183,7 +179,7 @@ def _download(ctx, prepared, method, mean, per_sample, acc, images_dr, stats, n_
         image = np.asarray(dr.ravel(image_dr).numpy(), dtype=np.float32).reshape(H, W, 3)
     else:
         for img in images_dr:
-            img = _finite(m, img)
+            img = finite3(m, img)
             out_dr.append(img)
             images.append(np.asarray(dr.ravel(img).numpy(), dtype=np.float32).reshape(H, W, 3))
     names = list(stats[0])
@@ -230,10 +226,8 @@ def _subtree(ctx: Context, mats, p, nodes_new):
 
 def _root_weights(mats, rootw):
     """Fresnel weights ``{"R": w_R, "T": w_T}`` of the root's material at the new view (as
-    :func:`~specwarp.client.composite.local_radiance`)."""
-    cos_i = dr.abs(dr.dot(rootw.dir_in, rootw.normal))
-    cos_i = dr.select(rootw.inside, -cos_i, cos_i)
-    w_r, w_t = mats.weights(rootw.material, cos_i, rootw.valid)
+    :func:`~specwarp.client.composite.fresnel_weights`)."""
+    w_r, w_t = fresnel_weights(mats, rootw)
     return {"R": w_r, "T": w_t}
 
 

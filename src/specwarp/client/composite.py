@@ -51,13 +51,19 @@ def local_radiance(ctx: Context, mats: MaterialArrays, p: str, nodes: dict, fill
     return _add_children(mats, node, nodes, kids, filled_children, m.Array3f(c))
 
 
+def fresnel_weights(mats: MaterialArrays, node: NewNode):
+    """The composite weights ``(w_R, w_T)`` of ``node``'s material at the new view, at
+    ``cos θ = −dir_in·n`` (negative when the ray travels inside the medium)."""
+    cos_i = dr.abs(dr.dot(node.dir_in, node.normal))
+    cos_i = dr.select(node.inside, -cos_i, cos_i)
+    return mats.weights(node.material, cos_i, node.valid)
+
+
 @dr.syntax
 def _add_children(mats: MaterialArrays, node: NewNode, nodes: dict, kids, filled_children: dict, c):
     """``c + Σ_c w_c·F(c)`` on the node's non-diffuse pixels (a symbolic ``if``), ``c`` elsewhere."""
     if dr.hint(node.valid & (mats.kind_of(node.material, node.valid) != KIND_DIFFUSE), label="composite children"):
-        cos_i = dr.abs(dr.dot(node.dir_in, node.normal))
-        cos_i = dr.select(node.inside, -cos_i, cos_i)
-        w_r, w_t = mats.weights(node.material, cos_i, node.valid)
+        w_r, w_t = fresnel_weights(mats, node)
         for e, cp in kids:
             # (``NewNode.weight``: given weights, the error budget's Fresnel oracle)
             wgt = nodes[cp].weight if nodes[cp].weight is not None else (w_r if e == "R" else w_t)
@@ -72,14 +78,14 @@ def rigid_share(ctx: Context, paths, nodes: dict, agree_mode: str = AGREE_MODE):
     ``clip(2 − parallax/agree_px, 0, 1)``), or the largest ``NewNode.hole_naive`` of a needed node
     that was not found, if larger; 0 where the root was not found or no child is needed.
     None where the rule is off (``agree_px`` 0: no ``rigid``) or the tree has no children."""
-    m, width, height = ctx.m, ctx.width, ctx.height
+    m = ctx.m
     rootw = nodes["D"]
     kids = [p for p in paths if p != "D"]
     if not kids or any(nodes[p].rigid is None for p in kids):
         return None
     a = m.Float(1.0)
     hole = m.Float(0.0)
-    anyk = dr.zeros(m.Bool, width * height)
+    anyk = dr.zeros(m.Bool, ctx.n)
     for p in kids:
         nw = nodes[p]
         # (each node against its parent: the product over a path is its rigidity against the root)

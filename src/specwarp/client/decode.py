@@ -14,8 +14,8 @@ import drjit as dr
 from ..raytree import parent_of
 from .composite import node_radiance
 from .context import Context
-from .kernels import (KIND_DIELECTRIC, KIND_DIFFUSE, KIND_THIN, CamParams, MaterialArrays, concat, interleave,
-                      pixel_grid, reflect, refract, sum1, total)
+from .kernels import (KIND_DIELECTRIC, KIND_DIFFUSE, KIND_THIN, CamParams, MaterialArrays, concat, finite3,
+                      interleave, pixel_grid, reflect, refract, sum1, total)
 from .normals import BLOCK, reconstruct_normals
 from .types import Array3f, Bool, Float, NewNode, OldNode, UInt32
 
@@ -73,8 +73,7 @@ def upload_rgb(m, flat, n: int):
     8 pixels as three packets and writes each channel as one packet (instead of three stride-3
     gathers per pixel); bit-identical."""
     if n % BLOCK:
-        rgb = dr.unravel(m.Array3f, flat)
-        return m.Array3f(*(dr.select(dr.isfinite(rgb[c]), rgb[c], 0.0) for c in range(3)))
+        return finite3(m, dr.unravel(m.Array3f, flat))
     L = n // BLOCK
     lane = dr.arange(m.UInt32, L)
     v = []

@@ -111,6 +111,12 @@ def sum1(m, x, active=True):
     return buf
 
 
+def finite3(m, rgb):
+    """``rgb`` (Array3f) with its non-finite channel values set to 0 (the NaN guard of an upload
+    and of a warp's output image)."""
+    return m.Array3f(*(dr.select(dr.isfinite(rgb[c]), rgb[c], 0.0) for c in range(3)))
+
+
 def concat(m, arrays):
     """The Float arrays ``arrays`` one after the other, as one Float array (on the device)."""
     out = dr.zeros(m.Float, sum(dr.width(a) for a in arrays))

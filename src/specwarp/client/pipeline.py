@@ -28,7 +28,7 @@ from .composite import fill_and_composite, keep_naive_where_rigid
 from .context import Context
 from .diffuse_flow import diffuse_flow, warp_diffuse_child, warp_root
 from .holes import push_pull
-from .kernels import CamParams, MaterialArrays, sum1
+from .kernels import CamParams, MaterialArrays, finite3, sum1
 from .options import WarpOptions
 from .specular_flow import specular_flow
 from .taps import TAU_DIFFUSE, Taps
@@ -129,7 +129,7 @@ class Stages:
             stats["D.valid"] = sum1(m, 1.0, ok)
         else:
             img = _composite(ctx, opts, inp, nodes_new, filled, method, paths, stats)
-        img = m.Array3f(*(dr.select(dr.isfinite(img[c]), img[c], 0.0) for c in range(3)))
+        img = finite3(m, img)
         out = {"image": img, "stats": stats}
         if flat:
             out["flat"] = dr.ravel(img)

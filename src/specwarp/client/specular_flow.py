@@ -19,8 +19,6 @@ from .types import Array2f, Array3f, Bool, NewNode, OldNode, UInt32
 from .context import Context
 
 
-
-
 def initial_guess(ctx: Context, cam_old: CamParams, old: OldNode, event: str, w, n, v, omega, p_d, active,
                   jacobian: bool = False, done_deg: float | None = None, out: dict | None = None):
     """The blended initial guess of docs/conventions.md §4: the diffuse guess ``p_d`` and a specular guess
@@ -285,8 +283,7 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     event) compacts the lanes where either is needed and keeps them, with the sibling's ``needed``,
     in ``NewNode.lanes``/``sibling_needed``; the sibling passes this node as ``sibling`` and reuses
     both (one full-size mask kernel and one ``dr.compress`` less)."""
-    m, width, height = ctx.m, ctx.width, ctx.height
-    N = width * height
+    m, N = ctx.m, ctx.n
     ln = compact_lanes(m, N, mats, event, parent, share, sibling)
     omega, ok, child_inside = specular_direction(ctx, mats, event, ln.v, ln.n, ln.mat, ln.inside, ln.act)
     act, use_par = ln.act, None
