@@ -145,3 +145,33 @@ def test_server_sent_normals_roundtrip_and_gain(curved):
     ref, m = new.composite, new.tree.root_specular_mask()
     s0, s1 = (psnr_box2(ref, warper.warp(warper.prepare(t), cam2).image, m) for t in (t0, t1))
     assert s1 >= s0 + 2.0, (s0, s1)
+
+
+#: refracted internal nodes whose normals turn fast (``specular_flow._unsure_at``): ours − naive
+#: at depth 2, 160×90, unfiltered / 2×2 (specular pixels), measured without -> with the rule:
+#: glass-torus head −0.36 / −0.33 -> +0.01 / +0.04; room-xml 3 % sideways −1.20 / −1.67 -> +0.01 / +0.04
+UNSURE_CASES = [("glass-torus", "head", 1.0), ("room-xml", "sideways", 0.03)]
+
+
+@pytest.mark.parametrize("scene_name,motion,mag", UNSURE_CASES)
+def test_refracted_subtree_with_unsure_normals_not_worse_than_naive(backend_name, scene_name, motion, mag):
+    """Depth 2, curved glass (a torus tube, a small ball): where the normals that place a refracted
+    node and refract its children turn fast, ours keeps the old subtree through the parent's flow
+    and stays within 0.1 dB of naive on the specular pixels and the whole image, unfiltered and
+    after the 2×2 box filter, against the renderer's image of the new view."""
+    from specwarp.client import Warper
+    from specwarp.metrics import psnr
+    from specwarp.poses.motions import make
+    from specwarp.server import load_scene, render
+
+    sc = load_scene(scene_name, environment="ambient")
+    cams = make(motion, sc, mag, width=W, height=H)
+    old, new = render(sc, cams[0], depth=2), render(sc, cams[-1], depth=2)
+    ref, spec = new.composite, new.tree.root_specular_mask()
+    warper = Warper(W, H)
+    prep = warper.prepare(old.tree)
+    img = {m: warper.warp(prep, cams[-1], method=m).image for m in ("ours", "naive")}
+    for f in (psnr, psnr_box2):
+        for mask in (spec, None):
+            o, n = f(ref, img["ours"], mask), f(ref, img["naive"], mask)
+            assert o >= n - 0.1, (f.__name__, mask is None, o, n)

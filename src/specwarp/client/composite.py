@@ -141,9 +141,18 @@ def _unverified_subtree(p: str, nodes: dict, rad):
     +0.25, glass-torus 3% sideways −0.54 -> −0.49, head −1.18 -> −1.07, 10% +0.15 -> +0.48;
     room-xml 3% −0.92 -> −0.74, head −1.11 -> −0.91, 10% +0.46 -> +0.64; glass-panes 10% +5.42 ->
     +5.55; every other row tried within 0.01 dB (160×90 glass ball at 10%: +0.77 -> +1.92)."""
+    use = unverified_mask(p, nodes)
+    return rad if use is None else dr.select(use, nodes[p].sub, rad)
+
+
+def unverified_mask(p: str, nodes: dict):
+    """Where :func:`_unverified_subtree` replaces node ``p``'s subtree radiance by ``NewNode.sub``:
+    the node was found and a needed child of it was not, or its estimated normal is unsure there
+    (``NewNode.unsure``, :func:`specwarp.client.specular_flow._unsure_at`); None: nowhere (no
+    ``sub`` or no children). Also the batched warp's rule (:mod:`specwarp.client.batch`)."""
     node = nodes[p]
     if node.sub is None:
-        return rad
+        return None
     miss = None
     for e in "RT":
         cp = child_path(p, e)
@@ -151,8 +160,10 @@ def _unverified_subtree(p: str, nodes: dict, rad):
             m_ = nodes[cp].needed & ~nodes[cp].valid
             miss = m_ if miss is None else (miss | m_)
     if miss is None:
-        return rad
-    return dr.select(node.valid & miss, node.sub, rad)
+        return None
+    if node.unsure is not None:  # its estimated normal turns too fast
+        miss = miss | node.unsure
+    return node.valid & miss
 
 
 def fill_and_composite(ctx: Context, mats: MaterialArrays, paths: list[str], nodes: dict, mark=None,

@@ -11,7 +11,7 @@ import drjit as dr
 
 from .decode import specular_direction
 from .kernels import CamParams, MaterialArrays, angle_deg
-from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG
+from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG, UNSURE_TURN
 from .specular_solve import (GN_TOL_DEG, _direction_at, _direction_from_taps, _direction_jacobian,
                              _direction_jacobian_from_taps, solve_gd, solve_gn)
 from .taps import TAU_DIFFUSE, TAU_SPECULAR, Taps
@@ -201,6 +201,50 @@ def _hole_naive(cam_old, cam_new, ln: Lanes, conv, eps_deg: float):
     return dr.select(ln.act & ~conv, dr.clip(2.0 - ang * (1.0 / eps_deg), 0.0, 1.0), 0.0)
 
 
+def normal_turn(taps: Taps, tn):
+    """The largest angle (degrees) between the estimated normals ``tn`` of two horizontally or
+    vertically adjacent taps of ``taps`` that both take part in the fetch: how fast the normal
+    field turns per pixel there (0 where fewer than two adjacent taps do)."""
+    turn = taps.m.Float(0.0)
+    for a, b in ((0, 1), (2, 3), (0, 2), (1, 3)):
+        both = taps.ok[a] & taps.ok[b] & (taps.w[a] > 0.0) & (taps.w[b] > 0.0)
+        turn = dr.maximum(turn, dr.select(both, angle_deg(tn[a], tn[b]), 0.0))
+    return turn
+
+
+def warped_normal_turn(ctx: Context, node: NewNode, ln: Lanes):
+    """The largest angle (degrees) between the warped normal of ``node`` (the parent of the lanes
+    ``ln``) at each lane's new pixel and at its four neighbours on the same surface (valid, finite,
+    same material): how fast the parent's normal field turns per new pixel there."""
+    m, width, height = ctx.m, ctx.width, ctx.height
+    x, y = m.Int32(ln.idx % width), m.Int32(ln.idx // width)
+    turn = m.Float(0.0)
+    for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        xx, yy = x + dx, y + dy
+        inb = ln.act & (xx >= 0) & (xx < width) & (yy >= 0) & (yy < height)
+        j = m.UInt32(dr.clip(yy, 0, height - 1) * width + dr.clip(xx, 0, width - 1))
+        ok = inb & dr.gather(m.Bool, node.valid, j, inb)
+        ok &= ~dr.gather(m.Bool, node.inf, j, ok) & (dr.gather(m.UInt32, node.material, j, ok) == ln.mat)
+        turn = dr.maximum(turn, dr.select(ok, angle_deg(ln.n, dr.gather(m.Array3f, node.normal, j, ok)), 0.0))
+    return turn
+
+
+def _unsure_at(cam_old, cam_new, ln: Lanes, eps_deg: float):
+    """The normal turn per pixel (degrees) from which a refracted internal node's geometry is less
+    trustworthy than the naive value (``NewNode.unsure``), per lane: ``UNSURE_TURN`` times the
+    larger of ε and ``|t|/d``, the most parallax the naive value can have against any virtual
+    image behind the parent's hit (as :func:`_hole_naive`). The normals are a 7×7 blur (σ 1.5 px)
+    of cross products of depth differences: where the normal field turns fast (a small curved body,
+    a rim, where the window is truncated) the blur's error grows with that turn; the parent's
+    normal places the node (its refracted ray) and the node's own normal refracts its children
+    once more. None without a new camera."""
+    if cam_new is None:
+        return None
+    d = dr.maximum(dr.norm(ln.w - cam_old.eye), 1e-6)
+    ang = dr.rad2deg(dr.norm(cam_new.eye - cam_old.eye) / d)
+    return UNSURE_TURN * dr.maximum(ang, eps_deg)
+
+
 def _put(m, n_pix: int, ln: Lanes, val):
     """A lane value scattered back to a full-size image. Masks (Bool) start from zeros and get the
     needed lanes. Every other field is written on *all* compacted lanes, so it is defined wherever
@@ -215,20 +259,33 @@ def _put(m, n_pix: int, ln: Lanes, val):
     return out
 
 
-def _warped_geometry(ctx: Context, ln: Lanes, old: OldNode, taps: Taps, omega, cand, child_inside) -> dict:
+def _warped_geometry(ctx: Context, ln: Lanes, old: OldNode, taps: Taps, omega, cand, child_inside,
+                     unsure_at=None) -> dict:
     """An internal node's warped geometry at ``p*`` (its children need it), full size; with
     ``old.sub``, also ``sub``: the node's subtree radiance as the old view saw it, read through the
     parent's flow (as a leaf whose hit is refractive, see ``Warper``'s leaf_flow), else at ``p*``,
     which the composite takes where a needed child of this node was not found
-    (:func:`specwarp.client.composite.fill_and_composite`)."""
+    (:func:`specwarp.client.composite.fill_and_composite`); with ``unsure_at`` (``(at, the parent's
+    turn)`` per lane, :func:`_unsure_at`, :func:`warped_normal_turn`), also ``unsure``: where the
+    parent's normal turns by ``at`` or more per pixel, or the node's own across the taps at ``p*``
+    (:func:`normal_turn`) by twice that, which the composite treats the same way."""
     m, n_pix = ctx.m, ctx.n
-    nn = taps.lerp(m.Array3f, old.normal)
+    # (the four taps' normals, read once: the interpolated normal and, for ``unsure``, its turn)
+    tn = [dr.gather(m.Array3f, old.normal, taps.idx[k], taps.ok[k] & (taps.w[k] > 0.0)) for k in range(4)]
+    nn = dr.zeros(m.Array3f)
+    for k in range(4):
+        nn += taps.w[k] * tn[k]
     nn = dr.select(dr.squared_norm(nn) > 1e-12, dr.normalize(nn), -omega)
     nn = dr.select(dr.dot(nn, omega) > 0.0, -nn, nn)
     out = dict(P=_put(m, n_pix, ln, taps.lerp_p(old.P)), inf=_put(m, n_pix, ln, taps.nearest_inf() & cand),
                dir_in=_put(m, n_pix, ln, omega),
                material=_put(m, n_pix, ln, dr.select(cand, taps.nearest(m.UInt32, old.material), 0)),
                normal=_put(m, n_pix, ln, nn), inside=_put(m, n_pix, ln, child_inside & cand))
+    if unsure_at is not None:
+        # the parent's warped normal turns by ``unsure_at`` per new pixel, or the node's own by
+        # twice that per old pixel (measured: docs/client.md, "Never worse than naive")
+        at, par_turn = unsure_at
+        out["unsure"] = _put(m, n_pix, ln, cand & ((par_turn >= at) | (normal_turn(taps, tn) >= 2.0 * at)))
     if old.sub is not None:
         nt = Taps(ctx, old.key, ln.p_d.x, ln.p_d.y, TAU_DIFFUSE, cand, pk=old.pk)
         out["sub"] = _put(m, n_pix, ln, dr.select(cand & nt.valid, nt.lerp(m.Array3f, old.sub),
@@ -330,6 +387,9 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     if share is not None and sibling is None:
         res.lanes, res.sibling_needed = ln.idx, ln.sibling_needed
     if old.material is not None:  # an internal node: its children need its warped geometry
-        for k, val in _warped_geometry(ctx, ln, old, taps, omega, cand, child_inside).items():
+        unsure_at = None
+        if event == "T" and hole_naive is not None:
+            unsure_at = (_unsure_at(cam_old, cam_new, ln, eps_deg), warped_normal_turn(ctx, parent, ln))
+        for k, val in _warped_geometry(ctx, ln, old, taps, omega, cand, child_inside, unsure_at).items():
             setattr(res, k, val)
     return res

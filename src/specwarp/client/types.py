@@ -105,6 +105,9 @@ class NewNode:
     #: an internal child node: ``OldNode.sub`` read through the parent's flow (else at ``loc``),
     #: where ``valid``; the composite's fallback where a needed child was not found
     sub: Array3f | None = None
+    #: a refracted internal node: its estimated normal is less trustworthy than the naive value
+    #: here (``specular_flow._unsure_at``); the composite then takes ``sub`` as where a child is missing
+    unsure: Bool | None = None
 
     def found(self) -> Bool:
         """Where the node counts as found (``converged``, else ``valid``)."""
