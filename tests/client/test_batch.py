@@ -158,3 +158,31 @@ def test_bad_input_is_a_clear_error(batch_setup):
         expose(warper, prep, [])
     with pytest.raises(WarpError, match=r"cameras\[0\]: expected size"):
         expose(warper, prep, [cams[0].with_size(80, 45)])
+
+
+def test_depth2_batch_parity_with_single_warps(backend_name):
+    """A depth-2 glass torus (refracted internal nodes: the old-subtree rules of
+    ``composite._unverified_subtree``): ``mean=False`` gives each single warp's image (1e-5), and
+    ``fill="once"`` of one camera equals the single warp (1e-4) wherever the root and every needed
+    child of the root were found: an internal child whose own child is missing (or whose normals
+    are unsure) takes its old subtree in both, so it counts as complete, not as a hole to fill."""
+    from specwarp.client import Warper
+    from specwarp.poses.motions import make
+    from specwarp.server import load_scene, render
+
+    scene = load_scene("glass-torus", environment="ambient")
+    cams = [make("head", scene, 1.0, width=W, height=H)[-1], make("sideways", scene, 0.03, width=W, height=H)[-1]]
+    tree = render(scene, scene.default_camera(W, H), depth=2).tree
+    warper = Warper(W, H, frozen=False)
+    prep = warper.prepare(tree)
+    singles = [warper.warp(prep, c, return_nodes=True, return_flows=True) for c in cams]
+    many = warper.warp_many(prep, cams, mean=False)
+    for img, s in zip(many.images, singles):
+        np.testing.assert_allclose(img, s.image, atol=1e-5)
+    for cam, s in zip(cams, singles):
+        once = warper.warp_many(prep, [cam], fill="once").image
+        ok = s.nodes["D"][1].copy()
+        for p in ("R", "T"):
+            ok &= s.nodes[p][1] | ~np.isfinite(s.delta[p])  # found where solved
+        assert ok.mean() > 0.5
+        np.testing.assert_allclose(once[ok], s.image[ok], atol=1e-4)
