@@ -65,6 +65,9 @@ def exact_flow(old, new, cam_old, cam_new):
 def oracle_stages_class():
     import drjit as dr
 
+    from dataclasses import replace
+
+    from specwarp.client import packets
     from specwarp.client.diffuse_flow import diffuse_flow, warp_root
     from specwarp.client.pipeline import Stages
     from specwarp.client.types import NewNode
@@ -95,6 +98,9 @@ def oracle_stages_class():
 
         def child(self, ctx, opts, inp, p, parent, rootw, method, solver, sibling=None, parent_delta=False):
             nw = super().child(ctx, opts, inp, p, parent, rootw, method, solver, sibling, parent_delta)
+            # (the fields as lazy reads of the node's packets, which are dropped: fields replaced below
+            # must be what the later stages read)
+            nw = replace(packets.unpack(ctx.m, ctx.n, nw), packets=None)
             o = self.oracle
             if "nodes" in o and p in o["nodes"]:
                 rgb, ok = o["nodes"][p]

@@ -52,6 +52,7 @@ from .context import Context
 from .holes import push_pull_many
 from .kernels import CamParams, MaterialArrays, concat, finite3, sum1
 from .options import FILLS, METHODS, SOLVERS, WarpOptions
+from .packets import unpack
 from .pipeline import Stages, StageInputs, check_camera, node_stats, stat_fractions, tree_shape, warp_nodes
 from .taps import TAU_DIFFUSE, Taps
 from .types import BatchResult, Prepared
@@ -128,6 +129,7 @@ def _samples(ctx, opts, stages, prepared, cameras, method, solver, mean, per_sam
         return fin["image"], fin["stats"]
 
     def accumulate(i, nn, a):
+        nn = {p: unpack(m, ctx.n, nw) for p, nw in nn.items()}
         return _accumulate(ctx, opts, i.materials(ctx), i, method, paths, nn, a), _stats(ctx, method, paths, nn)
 
     acc, n_s = None, len(cameras)

@@ -30,6 +30,7 @@ from .diffuse_flow import diffuse_flow, warp_diffuse_child, warp_root
 from .holes import push_pull
 from .kernels import CamParams, MaterialArrays, finite3, sum1
 from .options import WarpOptions
+from .packets import pack, unpack
 from .specular_flow import specular_flow
 from .taps import TAU_DIFFUSE, Taps
 from .types import Array3f, Bool, Float, NewNode, OldNode
@@ -80,9 +81,9 @@ class Stages:
         ctx.mark("diffuse_flow", loc, valid)
         if method == "naive":
             return NewNode(valid=valid, needed=m.Bool(valid) | True, loc=loc, P=None, inf=None, dir_in=None, rgb=None)
-        rootw = warp_root(ctx, inp.cam_new, root_old, loc, valid, inp.materials(ctx))
-        ctx.mark("warp_nodes.D", rootw.rgb, rootw.P, rootw.dir_in, rootw.valid,
-                 *[a for a in (rootw.naive, rootw.inf, rootw.normal, rootw.material, rootw.inside) if a is not None])
+        # (packed: six full-size outputs instead of eighteen, see :mod:`specwarp.client.packets`)
+        rootw = pack(m, ctx.n, warp_root(ctx, inp.cam_new, root_old, loc, valid, inp.materials(ctx)))
+        ctx.mark("warp_nodes.D", rootw.valid, *_outputs(rootw))
         return rootw
 
     def child(self, ctx: Context, opts: WarpOptions, inp: StageInputs, p: str, parent: NewNode, rootw: NewNode,
@@ -94,11 +95,13 @@ class Stages:
         flow, hit a refractive surface, its radiance is view-dependent and its Z is not the depth
         of what it shows; there it is read through the parent's flow (``leaf_flow = "parent"``;
         those lanes skip the solve) or where the specular flow did not converge (``"fallback"``)."""
+        m, n = ctx.m, ctx.n
         mats = inp.materials(ctx)
         old = inp.nodes[p]
+        parent, rootw, sibling = (unpack(m, n, x) for x in (parent, rootw, sibling))
         if method != "ours":
-            nw = warp_diffuse_child(ctx, mats, p[-1], parent, old, rootw.loc)
-            ctx.mark(f"warp_nodes.{p}", nw.rgb, nw.valid, nw.P)
+            nw = pack(m, n, warp_diffuse_child(ctx, mats, p[-1], parent, old, rootw.loc))
+            ctx.mark(f"warp_nodes.{p}", nw.valid, *_outputs(nw))
             return nw
         spec_leaf = inp.leaf_specular.get(p)
         leaf = (spec_leaf, opts.leaf_flow) if spec_leaf is not None and opts.leaf_flow != "specular" else None
@@ -107,11 +110,7 @@ class Stages:
                            px_tol=opts.px_tol, leaf=leaf, share=share, sibling=sibling, parent_delta=parent_delta,
                            cam_new=inp.cam_new, fallback_deg=opts.fallback_deg, agree_px=opts.agree_px,
                            agree_mode=opts.agree_mode)
-        if leaf is not None:
-            ctx.mark(f"specular_flow.{p}", nw.rgb, nw.valid, nw.loc, nw.delta, nw.iters)
-        else:
-            ctx.mark(f"specular_flow.{p}", nw.rgb, nw.valid, nw.loc, nw.delta,
-                     *[a for a in (nw.P, nw.normal, nw.material, nw.inside) if a is not None])
+        ctx.mark(f"specular_flow.{p}", nw.valid, nw.converged, *_outputs(nw))
         return nw
 
     def finish(self, ctx: Context, opts: WarpOptions, inp: StageInputs, nodes_new: dict, filled: dict | None,
@@ -122,6 +121,7 @@ class Stages:
         as one kernel). Returns ``{"image", "stats"[, "flat"]}``."""
         m = ctx.m
         stats: dict = {}
+        nodes_new = {p: unpack(m, ctx.n, nw) for p, nw in nodes_new.items()}
         if method == "none":
             img = m.Array3f(inp.old_composite)
         elif method == "naive":
@@ -136,6 +136,12 @@ class Stages:
         ctx.mark("composite" if method == "none" else "hole_fill.D", *[v for k, v in out.items() if k != "stats"],
                  *stats.values())
         return out
+
+
+def _outputs(nw: NewNode) -> list:
+    """What a stage evaluates of the node it returns: its packets and its full-size masks."""
+    masks = (nw.rgb, nw.P, nw.inf, nw.inside, nw.unsure, nw.material, nw.normal)  # (unpacked: as they are)
+    return [*(nw.packets or {}).values(), *(a for a in masks if a is not None)]
 
 
 def _naive_image(ctx: Context, inp: StageInputs, rootw: NewNode, filled: dict | None):
@@ -241,7 +247,8 @@ def run(ctx: Context, opts: WarpOptions, stages: Stages, inp: StageInputs, metho
     # outlives a recording, their lazy finest level was evaluated as one more full-size kernel
     filled = None if frozen else {}
     fin = call("finish", lambda i, nn: stages.finish(ctx, opts, i, nn, filled, method, paths, flat=True), inp, nodes_new)
-    return fin, nodes_new, filled
+    # (the nodes' fields as lazy reads of their packets: evaluated only if read)
+    return fin, {p: unpack(ctx.m, ctx.n, nw) for p, nw in nodes_new.items()}, filled
 
 
 def check_camera(camera, width: int, height: int, field_name: str = "camera") -> None:

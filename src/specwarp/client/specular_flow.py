@@ -17,6 +17,7 @@ from .specular_solve import (GN_TOL_DEG, _direction_at, _direction_from_taps, _d
 from .taps import TAU_DIFFUSE, TAU_SPECULAR, Taps
 from .types import Array2f, Array3f, Bool, NewNode, OldNode, UInt32
 from .context import Context
+from .packets import gather as packed_at, put as put_packed
 
 
 def initial_guess(ctx: Context, cam_old: CamParams, old: OldNode, event: str, w, n, v, omega, p_d, active,
@@ -137,11 +138,12 @@ def compact_lanes(m, n_pix: int, mats: MaterialArrays, event: str, parent: NewNo
         # the last pixel always joins (masked off unless needed), so the lane count is never 0 and
         # no Python branch depends on data (the warp can be frozen)
         idx = dr.compress(sel | (dr.arange(m.UInt32, n_pix) == n_pix - 1))
-    return Lanes(idx=idx, needed=needed, act=dr.gather(m.Bool, needed, idx),
-                 w=dr.gather(m.Array3f, parent.P, idx), n=dr.gather(m.Array3f, parent.normal, idx),
-                 v=dr.gather(m.Array3f, parent.dir_in, idx), mat=dr.gather(m.UInt32, parent.material, idx),
-                 inside=dr.gather(m.Bool, parent.inside, idx), p_d=dr.gather(m.Array2f, parent.loc, idx),
-                 sibling_needed=sib_needed)
+    def at(name, tp):  # (one packet load where the parent is packed)
+        return packed_at(m, parent, name, tp, idx)
+
+    return Lanes(idx=idx, needed=needed, act=dr.gather(m.Bool, needed, idx), w=at("P", m.Array3f),
+                 n=at("normal", m.Array3f), v=at("dir_in", m.Array3f), mat=at("material", m.UInt32),
+                 inside=at("inside", m.Bool), p_d=at("loc", m.Array2f), sibling_needed=sib_needed)
 
 
 def _solve(ctx: Context, cam_old, old, event, ln: Lanes, omega, act, solver, max_iter, px_tol, ig_out):
@@ -156,7 +158,6 @@ def _solve(ctx: Context, cam_old, old, event, ln: Lanes, omega, act, solver, max
         # (measured: a lighter start — the blend alone, one fetch less — cost 0.4 dB on glass-slab)
         p0, e0, d0, ok0, jx0, jy0 = initial_guess(ctx, cam_old, old, event, ln.w, ln.n, ln.v, omega,
                                                   ln.p_d, act, jacobian=True, done_deg=GN_TOL_DEG, out=ig_out)
-        dr.eval(p0, e0, d0, ok0, jx0, jy0, omega, ln.w, act)
         return solve_gn(ctx, old, ln.w, omega, p0, e0, act, max_iter, GN_TOL_DEG, px_tol=px_tol,
                         start=(d0, jx0, jy0, ok0))
     raise ValueError(solver)  # validated at the boundary
@@ -224,8 +225,8 @@ def warped_normal_turn(ctx: Context, node: NewNode, ln: Lanes):
         inb = ln.act & (xx >= 0) & (xx < width) & (yy >= 0) & (yy < height)
         j = m.UInt32(dr.clip(yy, 0, height - 1) * width + dr.clip(xx, 0, width - 1))
         ok = inb & dr.gather(m.Bool, node.valid, j, inb)
-        ok &= ~dr.gather(m.Bool, node.inf, j, ok) & (dr.gather(m.UInt32, node.material, j, ok) == ln.mat)
-        turn = dr.maximum(turn, dr.select(ok, angle_deg(ln.n, dr.gather(m.Array3f, node.normal, j, ok)), 0.0))
+        ok &= ~packed_at(m, node, "inf", m.Bool, j, ok) & (packed_at(m, node, "material", m.UInt32, j, ok) == ln.mat)
+        turn = dr.maximum(turn, dr.select(ok, angle_deg(ln.n, packed_at(m, node, "normal", m.Array3f, j, ok)), 0.0))
     return turn
 
 
@@ -246,22 +247,17 @@ def _unsure_at(cam_old, cam_new, ln: Lanes, eps_deg: float):
 
 
 def _put(m, n_pix: int, ln: Lanes, val):
-    """A lane value scattered back to a full-size image. Masks (Bool) start from zeros and get the
-    needed lanes. Every other field is written on *all* compacted lanes, so it is defined wherever
-    the node is needed; elsewhere it is left uninitialised (``dr.empty``: no memset of a full-size
-    buffer per field and frame), and every reader masks it by ``valid``/``needed``."""
-    if isinstance(val, m.Bool):
-        out = dr.zeros(m.Bool, n_pix)
-        dr.scatter(out, val, ln.idx, ln.act)
-    else:
-        out = dr.empty(type(val), n_pix)
-        dr.scatter(out, val, ln.idx)
+    """A lane mask (Bool) scattered back to a full-size image that starts from zeros and gets the
+    needed lanes. (Every other field travels in packets, ``packets.put``: written on *all*
+    compacted lanes, so defined wherever the node is needed, and uninitialised elsewhere.)"""
+    out = dr.zeros(m.Bool, n_pix)
+    dr.scatter(out, val, ln.idx, ln.act)
     return out
 
 
 def _warped_geometry(ctx: Context, ln: Lanes, old: OldNode, taps: Taps, omega, cand, child_inside,
                      unsure_at=None) -> dict:
-    """An internal node's warped geometry at ``p*`` (its children need it), full size; with
+    """An internal node's warped geometry at ``p*`` on the lanes (its children need it); with
     ``old.sub``, also ``sub``: the node's subtree radiance as the old view saw it, read through the
     parent's flow (as a leaf whose hit is refractive, see ``Warper``'s leaf_flow), else at ``p*``,
     which the composite takes where a needed child of this node was not found
@@ -277,19 +273,17 @@ def _warped_geometry(ctx: Context, ln: Lanes, old: OldNode, taps: Taps, omega, c
         nn += taps.w[k] * tn[k]
     nn = dr.select(dr.squared_norm(nn) > 1e-12, dr.normalize(nn), -omega)
     nn = dr.select(dr.dot(nn, omega) > 0.0, -nn, nn)
-    out = dict(P=_put(m, n_pix, ln, taps.lerp_p(old.P)), inf=_put(m, n_pix, ln, taps.nearest_inf() & cand),
-               dir_in=_put(m, n_pix, ln, omega),
-               material=_put(m, n_pix, ln, dr.select(cand, taps.nearest(m.UInt32, old.material), 0)),
-               normal=_put(m, n_pix, ln, nn), inside=_put(m, n_pix, ln, child_inside & cand))
+    out = dict(P=taps.lerp_p(old.P), inf=taps.nearest_inf() & cand, dir_in=omega,
+               material=dr.select(cand, taps.nearest(m.UInt32, old.material), 0), normal=nn,
+               inside=child_inside & cand)
     if unsure_at is not None:
         # the parent's warped normal turns by ``unsure_at`` per new pixel, or the node's own by
         # twice that per old pixel (measured: docs/client.md, "Never worse than naive")
         at, par_turn = unsure_at
-        out["unsure"] = _put(m, n_pix, ln, cand & ((par_turn >= at) | (normal_turn(taps, tn) >= 2.0 * at)))
+        out["unsure"] = cand & ((par_turn >= at) | (normal_turn(taps, tn) >= 2.0 * at))
     if old.sub is not None:
         nt = Taps(ctx, old.key, ln.p_d.x, ln.p_d.y, TAU_DIFFUSE, cand, pk=old.pk)
-        out["sub"] = _put(m, n_pix, ln, dr.select(cand & nt.valid, nt.lerp(m.Array3f, old.sub),
-                                                  taps.lerp(m.Array3f, old.sub)))
+        out["sub"] = dr.select(cand & nt.valid, nt.lerp(m.Array3f, old.sub), taps.lerp(m.Array3f, old.sub))
     return out
 
 
@@ -376,20 +370,26 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
                                                                     p, delta, it_f, rigid)
     hole_naive = None if rigid is None or agree_mode != "parallax" else _hole_naive(cam_old, cam_new, ln, conv, eps_deg)
     # ``valid``: the node was read here (converged, or its best candidate, see FALLBACK_DEG);
-    # ``converged``: Δ < ε (the statistics and the reported flows)
-    res = NewNode(
-        valid=_put(m, N, ln, valid), needed=ln.needed, loc=_put(m, N, ln, loc), P=None, inf=None, dir_in=None,
-        rgb=_put(m, N, ln, rgb), delta=_put(m, N, ln, delta), iters=_put(m, N, ln, it_f),
-        converged=_put(m, N, ln, conv), rigid=None if rigid is None else _put(m, N, ln, rigid),
-        hole_naive=None if hole_naive is None else _put(m, N, ln, hole_naive),
-        delta_parent=_put(m, N, ln, dr.select(act, ig_out["e_d"], 1e9)) if parent_delta else None,
-    )
+    # ``converged``: Δ < ε (the statistics, the flows)
+    res = NewNode(valid=_put(m, N, ln, valid), needed=ln.needed, loc=None, P=None, inf=None, dir_in=None, rgb=None,
+                  converged=_put(m, N, ln, conv))
+    fields = dict(rgb=rgb, iters=it_f, loc=loc, rigid=rigid, hole_naive=hole_naive)
+    if parent_delta:  # (Δ only for the flows: a leaf's two packets have no slot left)
+        fields.update(delta=delta, delta_parent=dr.select(act, ig_out["e_d"], 1e9))
     if share is not None and sibling is None:
         res.lanes, res.sibling_needed = ln.idx, ln.sibling_needed
     if old.material is not None:  # an internal node: its children need its warped geometry
         unsure_at = None
         if event == "T" and hole_naive is not None:
             unsure_at = (_unsure_at(cam_old, cam_new, ln, eps_deg), warped_normal_turn(ctx, parent, ln))
-        for k, val in _warped_geometry(ctx, ln, old, taps, omega, cand, child_inside, unsure_at).items():
-            setattr(res, k, val)
-    return res
+        fields.update(_warped_geometry(ctx, ln, old, taps, omega, cand, child_inside, unsure_at))
+    return _result(m, N, ln, res, fields)
+
+
+def _result(m, n_pix: int, ln: Lanes, res: NewNode, fields: dict) -> NewNode:
+    """``res`` with the lane values ``fields`` scattered back to the full-size pixels: the masks
+    (Bool) as Bool images, the rest in packets (:func:`specwarp.client.packets.put`)."""
+    fields = {k: v for k, v in fields.items() if v is not None}
+    for k in [k for k, v in fields.items() if isinstance(v, m.Bool)]:
+        setattr(res, k, _put(m, n_pix, ln, fields.pop(k)))
+    return put_packed(m, n_pix, ln.idx, fields, res)

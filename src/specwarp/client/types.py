@@ -79,6 +79,8 @@ class NewNode:
 
     For a specular child, the fields other than the masks (``valid``, ``needed``, ``inf``,
     ``inside``) are defined only where ``needed`` (uninitialised elsewhere): read them masked.
+    The stages hand nodes on packed (``packets``, :mod:`specwarp.client.packets`); a stage
+    unpacks the nodes it reads.
     """
 
     valid: Bool
@@ -108,6 +110,9 @@ class NewNode:
     #: a refracted internal node: its estimated normal is less trustworthy than the naive value
     #: here (``specular_flow._unsure_at``); the composite then takes ``sub`` as where a child is missing
     unsure: Bool | None = None
+    #: the packed fields (:mod:`specwarp.client.packets`): {"name,name,…": (4N) Float}; those
+    #: fields are then None until :func:`~specwarp.client.packets.unpack`
+    packets: dict | None = None
 
     def found(self) -> Bool:
         """Where the node counts as found (``converged``, else ``valid``)."""
