@@ -44,6 +44,18 @@ HEADER_KEY = "specwarp"
 MAX_PIXELS = 8192 * 8192
 
 
+def aligned(a, dtype, align: int = 64) -> np.ndarray:
+    """A C-contiguous copy of ``a`` as ``dtype`` whose data starts on an ``align``-byte boundary (the
+    client maps such an array into Dr.Jit without a copy, see ``client.kernels.host_array``)."""
+    a = np.asarray(a)
+    isz = np.dtype(dtype).itemsize
+    buf = np.empty(a.size + align // isz, dtype)
+    off = (-buf.ctypes.data % align) // isz
+    out = buf[off:off + a.size].reshape(a.shape)
+    np.copyto(out, a, casting="unsafe")
+    return out
+
+
 @dataclass
 class Node:
     """One node image: ``rgb`` (H, W, 3) float32, ``z`` (H, W) float32, ``valid`` (H, W) bool."""
@@ -155,9 +167,7 @@ class RayTree:
         for name, a, shape in (("rgb", rgb, (h, w, 3)), ("z", z, (h, w)), ("valid", valid, (h, w))):
             if a.shape != shape:
                 raise RayTreeError(f"node {p} {name}: expected shape {shape}, got {a.shape}")
-        rgb = rgb.astype(np.float32, copy=True)
-        z = z.astype(np.float32, copy=True)
-        valid = valid.astype(bool, copy=True)
+        rgb, z, valid = aligned(rgb, np.float32), aligned(z, np.float32), aligned(valid, bool)
         if par is not None:
             bad = valid & ~self.nodes[par].valid
             if bad.any():
@@ -195,7 +205,7 @@ class RayTree:
             bad = self.nodes[c].valid & ~allowed
             if bad.any():
                 raise RayTreeError(f"node {c} valid: {int(bad.sum())} pixels where the material of {p} has no {event} child")
-        self.material[p] = m.astype(np.int32)
+        self.material[p] = aligned(m, np.int32)
 
     # ------------------------------------------------------------------ file I/O
     def header_json(self) -> dict:

@@ -16,6 +16,7 @@ import numpy as np
 from drjit.llvm import Array3f, Float  # (annotations; the arrays are of the warper's backend)
 
 from ..camera import Camera
+from ..raytree import aligned
 from ..materials import KINDS, fresnel_conductor_dr, fresnel_reflectance_dr, thin_dielectric_dr
 
 KIND_DIFFUSE = KINDS.index("diffuse")
@@ -89,6 +90,25 @@ class CamParams:
         zc = -dc.z
         inv = dr.rcp(dr.maximum(zc, 1e-12))
         return self.cx + self.f * dc.x * inv, self.cy - self.f * dc.y * inv, zc > 1e-9
+
+
+#: the alignment (bytes) of a NumPy array that Dr.Jit maps without a copy (its widest packet load)
+ALIGN = 64
+
+
+def host_array(tp, a, dtype):
+    """``tp(a)`` (``a``: a NumPy array, flattened, as ``dtype``) mapped without a copy where its data
+    is 64-byte aligned (``RayTree`` stores its planes so), else from an aligned copy. The LLVM
+    backend maps a contiguous NumPy array and flags one whose address is not a multiple of its
+    packet width as *unaligned*: its kernels then use unaligned loads, and a ``dr.freeze``
+    recording, whose key includes that flag, is traced anew whenever an input's alignment differs
+    from the recorded call's (a fresh small NumPy array is 16-byte aligned: half the time not 32)."""
+    a = np.asarray(a)
+    if a.dtype != np.dtype(dtype) and a.dtype.kind in "iu" and a.dtype.itemsize == np.dtype(dtype).itemsize:
+        a = a.view(dtype)  # (int32 indices >= 0 as uint32: the same bits)
+    if a.dtype != np.dtype(dtype) or not a.flags.c_contiguous or a.ctypes.data % ALIGN:
+        a = aligned(a, dtype, ALIGN)
+    return tp(a.reshape(-1))
 
 
 def pixel_grid(m, width: int, height: int):
@@ -187,11 +207,11 @@ class MaterialArrays:
                 setattr(self, k, v)
             return
         a = table.arrays()
-        self.kind = m.UInt32(a["kind"].astype(np.uint32))
-        self.eta = m.Float(a["eta"])
-        self.cond_eta = m.Array3f(*(m.Float(a["cond_eta"][:, c]) for c in range(3)))
-        self.cond_k = m.Array3f(*(m.Float(a["cond_k"][:, c]) for c in range(3)))
-        self.perfect = m.Bool(a["perfect"].astype(bool))
+        self.kind = host_array(m.UInt32, a["kind"], np.uint32)
+        self.eta = host_array(m.Float, a["eta"], np.float32)
+        self.cond_eta = m.Array3f(*(host_array(m.Float, a["cond_eta"][:, c], np.float32) for c in range(3)))
+        self.cond_k = m.Array3f(*(host_array(m.Float, a["cond_k"][:, c], np.float32) for c in range(3)))
+        self.perfect = host_array(m.Bool, a["perfect"], bool)
         dr.eval(self.kind, self.eta, self.cond_eta, self.cond_k, self.perfect)
 
     def as_dict(self) -> dict:

@@ -135,9 +135,12 @@ def compact_lanes(m, n_pix: int, mats: MaterialArrays, event: str, parent: NewNo
             dr.eval(needed, sib_needed, sel)
         else:
             dr.eval(needed)  # once: the compaction below and the outputs read it
-        # the last pixel always joins (masked off unless needed), so the lane count is never 0 and
-        # no Python branch depends on data (the warp can be frozen)
-        idx = dr.compress(sel | (dr.arange(m.UInt32, n_pix) == n_pix - 1))
+        # the last two pixels always join (masked off unless needed), so the lane count is never 0
+        # and no Python branch depends on data (the warp can be frozen); never 1 either: a
+        # ``dr.freeze`` recording made with one lane treats the lane arrays as scalars, and its
+        # replays broadcast them (a tree whose child was needed nowhere, then one where it was)
+        idx = dr.compress(sel | (dr.arange(m.UInt32, n_pix) >= n_pix - 2))
+
     def at(name, tp):  # (one packet load where the parent is packed)
         return packed_at(m, parent, name, tp, idx)
 

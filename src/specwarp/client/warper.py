@@ -24,7 +24,7 @@ from .batch import warp_many as _warp_many
 from .context import Clock, Context
 from .decode import decode_tree, leaf_specular, upload_rgb
 from .holes import push_pull
-from .kernels import CamParams, MaterialArrays, concat
+from .kernels import CamParams, MaterialArrays, concat, host_array
 from .options import AGREE_MODE, AGREE_MODES, AGREE_PX, FALLBACK_DEG, LEAF_FLOWS, METHODS, SOLVERS, WINDOW_DEG, WarpOptions
 from .pipeline import Stages, StageInputs, check_camera, run, stat_fractions
 from .types import BatchResult, Prepared, WarpResult
@@ -149,26 +149,37 @@ class Warper:
         cam = CamParams.upload(m, tree.camera)
         mats = MaterialArrays(m, tree.materials)
         paths = tree.paths
-        up = {}
-        for p in paths:
-            nd = tree.nodes[p]
-            # non-finite colours become 0 on the device, in the kernel that splits the interleaved
-            # upload into channels (``decode.upload_rgb``; NumPy's nan_to_num took 8.5 ms per node)
-            up[p] = (
-                upload_rgb(m, m.Float(np.asarray(nd.rgb, np.float32).reshape(-1)), W * H),
-                m.Float(np.asarray(nd.z, np.float32).reshape(-1)),
-                m.Bool(np.asarray(nd.valid, bool).reshape(-1)),
-                m.UInt32(tree.material[p].astype(np.uint32).reshape(-1)) if p in tree.material else None,
-            )
-        clock.mark("upload", *[a for t in up.values() for a in t if a is not None])
+        # the host copies (the wire's planes as Dr.Jit arrays); the rest runs on the device
+        # (mapped without a copy where aligned: ``kernels.host_array``)
+        host = {p: (host_array(m.Float, tree.nodes[p].rgb, np.float32), host_array(m.Float, tree.nodes[p].z, np.float32),
+                    host_array(m.Bool, tree.nodes[p].valid, bool),
+                    host_array(m.UInt32, tree.material[p], np.uint32) if p in tree.material else None)
+                for p in paths}
         internal = [p for p in paths if tree.children(p) and p in tree.material]
-        # (not recorded with dr.freeze: tried, it re-recorded on every tree; the normals, whose
-        # tracing cost the most, are a recording of their own)
         nup = None
         if normals is not None:
-            nup = {p: m.Array3f(*(m.Float(np.asarray(normals[p], np.float32)[..., c].reshape(-1)) for c in range(3)))
+            nup = {p: m.Array3f(*(host_array(m.Float, np.asarray(normals[p])[..., c], np.float32) for c in range(3)))
                    for p in internal if p in normals}
-        dec = decode_tree(ctx, up, cam, mats, paths, internal, self.options.leaf_flow, normals=nup)
+        leaf_flow = self.options.leaf_flow
+
+        def decode(host, cam, mats_d, nup, ctx=ctx):
+            # non-finite colours become 0 on the device, in the kernel that splits the interleaved
+            # upload into channels (``decode.upload_rgb``; NumPy's nan_to_num took 8.5 ms per node)
+            up = {p: (upload_rgb(m, rgb, W * H), z, valid, mat) for p, (rgb, z, valid, mat) in host.items()}
+            ctx.mark("upload", *[a for t in up.values() for a in t if a is not None])
+            return decode_tree(ctx, up, cam, MaterialArrays(m, arrays=mats_d), paths, internal, leaf_flow, normals=nup)
+
+        if self.frozen:
+            # one ``dr.freeze`` recording per tree shape (which nodes, which carry materials or
+            # given normals): no Python tracing per tree
+            shape = (tuple(paths), tuple(internal), tuple(p for p in paths if p in tree.material),
+                     None if nup is None else tuple(nup), leaf_flow)
+            clock.mark("upload", *[a for t in host.values() for a in t if a is not None])
+            dec = self.ctx.frozen(("decode", shape), lambda h, c, md, n: decode(h, c, md, n, self.ctx))(
+                host, cam, mats.as_dict(), nup)
+            clock.mark("decode", dec.comp_k)
+        else:
+            dec = decode(host, cam, mats.as_dict(), nup)
         # one host read per tree: a leaf without refractive pixels warps as any other node
         leaf_spec = leaf_specular(ctx, mats, dec, WINDOW_DEG)
         return Prepared(camera=tree.camera, paths=paths, nodes=dec.nodes, materials=tree.materials, mats=mats, cam=cam,
