@@ -118,7 +118,7 @@ class Stages:
         """Hole filling (push–pull) per node, the Fresnel composite, the named statistics
         ({name: Float (1)}, :func:`node_stats`); with ``flat``, also the image as one interleaved
         Float array (the layout of the host copy: the finest fill, the NaN guard and the interleave
-        as one kernel). Returns ``{"image", "stats"[, "flat"]}``."""
+        as one kernel) instead of the image. Returns ``{"image" or "flat", "stats"}``."""
         m = ctx.m
         stats: dict = {}
         nodes_new = {p: unpack(m, ctx.n, nw) for p, nw in nodes_new.items()}
@@ -130,9 +130,10 @@ class Stages:
         else:
             img = _composite(ctx, opts, inp, nodes_new, filled, method, paths, stats)
         img = finite3(m, img)
-        out = {"image": img, "stats": stats}
-        if flat:
-            out["flat"] = dr.ravel(img)
+        # (with ``flat`` the image only interleaved: three full-size outputs less; the warper's
+        # ``image_dr`` is a lazy view of it)
+        out = {"flat": dr.ravel(img)} if flat else {"image": img}
+        out["stats"] = stats
         ctx.mark("composite" if method == "none" else "hole_fill.D", *[v for k, v in out.items() if k != "stats"],
                  *stats.values())
         return out

@@ -161,7 +161,8 @@ class WarpResult:
 
     Attributes:
         image: (H, W, 3) float32 NumPy, the composite at the new view (holes filled, never NaN).
-        image_dr: the same as a Dr.Jit Array3f (N = H·W entries, row-major).
+        image_dr: the same as a Dr.Jit Array3f (N = H·W entries, row-major): a lazy view of the
+            device copy the host image came from, evaluated where it is read.
         nodes: {path: (rgb (H, W, 3) float32 hole-filled, valid (H, W) bool before filling)} on request;
             for an internal node of a deeper tree, rgb is its hole-filled subtree radiance.
         node_data: {path: {"rgb": the node's own warped colour (not filled; 0 where not valid), "P":

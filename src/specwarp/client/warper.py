@@ -242,9 +242,10 @@ class Warper:
         out, nodes_new, filled = run(self.ctx.timed(None if frozen else clock), self.options, self.stages, inp, method,
                                      solver, frozen=frozen, parent_delta=bool(return_flows))
         if frozen:
-            clock.mark("warp", out["image"], *out["stats"].values())
+            clock.mark("warp", out["flat"], *out["stats"].values())
         elif method == "none":
-            clock.mark("composite", out["image"])
+            clock.mark("composite", out["flat"])
+        image_dr = dr.unravel(m.Array3f, out["flat"])  # (a lazy view: evaluated where it is read)
         # ---- one host copy of the image and of the statistics
         image = np.asarray(out["flat"].numpy(), dtype=np.float32).reshape(H, W, 3)
         names = list(out["stats"])
@@ -252,7 +253,7 @@ class Warper:
         clock.mark("download")
         converged, holes, iterations = ({p: float(v[0]) for p, v in d.items()} for d in stat_fractions(
             method, prep.paths, {k: np.array([st[j]]) for j, k in enumerate(names)}, W * H))
-        host = self._host_outputs(method, out["image"], nodes_new, filled, return_nodes, return_flows)
+        host = self._host_outputs(method, image_dr, nodes_new, filled, return_nodes, return_flows)
         timings.update(clock.ms)
         timings["total"] = sum(clock.ms.values())
         cpu = dict(clock.cpu_ms)
@@ -261,7 +262,7 @@ class Warper:
         first = self._calls == 1
         if first:
             self.first_call_ms = (time.perf_counter() - t_start) * 1e3
-        return WarpResult(image=image, image_dr=out["image"], timings=timings, cpu_timings=cpu, converged=converged,
+        return WarpResult(image=image, image_dr=image_dr, timings=timings, cpu_timings=cpu, converged=converged,
                           holes=holes, iterations=iterations, **host, method=method, solver=solver, first_call=first)
 
     def warp_many(self, prepared: Prepared, cameras, method: str = "ours", solver: str = "gn", mean: bool = True,

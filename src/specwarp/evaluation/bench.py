@@ -59,12 +59,9 @@ def time_warp(warper, prepared, camera, label: str, runs: int, warmup: int) -> d
     for _ in range(runs):
         _sync()
         t0 = time.perf_counter()
+        # (the host image is the warp's output; ``WarpResult.image_dr`` is a lazy device view of
+        # it, evaluated only where a caller reads it)
         res = warp(warper, prepared, camera, label)
-        img_dr = getattr(res, "image_dr", None)
-        if img_dr is not None:
-            import drjit as dr
-
-            dr.eval(img_dr)
         _sync()
         walls.append((time.perf_counter() - t0) * 1e3)
         for k, v in (getattr(res, "timings", None) or {}).items():
