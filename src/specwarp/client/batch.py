@@ -47,7 +47,7 @@ import numpy as np
 
 from ..errors import WarpError
 from ..raytree import child_path, node_depth, preorder
-from .composite import fresnel_weights, local_radiance, naive_read, rigid_share, unverified_mask
+from .composite import fresnel_weights, local_radiance, naive_read, rigid_share, unverified_subtree
 from .context import Context
 from .holes import push_pull_many
 from .kernels import CamParams, MaterialArrays, concat, finite3, sum1
@@ -228,10 +228,8 @@ def _subtree(ctx: Context, mats, p, nodes_new):
     rad = local_radiance(ctx, mats, p, nodes_new, sub, base=base)
     # as a single warp (composite._unverified_subtree): where a needed child was not found or the
     # node's normal is unsure, its old subtree read through the parent's flow, complete there
-    use = unverified_mask(p, nodes_new)
-    if use is None:
-        return rad, ok
-    return dr.select(use, nd.sub, rad), ok | use
+    rad, use = unverified_subtree(p, nodes_new, rad)
+    return rad, (ok if use is None else ok | use)
 
 
 def _root_weights(mats, rootw):

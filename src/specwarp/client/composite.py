@@ -141,18 +141,17 @@ def _unverified_subtree(p: str, nodes: dict, rad):
     +0.25, glass-torus 3% sideways −0.54 -> −0.49, head −1.18 -> −1.07, 10% +0.15 -> +0.48;
     room-xml 3% −0.92 -> −0.74, head −1.11 -> −0.91, 10% +0.46 -> +0.64; glass-panes 10% +5.42 ->
     +5.55; every other row tried within 0.01 dB (160×90 glass ball at 10%: +0.77 -> +1.92)."""
-    use = unverified_mask(p, nodes)
-    return rad if use is None else dr.select(use, nodes[p].sub, rad)
+    return unverified_subtree(p, nodes, rad)[0]
 
 
-def unverified_mask(p: str, nodes: dict):
-    """Where :func:`_unverified_subtree` replaces node ``p``'s subtree radiance by ``NewNode.sub``:
-    the node was found and a needed child of it was not, or its estimated normal is unsure there
-    (``NewNode.unsure``, :func:`specwarp.client.specular_flow._unsure_at`); None: nowhere (no
-    ``sub`` or no children). Also the batched warp's rule (:mod:`specwarp.client.batch`)."""
+def unverified_subtree(p: str, nodes: dict, rad):
+    """:func:`_unverified_subtree`'s radiance and where it is ``NewNode.sub`` alone (None: nowhere):
+    the node was found and a needed child of it was not, or its normals' share
+    ``NewNode.unsure`` (:func:`specwarp.client.specular_flow._unsure_at`: ``rad`` blended towards
+    ``sub`` by it) is 1. Also the batched warp's rule (:mod:`specwarp.client.batch`)."""
     node = nodes[p]
     if node.sub is None:
-        return None
+        return rad, None
     miss = None
     for e in "RT":
         cp = child_path(p, e)
@@ -160,10 +159,12 @@ def unverified_mask(p: str, nodes: dict):
             m_ = nodes[cp].needed & ~nodes[cp].valid
             miss = m_ if miss is None else (miss | m_)
     if miss is None:
-        return None
-    if node.unsure is not None:  # its estimated normal turns too fast
-        miss = miss | node.unsure
-    return node.valid & miss
+        return rad, None
+    if node.unsure is not None:  # its normals turn fast: the old subtree's share
+        rad = dr.select(node.valid, rad + node.unsure * (node.sub - rad), rad)
+        miss = miss | (node.unsure >= 1.0)
+    use = node.valid & miss
+    return dr.select(use, node.sub, rad), use
 
 
 def fill_and_composite(ctx: Context, mats: MaterialArrays, paths: list[str], nodes: dict, mark=None,

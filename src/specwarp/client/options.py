@@ -50,13 +50,13 @@ FALLBACK_DEG = 1e8
 #: under the pure turn; gating it by the Δ at the parent's flow, −0.15 dB there too.)
 AGREE_PX = 0.25
 AGREE_MODE = "parallax"
-#: part of the parallax rule: a refracted internal node (a T node with children) takes its old
-#: subtree read through the parent's flow, as where one of its needed children was not found,
-#: where its parent's warped normal turns by ``UNSURE_TURN·max(ε, |t|/d)`` degrees or more per new
-#: pixel, or its own estimated normal at ``p*`` by twice that per old pixel
-#: (``specular_flow._unsure_at``, ``composite._unverified_subtree``; measured: docs/client.md,
-#: "Never worse than naive")
-UNSURE_TURN = 1.5
+#: part of the parallax rule: a refracted internal node (a T node with children) blends its
+#: subtree radiance towards its old subtree read through the parent's flow, with the share
+#: ``min(turn / (UNSURE_TURN·max(ε, |t|/d)), 1)``: ``turn`` the larger of its parent's warped
+#: normal turn per new pixel and half its own estimated normal's turn at ``p*`` per old pixel
+#: (degrees; ``specular_flow._unsure_at``, ``composite.unverified_subtree``; measured:
+#: docs/client.md, "Never worse than naive")
+UNSURE_TURN = 3.0
 AGREE_MODES = ("parallax", "distance")
 
 

@@ -29,7 +29,8 @@ import drjit as dr
 #: the fields that travel in packets, by slot count (``u``: UInt32 bits, ``b``: Bool as 0/1);
 #: vectors first, in this order, then the scalars fill their free slots
 FIELDS = {"rgb": 3, "P": 3, "dir_in": 3, "normal": 3, "naive": 3, "sub": 3, "loc": 2, "material": "u", "inf": "b",
-          "inside": "b", "delta": 1, "iters": 1, "rigid": 1, "hole_naive": 1, "delta_parent": 1}
+          "inside": "b", "delta": 1, "iters": 1, "rigid": 1, "hole_naive": 1, "delta_parent": 1,
+          "unsure": 1}
 
 
 def _width(kind) -> int:

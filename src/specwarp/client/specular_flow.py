@@ -234,14 +234,15 @@ def warped_normal_turn(ctx: Context, node: NewNode, ln: Lanes):
 
 
 def _unsure_at(cam_old, cam_new, ln: Lanes, eps_deg: float):
-    """The normal turn per pixel (degrees) from which a refracted internal node's geometry is less
-    trustworthy than the naive value (``NewNode.unsure``), per lane: ``UNSURE_TURN`` times the
-    larger of ε and ``|t|/d``, the most parallax the naive value can have against any virtual
+    """The normal turn per pixel (degrees) at which a refracted internal node takes its old subtree
+    alone (``NewNode.unsure`` = 1; a share in proportion below), per lane: ``UNSURE_TURN`` times
+    the larger of ε and ``|t|/d``, the most parallax the naive value can have against any virtual
     image behind the parent's hit (as :func:`_hole_naive`). The normals are a 7×7 blur (σ 1.5 px)
     of cross products of depth differences: where the normal field turns fast (a small curved body,
     a rim, where the window is truncated) the blur's error grows with that turn; the parent's
     normal places the node (its refracted ray) and the node's own normal refracts its children
-    once more. None without a new camera."""
+    once more; the naive value's error grows with the translation instead. None without a new
+    camera."""
     if cam_new is None:
         return None
     d = dr.maximum(dr.norm(ln.w - cam_old.eye), 1e-6)
@@ -265,9 +266,9 @@ def _warped_geometry(ctx: Context, ln: Lanes, old: OldNode, taps: Taps, omega, c
     parent's flow (as a leaf whose hit is refractive, see ``Warper``'s leaf_flow), else at ``p*``,
     which the composite takes where a needed child of this node was not found
     (:func:`specwarp.client.composite.fill_and_composite`); with ``unsure_at`` (``(at, the parent's
-    turn)`` per lane, :func:`_unsure_at`, :func:`warped_normal_turn`), also ``unsure``: where the
-    parent's normal turns by ``at`` or more per pixel, or the node's own across the taps at ``p*``
-    (:func:`normal_turn`) by twice that, which the composite treats the same way."""
+    turn)`` per lane, :func:`_unsure_at`, :func:`warped_normal_turn`), also ``unsure``: the share of
+    ``sub`` in the node's subtree radiance, ``min(turn / at, 1)`` with ``turn`` the larger of the
+    parent's normal turn and half the node's own across the taps at ``p*`` (:func:`normal_turn`)."""
     m, n_pix = ctx.m, ctx.n
     # (the four taps' normals, read once: the interpolated normal and, for ``unsure``, its turn)
     tn = [dr.gather(m.Array3f, old.normal, taps.idx[k], taps.ok[k] & (taps.w[k] > 0.0)) for k in range(4)]
@@ -280,10 +281,10 @@ def _warped_geometry(ctx: Context, ln: Lanes, old: OldNode, taps: Taps, omega, c
                material=dr.select(cand, taps.nearest(m.UInt32, old.material), 0), normal=nn,
                inside=child_inside & cand)
     if unsure_at is not None:
-        # the parent's warped normal turns by ``unsure_at`` per new pixel, or the node's own by
-        # twice that per old pixel (measured: docs/client.md, "Never worse than naive")
+        # (the parent's normal turn per new pixel, or half the node's own at p*; docs/client.md)
         at, par_turn = unsure_at
-        out["unsure"] = cand & ((par_turn >= at) | (normal_turn(taps, tn) >= 2.0 * at))
+        turn = dr.maximum(par_turn, 0.5 * normal_turn(taps, tn))
+        out["unsure"] = dr.select(cand, dr.minimum(turn / at, 1.0), 0.0)
     if old.sub is not None:
         nt = Taps(ctx, old.key, ln.p_d.x, ln.p_d.y, TAU_DIFFUSE, cand, pk=old.pk)
         out["sub"] = dr.select(cand & nt.valid, nt.lerp(m.Array3f, old.sub), taps.lerp(m.Array3f, old.sub))

@@ -107,9 +107,9 @@ class NewNode:
     #: an internal child node: ``OldNode.sub`` read through the parent's flow (else at ``loc``),
     #: where ``valid``; the composite's fallback where a needed child was not found
     sub: Array3f | None = None
-    #: a refracted internal node: its estimated normal is less trustworthy than the naive value
-    #: here (``specular_flow._unsure_at``); the composite then takes ``sub`` as where a child is missing
-    unsure: Bool | None = None
+    #: a refracted internal node: the share in [0, 1] of ``sub`` in its subtree radiance, from how
+    #: fast the normals that place it and refract its children turn (``specular_flow._unsure_at``)
+    unsure: Float | None = None
     #: the packed fields (:mod:`specwarp.client.packets`): {"name,name,…": (4N) Float}; those
     #: fields are then None until :func:`~specwarp.client.packets.unpack`
     packets: dict | None = None
