@@ -11,6 +11,7 @@ from ..raytree import child_path, node_depth
 from .holes import push_pull_many
 from .kernels import KIND_DIFFUSE, MaterialArrays
 from .options import AGREE_MODE
+from .packets import reader
 from .taps import TAU_DIFFUSE, Taps
 from .types import NewNode, OldNode
 from .context import Context
@@ -181,7 +182,8 @@ def fill_and_composite(ctx: Context, mats: MaterialArrays, paths: list[str], nod
     for lv in range(depth, 0, -1):
         level = [p for p in paths if node_depth(p) == lv]
         rad = [_unverified_subtree(p, nodes, local_radiance(ctx, mats, p, nodes, filled)) for p in level]
-        outs = push_pull_many(ctx, [(r, nodes[p].valid) for r, p in zip(rad, level)])
+        # (a leaf's radiance is its colour: pulled straight from its packet, not written out first)
+        outs = push_pull_many(ctx, [(r, nodes[p].valid, reader(ctx.m, nodes[p], "rgb", r)) for r, p in zip(rad, level)])
         filled.update(zip(level, outs))
         if mark is not None:
             # the coarse levels are evaluated; the finest stays lazy, fused into its reader (the

@@ -15,6 +15,43 @@ def push_pull(ctx: Context, rgb, valid):
     return push_pull_many(ctx, [(rgb, valid)])[0]
 
 
+def _pull(m, w0: int, h0: int, lv0, reads, prev):
+    """One pull level of :func:`push_pull_many`: [(colour, weight)] of the ``w0 × h0`` level's
+    2×2 weighted means (``prev``: that level, None for the inputs ``lv0``)."""
+    w1, h1 = (w0 + 1) // 2, (h0 + 1) // 2
+    i = dr.arange(m.UInt32, w1 * h1)
+    y = i // w1
+    x = i - y * w1
+    js = []
+    for dy in (0, 1):
+        for dx in (0, 1):
+            xx, yy = 2 * x + dx, 2 * y + dy
+            js.append((yy * w0 + xx, (xx < w0) & (yy < h0)))
+
+    def read(k, j, active):  # the finest level's colour of item k at pixels j
+        return reads[k](j, active) if reads[k] is not None else dr.gather(m.Array3f, lv0[k][0], j, active)
+
+    nxt = []
+    for k in range(len(lv0)):
+        cs = dr.zeros(m.Array3f, w1 * h1)
+        ws = dr.zeros(m.Float, w1 * h1)
+        for j, inb in js:
+            if prev is None and isinstance(lv0[k][1], m.Bool):  # weight 1 where valid, 0 elsewhere
+                ok = dr.gather(m.Bool, lv0[k][1], j, inb)
+                a = dr.select(ok, 1.0, 0.0)
+                cs += read(k, j, ok)
+            elif prev is None:
+                a = dr.gather(m.Float, lv0[k][1], j, inb)
+                cs += a * read(k, j, inb & (a > 0.0))
+            else:
+                c0, a0 = prev[k]
+                a = dr.gather(m.Float, a0, j, inb)
+                cs += a * dr.gather(m.Array3f, c0, j, inb & (a > 0.0))
+            ws += a
+        nxt.append((dr.select(ws > 0.0, cs / dr.maximum(ws, 1e-20), 0.0), dr.minimum(ws, 1.0)))
+    return nxt
+
+
 def push_pull_many(ctx: Context, items):
     """:func:`push_pull` of several images ``[(rgb, valid), …]`` in lockstep: one kernel per
     pyramid level for all of them (shared index arithmetic, half the launches for R and T).
@@ -25,39 +62,21 @@ def push_pull_many(ctx: Context, items):
 
     The finest level is read straight from the inputs (a masked gather of ``rgb`` where ``valid``),
     so the masked colour and the 0/1 weight of the full-size level are never written to memory;
-    only the coarser levels are."""
+    only the coarser levels are. An item ``(rgb, valid, read)`` gives ``read(index, active)``: the
+    same values as ``dr.gather(Array3f, rgb, index, active)`` from where ``rgb`` is stored (a lazy
+    read of a packet, :func:`specwarp.client.packets.reader`), which is then not evaluated."""
     m, width, height = ctx.m, ctx.width, ctx.height
-    lv0 = [(c, v if isinstance(v, m.Bool) else dr.clip(v, 0.0, 1.0)) for c, v in items]
+    lv0 = [(it[0], it[1] if isinstance(it[1], m.Bool) else dr.clip(it[1], 0.0, 1.0)) for it in items]
+    reads = [it[2] if len(it) > 2 and it[2] is not None else None for it in items]
     # evaluate the inputs together first: the gathers below would otherwise evaluate a lazy input
     # one channel at a time (the whole composite three times over inside a frozen recording)
-    dr.eval(lv0)
+    dr.eval([v for _, v in lv0], [c for (c, _), r in zip(lv0, reads) if r is None])
+
     levels = [(width, height, None)]
     while levels[-1][0] > 1 or levels[-1][1] > 1:
         w0, h0, prev = levels[-1]
         w1, h1 = (w0 + 1) // 2, (h0 + 1) // 2
-        i = dr.arange(m.UInt32, w1 * h1)
-        y = i // w1
-        x = i - y * w1
-        nxt = []
-        js = []
-        for dy in (0, 1):
-            for dx in (0, 1):
-                xx, yy = 2 * x + dx, 2 * y + dy
-                js.append((yy * w0 + xx, (xx < w0) & (yy < h0)))
-        for k in range(len(items)):
-            cs = dr.zeros(m.Array3f, w1 * h1)
-            ws = dr.zeros(m.Float, w1 * h1)
-            for j, inb in js:
-                if prev is None and isinstance(lv0[k][1], m.Bool):  # weight 1 where valid, 0 elsewhere
-                    ok = dr.gather(m.Bool, lv0[k][1], j, inb)
-                    a = dr.select(ok, 1.0, 0.0)
-                    cs += dr.gather(m.Array3f, lv0[k][0], j, ok)
-                else:
-                    c0, a0 = lv0[k] if prev is None else prev[k]
-                    a = dr.gather(m.Float, a0, j, inb)
-                    cs += a * dr.gather(m.Array3f, c0, j, inb & (a > 0.0))
-                ws += a
-            nxt.append((dr.select(ws > 0.0, cs / dr.maximum(ws, 1e-20), 0.0), dr.minimum(ws, 1.0)))
+        nxt = _pull(m, w0, h0, lv0, reads, prev)
         dr.eval(nxt)
         levels.append((w1, h1, nxt))
     # push

@@ -153,3 +153,13 @@ def gather(m, node, name: str, tp, idx, active=True):
         if name in names:
             return _read(m, dr.gather(m.Array4f, buf, idx, active), names)[name]
     return dr.gather(tp, getattr(node, name), idx, active)
+
+
+def reader(m, node, name: str, value):
+    """``read(index, active)``: field ``name`` of ``node`` gathered from its packet (as
+    :func:`gather`), where ``value`` is that field as :func:`unpack` made it (a lazy read that an
+    evaluation would write out in full); else None."""
+    if node.packets is None or value is not getattr(node, name) or not any(name in k.split(",") for k in node.packets):
+        return None
+    tp = m.Array3f if FIELDS[name] == 3 else m.Float
+    return lambda idx, active: gather(m, node, name, tp, idx, active)
