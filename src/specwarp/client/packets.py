@@ -40,6 +40,9 @@ def _width(kind) -> int:
 def layout(names) -> list[list[str]]:
     """The packets of the fields ``names`` (in :data:`FIELDS` order): each vector starts a packet,
     the scalars fill the free slots, left-over scalars make packets of their own."""
+    unknown = set(names) - set(FIELDS)
+    if unknown:  # (a field not in FIELDS would be dropped silently)
+        raise ValueError(f"packets.layout: no slot kind for {sorted(unknown)}: add them to FIELDS")
     names = [f for f in FIELDS if f in names]
     packs: list[list[str]] = []
     for f in names:
