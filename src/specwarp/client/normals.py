@@ -6,13 +6,17 @@ The same arithmetic as :func:`raw_normals` and
 :func:`blur_normals`, in the same order, so the normals are bit-identical
 (tested); only the memory access changes. Two kernels per node:
 
-1. **raw + horizontal** (:func:`_raw_and_row_blur`): the raw cross products of the 14 pixels a
+1. **raw + horizontal** (:func:`_raw_and_row_blur`): the raw cross products of the pixels a
    block's 7-tap row window needs (from the packets of the block and its two row neighbours on
    the rows above, at and below), then the row pass of the blur. Writes the row-blurred normal,
    the raw normal and ``matok`` (the material index where the raw normal exists, else
    ``NO_MAT``: the validity and the same-material test in one UInt32).
 2. **vertical** (:func:`_column_blur`): the column pass from the 7 row-aligned packets above and
    below, then the normalisation and the orientation against ``dir_in``.
+
+Both passes run on the block's two halves of 4 pixels one after the other (16-byte packets):
+a lane's live values for 8 pixels (positions, normals, masks of 3 or 7 rows) are far more than
+AVX2's 16 registers, and the halves spill less (720p pool, one thread: 6.7 + 9.0 -> 6.5 + 8.2 ms).
 
 ``used`` (optional Bool image): the pixels whose normal something reads at that very pixel (the
 specular positions and Fresnel weights: the non-diffuse pixels). A fetch reads the bilinear taps
@@ -29,12 +33,16 @@ from __future__ import annotations
 
 import drjit as dr
 
-from .kernels import gaussian_kernel, pixel_grid
+from .kernels import gaussian_kernel
+from .normals_pixel import blur_normals, raw_normals
 from .types import OldNode
 from .context import Context
 
 #: pixels per lane (the packet width)
 BLOCK = 8
+#: the column pass runs on parts of a block (4 pixels: fewer live registers; measured, 720p pool,
+#: one thread: 10.2 -> 8.9 ms)
+PARTS = 2
 #: ``matok`` of a pixel without a raw normal (no material index reaches it)
 NO_MAT = 0xFFFF_FFFF
 #: the plane test of the blur (sine of the angle off the centre's tangent plane)
@@ -69,32 +77,41 @@ class _Blocks:
             ok = okx if ok is True else ok & okx
         return ok
 
-    def load(self, tp, src, dy: int, db: int = 0):
-        """The 8 values of block ``(bx + db, by + dy)`` of the flat image ``src`` (zeros outside)."""
+    def load(self, tp, src, dy: int, db: int = 0, part: int | None = None):
+        """The 8 values of block ``(bx + db, by + dy)`` of the flat image ``src`` (zeros outside);
+        ``part`` (0 to ``PARTS`` − 1): only that part of them (a smaller packet)."""
         m = self.m
         xt = {m.Float: m.ArrayXf, m.UInt32: m.ArrayXu, m.Bool: m.ArrayXb}[tp]
         inb = self.inb(dy, db)
         if inb is True:
             blk = dr.arange(m.UInt32, self.L) if not (dy or db) else m.UInt32((self.by + dy) * self.Wb + self.bx + db)
-            a = dr.gather(xt, src, blk, shape=(BLOCK, self.L))
         else:
             yy = dr.clip(self.by + dy, 0, self.H - 1)
             xx = dr.clip(self.bx + db, 0, self.Wb - 1)
-            a = dr.gather(xt, src, m.UInt32(yy * self.Wb + xx), inb, shape=(BLOCK, self.L))
-        return [a[i] for i in range(BLOCK)]
+            blk = m.UInt32(yy * self.Wb + xx)
+        n = BLOCK if part is None else BLOCK // PARTS
+        if part is not None:
+            blk = blk * PARTS + part
+        a = dr.gather(xt, src, blk, shape=(n, self.L)) if inb is True else dr.gather(xt, src, blk, inb, shape=(n, self.L))
+        return [a[i] for i in range(n)]
 
-    def load3(self, src, dy: int, db: int = 0):
-        """:meth:`load` of the three channels of an Array3f image: 8 Array3f."""
-        ch = [self.load(self.m.Float, src[c], dy, db) for c in range(3)]
-        return [self.m.Array3f(ch[0][i], ch[1][i], ch[2][i]) for i in range(BLOCK)]
+    def load3(self, src, dy: int, db: int = 0, part: int | None = None):
+        """:meth:`load` of the three channels of an Array3f image: 8 (or 4) Array3f."""
+        ch = [self.load(self.m.Float, src[c], dy, db, part) for c in range(3)]
+        return [self.m.Array3f(ch[0][i], ch[1][i], ch[2][i]) for i in range(len(ch[0]))]
 
-    def row(self, tp, src, dy: int):
-        """24 values: the blocks ``bx − 1, bx, bx + 1`` of row ``by + dy`` (index = column − 8·bx + 8)."""
-        return self.load(tp, src, dy, -1) + self.load(tp, src, dy, 0) + self.load(tp, src, dy, 1)
+    def row_part(self, tp, src, dy: int, h: int) -> dict:
+        """{r: value} of the 12 columns ``r = 4 + 4·h .. 15 + 4·h`` of row ``by + dy`` (``r``: the
+        column − 8·bx + 8, of the blocks ``bx − 1 .. bx + 1``): three 16-byte packets."""
+        out = {}
+        for c0 in range(4 + 4 * h, 16 + 4 * h, 4):
+            vals = self.load(tp, src, dy, c0 // BLOCK - 1, part=(c0 % BLOCK) // 4)
+            out.update({c0 + i: v for i, v in enumerate(vals)})
+        return out
 
-    def row3(self, src, dy: int):
-        ch = [self.row(self.m.Float, src[c], dy) for c in range(3)]
-        return [self.m.Array3f(ch[0][i], ch[1][i], ch[2][i]) for i in range(3 * BLOCK)]
+    def row_part3(self, src, dy: int, h: int) -> dict:
+        ch = [self.row_part(self.m.Float, src[c], dy, h) for c in range(3)]
+        return {r: self.m.Array3f(ch[0][r], ch[1][r], ch[2][r]) for r in ch[0]}
 
     def col_in(self, r: int):
         """Column ``8·bx − 8 + r`` lies in the image (``r`` in 0..23)."""
@@ -160,16 +177,20 @@ def _raw_and_row_blur(m, B: _Blocks, P, matg, dir_in, taps, active):
     """Kernel 1: returns flat images ``(hb Array3f, rn Array3f, matok UInt32)``."""
     R = (len(taps) - 1) // 2
 
-    def compute():
-        g0, gu, gd = B.row(m.UInt32, matg, 0), B.row(m.UInt32, matg, -1), B.row(m.UInt32, matg, 1)
-        P0, Pu, Pd = B.row3(P, 0), B.row3(P, -1), B.row3(P, 1)
-        d0 = B.row3(dir_in, 0)
+    def half(h):
+        # the block's 4 pixels of half ``h`` (columns 8 + 4·h ..), from 16-byte packets: the raw
+        # normals of the 10 columns their row window needs (some formed by both halves), fewer
+        # values live at a time than for all 8 pixels (fewer spilled registers)
+        g0, gu, gd = (B.row_part(m.UInt32, matg, dy, h) for dy in (0, -1, 1))
+        P0, Pu, Pd = (B.row_part3(P, dy, h) for dy in (0, -1, 1))
+        d0 = B.row_part3(dir_in, 0, h)
+        lo = BLOCK + 4 * h
         raw = {}
-        for r in range(BLOCK - R, 2 * BLOCK + R):
+        for r in range(lo - R, lo + 4 + R):
             raw[r] = _raw_at(m, B, r, g0, gu, gd, P0, Pu, Pd, d0)
         matok = {r: dr.select(raw[r][1], g0[r], NO_MAT) for r in raw}
         hb = []
-        for r in range(BLOCK, 2 * BLOCK):
+        for r in range(lo, lo + 4):
             n_c, ok_p = raw[r]
             acc = dr.zeros(m.Array3f, B.L)
             for k, wk in zip(range(-R, R + 1), taps):
@@ -177,9 +198,16 @@ def _raw_and_row_blur(m, B: _Blocks, P, matg, dir_in, taps, active):
                 use = _and(B.col_in(j), ok_p & (matok[j] == matok[r]))
                 acc = _blur_tap(acc, use, wk, raw[j][0], dr.select(use, P0[j], 0.0) - P0[r], n_c, k)
             hb.append(acc)
+        return hb, [raw[r][0] for r in range(lo, lo + 4)], [matok[r] for r in range(lo, lo + 4)]
+
+    def compute():
+        if R > 4 or PARTS != 2:  # (the halves' windows hold radius 4 at most)
+            raise ValueError("block normals: radius > 4")
+        (hb0, rn0, mo0), (hb1, rn1, mo1) = half(0), half(1)
+        hb, rn, mo = hb0 + hb1, rn0 + rn1, mo0 + mo1
         outs = [hb[i][c] for c in range(3) for i in range(BLOCK)]
-        outs += [raw[BLOCK + i][0][c] for c in range(3) for i in range(BLOCK)]
-        outs += [matok[BLOCK + i] for i in range(BLOCK)]
+        outs += [rn[i][c] for c in range(3) for i in range(BLOCK)]
+        outs += mo
         return tuple(outs)
 
     if active is None:
@@ -199,26 +227,33 @@ def _column_blur(m, B: _Blocks, P, hb, rn, matok, dir_in, taps, active):
     R = (len(taps) - 1) // 2
     d0 = B.load3(dir_in, 0)
 
-    def compute():
-        # row by row (k outer), so that only one row's packets are live at a time
-        mo0 = B.load(m.UInt32, matok, 0)
-        P0 = B.load3(P, 0)
-        nc = B.load3(rn, 0)
-        ok_p = [mo0[i] != NO_MAT for i in range(BLOCK)]
-        acc = [dr.zeros(m.Array3f, B.L) for _ in range(BLOCK)]
+    def half(h):
+        # the block's 4 pixels of half ``h`` (16-byte packets), row by row (k outer), so that
+        # only one row's packets of 4 pixels are live at a time (fewer spilled registers)
+        mo0 = B.load(m.UInt32, matok, 0, part=h)
+        P0 = B.load3(P, 0, part=h)
+        nc = B.load3(rn, 0, part=h)
+        n = len(mo0)
+        ok_p = [mo0[i] != NO_MAT for i in range(n)]
+        acc = [dr.zeros(m.Array3f, B.L) for _ in range(n)]
         for k, wk in zip(range(-R, R + 1), taps):
-            mk = mo0 if k == 0 else B.load(m.UInt32, matok, k)
-            Pk = P0 if k == 0 else B.load3(P, k)
-            hk = B.load3(hb, k)
-            for i in range(BLOCK):
+            mk = mo0 if k == 0 else B.load(m.UInt32, matok, k, part=h)
+            Pk = P0 if k == 0 else B.load3(P, k, part=h)
+            hk = B.load3(hb, k, part=h)
+            for i in range(n):
                 use = _and(B.row_in(k), ok_p[i] & (mk[i] == mo0[i]))
                 acc[i] = _blur_tap(acc[i], use, wk, hk[i], dr.select(use, Pk[i], 0.0) - P0[i], nc[i], k)
         outs = []
-        for i in range(BLOCK):
+        for i in range(n):
+            d = d0[h * n + i]
             good = dr.squared_norm(acc[i]) > 1e-12
-            out = dr.select(good, dr.normalize(acc[i]), -d0[i])
-            out = dr.select(dr.dot(out, d0[i]) > 0.0, -out, out)
+            out = dr.select(good, dr.normalize(acc[i]), -d)
+            out = dr.select(dr.dot(out, d) > 0.0, -out, out)
             outs.append(out)
+        return outs
+
+    def compute():
+        outs = [o for h in range(PARTS) for o in half(h)]
         return tuple(outs[i][c] for c in range(3) for i in range(BLOCK))
 
     if active is None:
@@ -232,20 +267,29 @@ def _column_blur(m, B: _Blocks, P, hb, rn, matok, dir_in, taps, active):
 
 def _block_masks(m, B: _Blocks, used, reach_v: int, reach_h: int):
     """Per block: whether a used pixel lies within ``reach_v`` rows and one block column of it
-    (the column pass), and within ``reach_h`` rows (the row pass)."""
+    (the column pass), and within ``reach_h`` rows (the row pass). Separable (a block row's
+    dilation by one block, then the rows'), with gathers at clamped indices that need no mask: on
+    AMD's AVX2 CPUs a masked gather is a branch per lane (720p: 3.2 → 0.4 ms)."""
     any_ = None
     for v in B.load(m.Bool, used, 0):
         any_ = v if any_ is None else any_ | v
     dr.eval(any_)
 
+    def at(src, dy: int, db: int):
+        """``src`` of block ``(bx + db, by + dy)`` (False outside the image)."""
+        yy = dr.clip(B.by + dy, 0, B.H - 1)
+        xx = dr.clip(B.bx + db, 0, B.Wb - 1)
+        g = dr.gather(m.Bool, src, m.UInt32(yy * B.Wb + xx))
+        inb = B.inb(dy, db)
+        return g if inb is True else g & inb
+
+    row = at(any_, 0, -1) | any_ | at(any_, 0, 1)
+    dr.eval(row)
+
     def near(rows):
-        out = m.Bool(False)
-        for dy in range(-rows, rows + 1):
-            for db in (-1, 0, 1):
-                inb = B.inb(dy, db)
-                yy = dr.clip(B.by + dy, 0, B.H - 1)
-                xx = dr.clip(B.bx + db, 0, B.Wb - 1)
-                out |= dr.gather(m.Bool, any_, m.UInt32(yy * B.Wb + xx), inb)
+        out = row
+        for dy in range(1, rows + 1):
+            out = out | at(row, -dy, 0) | at(row, dy, 0)
         return out
 
     nv = near(reach_v)
@@ -289,77 +333,6 @@ def _block_normals(m, width, height, P, valid, inf, material, dir_in, used, radi
     hb, rn, matok = _raw_and_row_blur(m, B, P, matg, dir_in, taps, act_h)
     dr.eval(hb, rn, matok)
     return _column_blur(m, B, P, hb, rn, matok, dir_in, taps, act_v)
-
-
-# =================================================================================== the reference
-def raw_normals(ctx: Context, P, valid, inf, material, dir_in):
-    """Screen-space normals ``(W(l+(0,1)) − W(l)) × (W(l+(1,0)) − W(l))`` (paper §3.3), using on
-    each axis the valid, same-material neighbour with the smaller depth jump (forward or backward
-    difference), oriented to face against ``dir_in``. Returns ``(n, ok)``; ``n = 0`` where no
-    neighbour pair exists."""
-    m, width, height = ctx.m, ctx.width, ctx.height
-    idx, _, _ = pixel_grid(m, width, height)
-    yi = idx // width
-    xi = idx - yi * width
-    good = valid & ~inf
-    mat = material if material is not None else m.UInt32(0)
-
-    def side(di: int, inb):
-        j = m.UInt32(m.Int32(idx) + di)
-        ok = inb & good & dr.gather(m.Bool, good, j, inb & good)
-        ok &= dr.gather(m.UInt32, mat, j, ok) == mat if material is not None else ok
-        q = dr.gather(m.Array3f, P, j, ok)
-        return q, ok
-
-    def tangent(step: int, lo_ok, hi_ok):
-        qf, okf = side(step, hi_ok)
-        qb, okb = side(-step, lo_ok)
-        tf, tb = qf - P, P - qb
-        use_f = okf & (~okb | (dr.squared_norm(tf) <= dr.squared_norm(tb)))
-        return dr.select(use_f, tf, tb), okf | okb
-
-    tx, okx = tangent(1, xi > 0, xi + 1 < width)
-    ty, oky = tangent(width, yi > 0, yi + 1 < height)
-    n = dr.cross(ty, tx)
-    ok = okx & oky & (dr.squared_norm(n) > 0.0)
-    n = dr.select(ok, dr.normalize(n), 0.0)
-    n = dr.select(dr.dot(n, dir_in) > 0.0, -n, n)
-    return n, ok
-
-
-def blur_normals(ctx: Context, n, ok, P, material, dir_in, radius: int = 3, sigma: float = 1.5, plane_tol: float = 0.15):
-    """Separable ``(2r+1)²`` Gaussian of the raw normals (paper §3.3; 7×7 by default) that skips
-    invalid neighbours and depth discontinuities: a neighbour counts only when it has a raw normal,
-    the same material, and lies within ``plane_tol`` (sine of the angle) of the centre's tangent
-    plane. Falls back to ``-dir_in`` where nothing counts. Returns unit normals facing ``-dir_in``."""
-    m, width, height = ctx.m, ctx.width, ctx.height
-    idx, _, _ = pixel_grid(m, width, height)
-    yi = idx // width
-    xi = idx - yi * width
-    taps = gaussian_kernel(radius, sigma)
-    n_c = n
-    out = n
-    for axis in (0, 1):
-        acc = dr.zeros(m.Array3f, width * height)
-        for k, wk in zip(range(-radius, radius + 1), taps):
-            if axis == 0:
-                inb = (m.Int32(xi) + k >= 0) & (m.Int32(xi) + k < width)
-                j = m.UInt32(m.Int32(idx) + k)
-            else:
-                inb = (m.Int32(yi) + k >= 0) & (m.Int32(yi) + k < height)
-                j = m.UInt32(m.Int32(idx) + k * width)
-            use = inb & ok & dr.gather(m.Bool, ok, j, inb & ok)
-            if material is not None:
-                use &= dr.gather(m.UInt32, material, j, use) == material
-            if k != 0:
-                dp = dr.gather(m.Array3f, P, j, use) - P
-                use &= dr.abs(dr.dot(dp, n_c)) <= plane_tol * dr.norm(dp)
-            acc += dr.select(use, wk * dr.gather(m.Array3f, out, j, use), 0.0)
-        out = acc
-        dr.eval(out)
-    good = dr.squared_norm(out) > 1e-12
-    out = dr.select(good, dr.normalize(out), -dir_in)
-    return dr.select(dr.dot(out, dir_in) > 0.0, -out, out)
 
 
 def reconstruct_normals(ctx: Context, node: OldNode, radius: int = 3, sigma: float = 1.5, used=None):
