@@ -231,6 +231,14 @@ class MaterialArrays:
             return active & ((k == KIND_CONDUCTOR) | (k == KIND_DIELECTRIC) | (k == KIND_THIN) | (k == KIND_PLASTIC))
         return active & ((k == KIND_DIELECTRIC) | (k == KIND_THIN))
 
+    def _conductor(self, cos_i, mat, active):
+        m = self.m
+        ce = take(m.Array3f, self.cond_eta, mat, active)
+        ck = take(m.Array3f, self.cond_k, mat, active)
+        perfect = take(m.Bool, self.perfect, mat, active)
+        fc = m.Array3f(*(fresnel_conductor_dr(cos_i, ce[c], ck[c]) for c in range(3)))
+        return dr.select(perfect, 1.0, fc)
+
     def weights(self, mat, cos_i, active=True):
         """Composite weights ``(w_R, w_T)`` (Array3f each) of a surface of material ``mat`` seen at
         ``cos_i`` (docs/conventions.md §3 table; the formulas of :func:`specwarp.materials.child_weights`,
@@ -239,12 +247,13 @@ class MaterialArrays:
         k = self.kind_of(mat, active)
         eta = dr.select(active, self.eta_of(mat, active), 1.0)
         f = fresnel_reflectance_dr(cos_i, eta)
-        r_thin = thin_dielectric_dr(fresnel_reflectance_dr(dr.abs(cos_i), eta))
-        ce = take(m.Array3f, self.cond_eta, mat, active)
-        ck = take(m.Array3f, self.cond_k, mat, active)
-        perfect = take(m.Bool, self.perfect, mat, active)
-        fc = m.Array3f(*(fresnel_conductor_dr(cos_i, ce[c], ck[c]) for c in range(3)))
-        fc = dr.select(perfect, 1.0, fc)
+        # (symbolic ``if``s: SIMD packets without a thin dielectric or a conductor skip their
+        # formulas, whose values are selected only there)
+        r_thin = dr.if_stmt(args=(cos_i, eta), cond=k == KIND_THIN, label="weights: thin dielectric",
+                            true_fn=lambda c, e: thin_dielectric_dr(fresnel_reflectance_dr(dr.abs(c), e)),
+                            false_fn=lambda c, e: m.Float(0.0))
+        fc = dr.if_stmt(args=(cos_i, mat, active), cond=k == KIND_CONDUCTOR, label="weights: conductor",
+                        true_fn=self._conductor, false_fn=lambda c, mt, a: m.Array3f(0.0))
         w_r = dr.select(k == KIND_CONDUCTOR, fc, m.Array3f(dr.select(k == KIND_THIN, r_thin, f)))
         w_r = dr.select(active & (k != KIND_DIFFUSE), w_r, 0.0)
         w_t = m.Array3f(dr.select(k == KIND_THIN, 1.0 - r_thin, 1.0 - f))
