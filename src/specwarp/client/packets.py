@@ -27,56 +27,83 @@ from dataclasses import replace
 import drjit as dr
 
 #: the fields that travel in packets, by slot count (``u``: UInt32 bits, ``b``: Bool as 0/1);
-#: vectors first, in this order, then the scalars fill their free slots
-FIELDS = {"rgb": 3, "P": 3, "dir_in": 3, "normal": 3, "naive": 3, "sub": 3, "loc": 2, "material": "u", "inf": "b",
+#: the vectors of three in this order each start a packet; the rest (an Array2f as two slots
+#: ``name.x``, ``name.y``) fill the free slots in this order
+FIELDS = {"P": 3, "dir_in": 3, "normal": 3, "rgb": 3, "naive": 3, "sub": 3, "loc": 2, "material": "u", "inf": "b",
           "inside": "b", "delta": 1, "iters": 1, "rigid": 1, "hole_naive": 1, "delta_parent": 1,
           "unsure": 1}
 
+#: a material index and a Bool in one slot: the index's bits with the Bool as bit 31 (where both
+#: are packed; the root's, which the children's compaction reads together)
+_MAT_INF = "material+inf"
 
-def _width(kind) -> int:
-    return kind if isinstance(kind, int) else 1
 
-
-def layout(names) -> list[list[str]]:
-    """The packets of the fields ``names`` (in :data:`FIELDS` order): each vector starts a packet,
-    the scalars fill the free slots, left-over scalars make packets of their own."""
+def _slot_items(names) -> list[str]:
+    """The slot items of the fields ``names`` (in :data:`FIELDS` order): a vector of three is one
+    item (three slots), every other item takes one slot."""
     unknown = set(names) - set(FIELDS)
     if unknown:  # (a field not in FIELDS would be dropped silently)
         raise ValueError(f"packets.layout: no slot kind for {sorted(unknown)}: add them to FIELDS")
-    names = [f for f in FIELDS if f in names]
-    packs: list[list[str]] = []
-    for f in names:
-        if _width(FIELDS[f]) > 1:
+    out = []
+    for f in (f for f in FIELDS if f in names):
+        if FIELDS[f] == 2:
+            out += [f + ".x", f + ".y"]
+        elif f == "inf" and "material" in names:
+            continue
+        else:
+            out.append(_MAT_INF if f == "material" and "inf" in names else f)
+    return out
+
+
+def _width(item: str) -> int:
+    return 3 if FIELDS.get(item) == 3 else 1
+
+
+def layout(names) -> list[list[str]]:
+    """The packets of the fields ``names``: [[slot item, …] per packet] (see :data:`FIELDS`)."""
+    items = _slot_items(names)
+    packs = [[f] for f in items if _width(f) == 3]
+    for f in (f for f in items if _width(f) == 1):
+        room = [p for p in packs if sum(_width(g) for g in p) < 4]
+        if room:
+            room[0].append(f)
+        else:
             packs.append([f])
-    for f in names:
-        if _width(FIELDS[f]) == 1:
-            room = [p for p in packs if sum(_width(FIELDS[g]) for g in p) < 4]
-            if room:
-                room[0].append(f)
-            else:
-                packs.append([f])
     return packs
 
 
-def _slots(m, node_fields: dict, names: list[str]) -> list:
+def _slots(m, fields: dict, items: list[str]) -> list:
     """The four Float slots of one packet."""
     out = []
-    for f in names:
-        v, kind = node_fields[f], FIELDS[f]
-        if kind == "u":
-            out.append(dr.reinterpret_array(m.Float, m.UInt32(v)))
-        elif kind == "b":
-            out.append(dr.select(v, m.Float(1.0), m.Float(0.0)))
-        elif kind == 1:
-            out.append(m.Float(v))
+    for f in items:
+        if f == _MAT_INF:
+            bits = m.UInt32(fields["material"]) | dr.select(fields["inf"], m.UInt32(1 << 31), m.UInt32(0))
+            out.append(dr.reinterpret_array(m.Float, bits))
+        elif "." in f:
+            name, c = f.split(".")
+            out.append(fields[name]["xy".index(c)])
+        elif FIELDS[f] == "u":
+            out.append(dr.reinterpret_array(m.Float, m.UInt32(fields[f])))
+        elif FIELDS[f] == "b":
+            out.append(dr.select(fields[f], m.Float(1.0), m.Float(0.0)))
+        elif FIELDS[f] == 1:
+            out.append(m.Float(fields[f]))
         else:
-            out.extend(v[c] for c in range(kind))
+            out.extend(fields[f][c] for c in range(3))
     return out + [m.Float(0.0)] * (4 - len(out))
 
 
-def _key(names: list[str]) -> str:
-    used = sum(_width(FIELDS[f]) for f in names)
-    return ",".join(names + ["_"] * (4 - used))
+def _key(items: list[str]) -> str:
+    return ",".join(items + ["_"] * (4 - sum(_width(f) for f in items)))
+
+
+def _fields_of(key: str) -> set:
+    """The fields a packet's key holds (of ``material+inf`` both, of ``loc.x`` ``loc``)."""
+    out = set()
+    for f in key.split(","):
+        if f != "_":
+            out.update(f.split("+") if f == _MAT_INF else [f.split(".")[0]])
+    return out
 
 
 def _packable(node) -> list[str]:
@@ -85,11 +112,6 @@ def _packable(node) -> list[str]:
         return all(a.state == dr.VarState.Literal for a in (v if dr.depth_v(v) > 1 else [v]))
 
     return [f for f in FIELDS if getattr(node, f, None) is not None and not literal(getattr(node, f))]
-
-
-def _strip(node, packets: dict):
-    names = [f for k in packets for f in k.split(",") if f != "_"]
-    return replace(node, packets=packets, **{f: None for f in names})
 
 
 def pack(m, n: int, node):
@@ -101,7 +123,7 @@ def pack(m, n: int, node):
     if not fields:
         return node
     packets = {_key(p): dr.ravel(m.Array4f(*_slots(m, fields, p))) for p in layout(fields)}
-    return _strip(node, packets)
+    return replace(node, packets=packets, **{f: None for f in fields})
 
 
 def put(m, n: int, idx, fields: dict, node):
@@ -117,23 +139,34 @@ def put(m, n: int, idx, fields: dict, node):
     return replace(node, packets=packets, **{f: None for f in fields})
 
 
-def _read(m, packet, names: list[str]) -> dict:
-    out, s = {}, 0
-    for f in names:
-        if f == "_":
-            s += 1
+def _read(m, packets: dict, want: set | None = None) -> dict:
+    """The fields in ``packets`` ({key: Array4f packet read}) (only those in ``want``)."""
+    slots, out = {}, {}
+    for key, v in packets.items():
+        s = 0
+        for f in key.split(","):
+            if f in FIELDS and FIELDS[f] == 3:
+                slots[f] = m.Array3f(v[s], v[s + 1], v[s + 2])
+            elif f != "_":
+                slots[f] = v[s]
+            s += _width(f) if f != "_" else 1
+    for f, v in slots.items():
+        if f == _MAT_INF:
+            bits = dr.reinterpret_array(m.UInt32, v)
+            out["material"], out["inf"] = bits & m.UInt32(0x7FFF_FFFF), (bits >> 31) != 0
+        elif f.endswith(".x") and f[:-2] + ".y" in slots:
+            out[f[:-2]] = m.Array2f(v, slots[f[:-2] + ".y"])
+        elif "." in f:
             continue
-        kind = FIELDS[f]
-        if kind == "u":
-            out[f] = dr.reinterpret_array(m.UInt32, packet[s])
-        elif kind == "b":
-            out[f] = packet[s] > 0.5
-        elif kind == 1:
-            out[f] = m.Float(packet[s])
+        elif FIELDS[f] == "u":
+            out[f] = dr.reinterpret_array(m.UInt32, v)
+        elif FIELDS[f] == "b":
+            out[f] = v > 0.5
+        elif FIELDS[f] == 1:
+            out[f] = m.Float(v)
         else:
-            out[f] = (m.Array3f if kind == 3 else m.Array2f)(*(packet[s + c] for c in range(kind)))
-        s += _width(kind)
-    return out
+            out[f] = v
+    return {f: v for f, v in out.items() if want is None or f in want}
 
 
 def unpack(m, n: int, node):
@@ -142,27 +175,23 @@ def unpack(m, n: int, node):
     if node is None or node.packets is None:
         return node
     idx = dr.arange(m.UInt32, n)
-    vals = {}
-    for k, buf in node.packets.items():
-        vals.update(_read(m, dr.gather(m.Array4f, buf, idx), k.split(",")))
-    return replace(node, **vals)
+    return replace(node, **_read(m, {k: dr.gather(m.Array4f, buf, idx) for k, buf in node.packets.items()}))
 
 
 def gather(m, node, name: str, tp, idx, active=True):
     """Field ``name`` of ``node`` at the pixels ``idx`` (0 where not ``active``): one packet load
-    from its packet, if packed (else a gather of the field)."""
-    for k, buf in (node.packets or {}).items():
-        names = k.split(",")
-        if name in names:
-            return _read(m, dr.gather(m.Array4f, buf, idx, active), names)[name]
-    return dr.gather(tp, getattr(node, name), idx, active)
+    per packet that holds it, if packed (else a gather of the field)."""
+    keys = [k for k in (node.packets or {}) if name in _fields_of(k)]
+    if not keys:
+        return dr.gather(tp, getattr(node, name), idx, active)
+    return _read(m, {k: dr.gather(m.Array4f, node.packets[k], idx, active) for k in keys}, {name})[name]
 
 
 def reader(m, node, name: str, value):
     """``read(index, active)``: field ``name`` of ``node`` gathered from its packet (as
     :func:`gather`), where ``value`` is that field as :func:`unpack` made it (a lazy read that an
     evaluation would write out in full); else None."""
-    if node.packets is None or value is not getattr(node, name) or not any(name in k.split(",") for k in node.packets):
+    if node.packets is None or value is not getattr(node, name) or not any(name in _fields_of(k) for k in node.packets):
         return None
     tp = m.Array3f if FIELDS[name] == 3 else m.Float
     return lambda idx, active: gather(m, node, name, tp, idx, active)
