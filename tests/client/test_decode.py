@@ -108,3 +108,29 @@ def test_upload_rgb_bit_identical_and_sanitised(backend_name, n):
     got = np.stack([np.asarray(c.numpy()) for c in upload_rgb(m, flat, n)], -1)
     want = np.where(np.isfinite(host), host, 0.0)
     assert np.array_equal(_bits(got), _bits(want))
+
+
+def test_frozen_prepare_replays_across_trees(trees):
+    """``Warper.prepare`` is a ``dr.freeze`` recording per tree shape: two depth-1 trees of the same
+    shape (5 and 2 materials: the table's length is in the code) prepared by one warper, each
+    twice, equal the instrumented decode bit for bit, and the second tree of a size replays."""
+    import drjit as dr
+
+    from specwarp.client import Warper
+
+    fz, ref = Warper(W, H), Warper(W, H, frozen=False)
+    for name in ("showcase", "pool", "showcase", "pool"):
+        tree = trees[name][1].tree
+        a, b = fz.prepare(tree), ref.prepare(tree)
+        for p in a.paths:
+            for f in ("valid", "key", "P", "dir_in", "rgb", "normal", "pk", "pn", "spec_old"):
+                x, y = getattr(a.nodes[p], f), getattr(b.nodes[p], f)
+                assert (x is None) == (y is None), (name, p, f)
+                if x is not None:
+                    xv = dr.ravel(x).numpy() if dr.depth_v(x) > 1 else x.numpy()
+                    yv = dr.ravel(y).numpy() if dr.depth_v(y) > 1 else y.numpy()
+                    same = np.array_equal(_bits(xv), _bits(yv)) if xv.dtype == np.float32 else np.array_equal(xv, yv)
+                    assert same, (name, p, f)
+        assert np.array_equal(_bits(a.old_composite_k.numpy()), _bits(b.old_composite_k.numpy())), name
+    rec = [r for k, r in fz.ctx.recordings.items() if k[0] == "decode"]
+    assert len(rec) == 2 and all(r.n_recordings == 1 for r in rec), [r.n_recordings for r in rec]

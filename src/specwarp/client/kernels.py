@@ -185,6 +185,10 @@ def angle_deg(a, b):
 
 
 # ---------------------------------------------------------------------------------- materials
+#: the longest material table read by select chains (:func:`take_chain`)
+TAKE_CHAIN_MAX = 8
+
+
 def take(tp, table, index, active=True):
     """``dr.gather(tp, table, index, active)`` of a small table without a masked gather (the same
     values): an unmasked gather at ``select(active, index, 0)`` whose inactive entries are set to
@@ -197,11 +201,26 @@ def take(tp, table, index, active=True):
     return dr.select(active, g, dr.zeros(tp))
 
 
-class MaterialArrays:
-    """The material table as small Dr.Jit arrays (``MaterialTable.arrays()``), gathered per pixel."""
+def take_chain(m, tp, table, size: int, index, active=True):
+    """:func:`take` of a table of ``size`` entries as a chain of selects among its entries (each
+    read once per kernel, not per lane): the same values for indices below ``size``, without the
+    vector gather (on AMD's AVX2 CPUs ~0.5 ms per read of a 720p image). ``size`` becomes part of
+    the kernel's code: a ``dr.freeze`` recording must include it in its key."""
+    idx = index if active is True else dr.select(active, index, 0)
+    out = dr.gather(tp, table, m.UInt32(0))
+    for j in range(1, size):
+        out = dr.select(idx == j, dr.gather(tp, table, m.UInt32(j)), out)
+    return out if active is True else dr.select(active, out, dr.zeros(tp))
 
-    def __init__(self, m, table=None, arrays: dict | None = None):
+
+class MaterialArrays:
+    """The material table as small Dr.Jit arrays (``MaterialTable.arrays()``), gathered per pixel.
+    ``size``: the table's length, read as :func:`take_chain` select chains (a decode recording
+    whose key has the size), else gathers (:func:`take`)."""
+
+    def __init__(self, m, table=None, arrays: dict | None = None, size: int | None = None):
         self.m = m
+        self.size = size if size is not None and size <= TAKE_CHAIN_MAX else None
         if arrays is not None:  # rebuilt from :meth:`as_dict` (inside a frozen function)
             for k, v in arrays.items():
                 setattr(self, k, v)
@@ -214,15 +233,20 @@ class MaterialArrays:
         self.perfect = host_array(m.Bool, a["perfect"], bool)
         dr.eval(self.kind, self.eta, self.cond_eta, self.cond_k, self.perfect)
 
+    def _take(self, tp, table, mat, active):
+        if self.size is None:
+            return take(tp, table, mat, active)
+        return take_chain(self.m, tp, table, self.size, mat, active)
+
     def as_dict(self) -> dict:
         """The arrays, as a PyTree for ``dr.freeze`` inputs."""
         return {k: getattr(self, k) for k in ("kind", "eta", "cond_eta", "cond_k", "perfect")}
 
     def kind_of(self, mat, active=True):
-        return take(self.m.UInt32, self.kind, mat, active)
+        return self._take(self.m.UInt32, self.kind, mat, active)
 
     def eta_of(self, mat, active=True):
-        return take(self.m.Float, self.eta, mat, active)
+        return self._take(self.m.Float, self.eta, mat, active)
 
     def has_child(self, mat, event: str, active=True):
         """Whether a surface of material ``mat`` spawns the ``event`` child (``R`` or ``T``)."""
@@ -233,9 +257,9 @@ class MaterialArrays:
 
     def _conductor(self, cos_i, mat, active):
         m = self.m
-        ce = take(m.Array3f, self.cond_eta, mat, active)
-        ck = take(m.Array3f, self.cond_k, mat, active)
-        perfect = take(m.Bool, self.perfect, mat, active)
+        ce = self._take(m.Array3f, self.cond_eta, mat, active)
+        ck = self._take(m.Array3f, self.cond_k, mat, active)
+        perfect = self._take(m.Bool, self.perfect, mat, active)
         fc = m.Array3f(*(fresnel_conductor_dr(cos_i, ce[c], ck[c]) for c in range(3)))
         return dr.select(perfect, 1.0, fc)
 

@@ -92,7 +92,8 @@ class _Blocks:
         n = BLOCK if part is None else BLOCK // PARTS
         if part is not None:
             blk = blk * PARTS + part
-        a = dr.gather(xt, src, blk, shape=(n, self.L)) if inb is True else dr.gather(xt, src, blk, inb, shape=(n, self.L))
+        mask = () if inb is True else (inb,)
+        a = dr.gather(xt, src, blk, *mask, shape=(n, self.L))
         return [a[i] for i in range(n)]
 
     def load3(self, src, dy: int, db: int = 0, part: int | None = None):
