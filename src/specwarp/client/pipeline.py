@@ -30,7 +30,7 @@ from .diffuse_flow import diffuse_flow, warp_diffuse_child, warp_root
 from .holes import push_pull
 from .kernels import CamParams, MaterialArrays, finite3, sum1
 from .options import WarpOptions
-from .packets import pack, unpack
+from .packets import gather as packed_at, pack, unpack
 from .specular_flow import specular_flow
 from .taps import TAU_DIFFUSE, Taps
 from .types import Array3f, Bool, Float, NewNode, OldNode
@@ -176,14 +176,24 @@ def _composite(ctx: Context, opts: WarpOptions, inp: StageInputs, nodes_new: dic
 def node_stats(m, method: str, paths, nodes_new) -> dict:
     """The named statistics of one warp of ``ours``/``diffuse`` ({name: 1-entry Float}): ``D.valid``
     (pixels with a root), and per child ``need`` (pixels where it is needed), ``got`` (of those,
-    where it was found) and, for ``ours``, ``it_sum`` (solver iterations summed there)."""
+    where it was found) and, for ``ours``, ``it_sum`` (solver iterations summed there).
+
+    A child solved on compacted lanes (``NewNode.lanes``: every pixel where it is needed is one
+    lane) is summed over its lanes: the same integer sums (exact in float32 below 2^24), with a
+    quarter of the atomic adds at 720p (pool; each sum over all pixels cost 0.5 ms there)."""
     out = {"D.valid": sum1(m, 1.0, nodes_new["D"].valid)}
     for p in paths[1:]:
         nw = nodes_new[p]
-        out[f"{p}.need"] = sum1(m, 1.0, nw.needed)
-        out[f"{p}.got"] = sum1(m, 1.0, nw.found() & nw.needed)
+        if nw.lanes is not None:
+            need = dr.gather(m.Bool, nw.needed, nw.lanes)
+            got = need & dr.gather(m.Bool, nw.found(), nw.lanes)
+            iters = packed_at(m, nw, "iters", m.Float, nw.lanes) if method == "ours" else None
+        else:
+            need, got, iters = nw.needed, nw.found() & nw.needed, nw.iters
+        out[f"{p}.need"] = sum1(m, 1.0, need)
+        out[f"{p}.got"] = sum1(m, 1.0, got)
         if method == "ours":
-            out[f"{p}.it_sum"] = sum1(m, nw.iters, nw.needed)
+            out[f"{p}.it_sum"] = sum1(m, iters, need)
     return out
 
 

@@ -380,8 +380,9 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     fields = dict(rgb=rgb, iters=it_f, loc=loc, rigid=rigid, hole_naive=hole_naive)
     if parent_delta:  # (Δ only for the flows: a leaf's two packets have no slot left)
         fields.update(delta=delta, delta_parent=dr.select(act, ig_out["e_d"], 1e9))
+    res.lanes = ln.idx  # (the statistics sum over the lanes)
     if share is not None and sibling is None:
-        res.lanes, res.sibling_needed = ln.idx, ln.sibling_needed
+        res.sibling_needed = ln.sibling_needed
     if old.material is not None:  # an internal node: its children need its warped geometry
         unsure_at = None
         if event == "T" and hole_naive is not None:

@@ -72,8 +72,9 @@ class NewNode:
             None: ``valid``.
         rigid: the share in [0, 1] of the naive warp's value (the rigid-subtree rule), or None.
         delta_parent: Δ of the parent flow's candidate (``Warper.warp(return_flows=True)``).
-        lanes, sibling_needed: the R node of a sibling pair: its compacted lanes (UInt32, L
-            entries) and the T sibling's ``needed``, which the T node's solve reuses.
+        lanes: a specular child: its compacted lanes (UInt32, L entries: every pixel where it
+            is needed is one). sibling_needed: the R node of a sibling pair: the T sibling's
+            ``needed``; the T node's solve reuses both.
         naive: the root only: the old composite read through the diffuse flow (the naive warp).
         weight: given composite weights of this node (the error budget's Fresnel oracle), or None.
 
