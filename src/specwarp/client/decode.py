@@ -228,9 +228,10 @@ def _interleave(ctx: Context, mats: MaterialArrays, paths, nodes):
     ctx.mark("specular_positions", comp_k)
     root.pk, root.spec_old = comp_k, comp - root.rgb
     ctx.mark("specular_positions", root.spec_old)
-    if root.normal is not None:
-        zero = m.Float(0.0) * root.key
-        root.pn = interleave(m, [root.P.x, root.P.y, root.P.z, zero, root.normal.x, root.normal.y, root.normal.z, zero])
+    if root.normal is not None:  # (and spec_old in the free slots: the root read's taps load 3 packets)
+        zero, so = m.Float(0.0) * root.key, root.spec_old
+        root.pn = interleave(m, [root.P.x, root.P.y, root.P.z, so.x, root.normal.x, root.normal.y, root.normal.z, so.y,
+                                 so.z, zero, zero, zero])
     ctx.mark("specular_positions", root.pn, *(nd.normal for nd in nodes.values() if nd.normal is not None))
     return comp, comp_k
 

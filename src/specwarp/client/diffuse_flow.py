@@ -228,12 +228,14 @@ def warp_root(ctx: Context, cam_new: CamParams, root: OldNode, loc, valid, mats:
 def _geometry_at(ctx: Context, cam_new: CamParams, root: OldNode, taps: Taps, inf, x, y):
     """The root's warped hit, new view ray, normal (facing the ray) and old specular part."""
     m = ctx.m
-    geo_aos = root.pn is not None
-    P = taps.lerp_aos(root.pn, 8, 0) if geo_aos else taps.lerp(m.Array3f, root.P)
+    if root.pn is not None:  # three packets per tap: (P, s.x), (normal, s.y), (s.z, …)
+        a, b, c = taps.lerp_packets(root.pn, 3)
+        P, n, s = m.Array3f(a.x, a.y, a.z), m.Array3f(b.x, b.y, b.z), m.Array3f(a.w, b.w, c.x)
+    else:
+        P, n = taps.lerp(m.Array3f, root.P), taps.lerp(m.Array3f, root.normal)
+        s = taps.lerp(m.Array3f, root.spec_old) if root.spec_old is not None else m.Array3f(0.0)
     v = dr.select(inf, cam_new.ray_dir(x, y), dr.normalize(P - cam_new.eye))
-    n = taps.lerp_aos(root.pn, 8, 4) if geo_aos else taps.lerp(m.Array3f, root.normal)
     n = dr.select(dr.squared_norm(n) > 1e-12, dr.normalize(n), 0.0)
-    s = taps.lerp(m.Array3f, root.spec_old) if root.spec_old is not None else m.Array3f(0.0)
     return P, v, dr.select(dr.dot(n, v) > 0.0, -n, n), s
 
 

@@ -156,17 +156,15 @@ class Taps:
             out += self.w[k] * self._pv[k]
         return out
 
-    def lerp_aos(self, arr, stride: int, offset: int):
-        """:meth:`lerp` of the three channels at ``offset`` of the interleaved array ``arr``
-        (``stride`` floats per pixel, a multiple of 4; ``offset`` too)."""
+    def lerp_packets(self, arr, count: int):
+        """:meth:`lerp` of the ``count`` consecutive 16-byte packets per pixel of ``arr`` (4·count
+        floats per pixel): ``count`` Array4f interpolants, one packet load per tap and packet."""
         m = self.m
-        out = m.Array3f(0.0)
-        if stride % 4 or offset % 4:
-            raise ValueError("lerp_aos: stride and offset must be multiples of 4 (16-byte packets)")
+        out = [m.Array4f(0.0) for _ in range(count)]
         for k in range(4):
             a = self.ok[k] & (self.w[k] > 0.0)
-            v = dr.gather(m.Array4f, arr, self.idx[k] * (stride // 4) + offset // 4, a)  # one packet load
-            out += self.w[k] * m.Array3f(v[0], v[1], v[2])
+            for j in range(count):
+                out[j] += self.w[k] * dr.gather(m.Array4f, arr, self.idx[k] * count + j, a)
         return out
 
     def lerp_grad_p(self, source):
