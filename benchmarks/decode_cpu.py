@@ -1,6 +1,8 @@
 """The decode's per-stage process CPU time with one thread: ``dr.set_thread_count(0)`` runs every
 kernel on the main thread, so a stage's CPU time is its work, which holds up better than wall time on
-a shared machine. Median of ``--runs`` warm ``Warper(frozen=False).prepare`` calls on one tree.
+a shared machine. Median of ``--runs`` warm ``Warper(frozen=False).prepare`` calls on one tree (the
+instrumented path: a synchronised, timed stage each), then the same for the default
+``Warper().prepare`` (one ``dr.freeze`` replay of the whole decode; its stages are not timed).
 
     PYTHONPATH=src python benchmarks/decode_cpu.py [--scene pool] [--size 1280x720] [--runs 8]
 
@@ -36,19 +38,23 @@ def main(argv=None) -> int:
     sc = r.scene(a.scene)
     tree = r.render(sc, motions.make("sideways-turn", sc, None, width=w, height=h)[0])[0].tree
     dr.set_thread_count(0)
-    warper = Warper(w, h, frozen=False)
-    runs = []
-    for _ in range(a.runs + 2):  # two warm-up calls
-        dr.sync_thread()
-        prep = warper.prepare(tree)
-        dr.sync_thread()
-        runs.append(prep.cpu_timings)
-    runs = runs[2:]
+    runs = {}
+    for frozen in (False, True):
+        warper = Warper(w, h, frozen=frozen)
+        runs[frozen] = []
+        for _ in range(a.runs + 2):  # two warm-up calls
+            dr.sync_thread()
+            prep = warper.prepare(tree)
+            dr.sync_thread()
+            runs[frozen].append(prep.cpu_timings)
+        runs[frozen] = runs[frozen][2:]
     print(f"CPU: {cpu_name()}; {a.scene} {w}x{h} depth {a.depth}, one thread, median of {a.runs} warm runs")
     print("| stage | process CPU ms |\n|---|---:|")
-    for k in runs[0]:
-        print(f"| {k} | {statistics.median(x[k] for x in runs):.1f} |")
-    print(f"| **total** | {statistics.median(sum(x.values()) for x in runs):.1f} |")
+    inst = runs[False]
+    for k in inst[0]:
+        print(f"| {k} | {statistics.median(x[k] for x in inst):.1f} |")
+    print(f"| **total** (instrumented, `Warper(frozen=False)`) | {statistics.median(sum(x.values()) for x in inst):.1f} |")
+    print(f"| **total** (frozen, the default `Warper()`) | {statistics.median(sum(x.values()) for x in runs[True]):.1f} |")
     return 0
 
 

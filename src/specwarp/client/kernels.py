@@ -201,26 +201,25 @@ def take(tp, table, index, active=True):
     return dr.select(active, g, dr.zeros(tp))
 
 
-def take_chain(m, tp, table, size: int, index, active=True):
-    """:func:`take` of a table of ``size`` entries as a chain of selects among its entries (each
-    read once per kernel, not per lane): the same values for indices below ``size``, without the
-    vector gather (on AMD's AVX2 CPUs ~0.5 ms per read of a 720p image). ``size`` becomes part of
-    the kernel's code: a ``dr.freeze`` recording must include it in its key."""
+def take_chain(entries: list, index, active=True):
+    """:func:`take` of a small table given as its ``entries`` (width-1 opaque values: kernel
+    inputs read once, not per lane) by a chain of selects: the same values for indices below
+    ``len(entries)``, without the vector gather (on AMD's AVX2 CPUs ~0.5 ms per read of a 720p
+    image)."""
     idx = index if active is True else dr.select(active, index, 0)
-    out = dr.gather(tp, table, m.UInt32(0))
-    for j in range(1, size):
-        out = dr.select(idx == j, dr.gather(tp, table, m.UInt32(j)), out)
-    return out if active is True else dr.select(active, out, dr.zeros(tp))
+    out = entries[0]
+    for j, e in enumerate(entries[1:], 1):
+        out = dr.select(idx == j, e, out)
+    return out if active is True else dr.select(active, out, dr.zeros(type(out)))
 
 
 class MaterialArrays:
-    """The material table as small Dr.Jit arrays (``MaterialTable.arrays()``), gathered per pixel.
-    ``size``: the table's length, read as :func:`take_chain` select chains (a decode recording
-    whose key has the size), else gathers (:func:`take`)."""
+    """The material table as small Dr.Jit arrays (``MaterialTable.arrays()``), gathered per pixel;
+    with ``entries`` (:meth:`table_entries`), read by :func:`take_chain` select chains instead."""
 
-    def __init__(self, m, table=None, arrays: dict | None = None, size: int | None = None):
+    def __init__(self, m, table=None, arrays: dict | None = None, entries: dict | None = None):
         self.m = m
-        self.size = size if size is not None and size <= TAKE_CHAIN_MAX else None
+        self.entries = entries
         if arrays is not None:  # rebuilt from :meth:`as_dict` (inside a frozen function)
             for k, v in arrays.items():
                 setattr(self, k, v)
@@ -233,20 +232,37 @@ class MaterialArrays:
         self.perfect = host_array(m.Bool, a["perfect"], bool)
         dr.eval(self.kind, self.eta, self.cond_eta, self.cond_k, self.perfect)
 
-    def _take(self, tp, table, mat, active):
-        if self.size is None:
-            return take(tp, table, mat, active)
-        return take_chain(self.m, tp, table, self.size, mat, active)
+    @staticmethod
+    def table_entries(m, table) -> dict | None:
+        """{field: [one opaque width-1 value per material]} of a table of at most
+        :data:`TAKE_CHAIN_MAX` materials (else None): the ``entries`` of a decode, whose
+        ``dr.freeze`` key holds their count (a list's length)."""
+        if len(table) > TAKE_CHAIN_MAX:
+            return None
+        a = table.arrays()
+
+        def vec(row):
+            return m.Array3f(*(dr.opaque(m.Float, float(x)) for x in row))
+
+        return {"kind": [dr.opaque(m.UInt32, int(v)) for v in a["kind"]],
+                "eta": [dr.opaque(m.Float, float(v)) for v in a["eta"]],
+                "cond_eta": [vec(r) for r in a["cond_eta"]], "cond_k": [vec(r) for r in a["cond_k"]],
+                "perfect": [dr.opaque(m.Bool, bool(v)) for v in a["perfect"]]}
+
+    def _take(self, tp, name: str, mat, active):
+        if self.entries is None:
+            return take(tp, getattr(self, name), mat, active)
+        return take_chain(self.entries[name], mat, active)
 
     def as_dict(self) -> dict:
         """The arrays, as a PyTree for ``dr.freeze`` inputs."""
         return {k: getattr(self, k) for k in ("kind", "eta", "cond_eta", "cond_k", "perfect")}
 
     def kind_of(self, mat, active=True):
-        return self._take(self.m.UInt32, self.kind, mat, active)
+        return self._take(self.m.UInt32, "kind", mat, active)
 
     def eta_of(self, mat, active=True):
-        return self._take(self.m.Float, self.eta, mat, active)
+        return self._take(self.m.Float, "eta", mat, active)
 
     def has_child(self, mat, event: str, active=True):
         """Whether a surface of material ``mat`` spawns the ``event`` child (``R`` or ``T``)."""
@@ -257,9 +273,9 @@ class MaterialArrays:
 
     def _conductor(self, cos_i, mat, active):
         m = self.m
-        ce = self._take(m.Array3f, self.cond_eta, mat, active)
-        ck = self._take(m.Array3f, self.cond_k, mat, active)
-        perfect = self._take(m.Bool, self.perfect, mat, active)
+        ce = self._take(m.Array3f, "cond_eta", mat, active)
+        ck = self._take(m.Array3f, "cond_k", mat, active)
+        perfect = self._take(m.Bool, "perfect", mat, active)
         fc = m.Array3f(*(fresnel_conductor_dr(cos_i, ce[c], ck[c]) for c in range(3)))
         return dr.select(perfect, 1.0, fc)
 

@@ -161,28 +161,28 @@ class Warper:
             nup = {p: m.Array3f(*(host_array(m.Float, np.asarray(normals[p])[..., c], np.float32) for c in range(3)))
                    for p in internal if p in normals}
         leaf_flow = self.options.leaf_flow
-        n_mat = len(tree.materials)
+        entries = MaterialArrays.table_entries(m, tree.materials)
 
-        def decode(host, cam, mats_d, nup, ctx=ctx):
+        def decode(host, cam, mats_d, entries, nup, ctx=ctx):  # (every array an argument: a recording's inputs)
             # non-finite colours become 0 on the device, in the kernel that splits the interleaved
             # upload into channels (``decode.upload_rgb``; NumPy's nan_to_num took 8.5 ms per node)
             up = {p: (upload_rgb(m, rgb, W * H), z, valid, mat) for p, (rgb, z, valid, mat) in host.items()}
             ctx.mark("upload", *[a for t in up.values() for a in t if a is not None])
-            # (the table's length in the code: its reads are select chains, ``kernels.take_chain``)
-            return decode_tree(ctx, up, cam, MaterialArrays(m, arrays=mats_d, size=n_mat), paths, internal, leaf_flow,
-                               normals=nup)
+            # (the table's reads: select chains among its entries, ``kernels.take_chain``)
+            return decode_tree(ctx, up, cam, MaterialArrays(m, arrays=mats_d, entries=entries), paths, internal,
+                               leaf_flow, normals=nup)
 
         if self.frozen:
             # one ``dr.freeze`` recording per tree shape (which nodes, which carry materials or
             # given normals): no Python tracing per tree
             shape = (tuple(paths), tuple(internal), tuple(p for p in paths if p in tree.material),
-                     None if nup is None else tuple(nup), leaf_flow, n_mat)
+                     None if nup is None else tuple(nup), leaf_flow)
             clock.mark("upload", *[a for t in host.values() for a in t if a is not None])
-            dec = self.ctx.frozen(("decode", shape), lambda h, c, md, n: decode(h, c, md, n, self.ctx))(
-                host, cam, mats.as_dict(), nup)
+            dec = self.ctx.frozen(("decode", shape), lambda h, c, md, e, n: decode(h, c, md, e, n, self.ctx))(
+                host, cam, mats.as_dict(), entries, nup)
             clock.mark("decode", dec.comp_k)
         else:
-            dec = decode(host, cam, mats.as_dict(), nup)
+            dec = decode(host, cam, mats.as_dict(), entries, nup)
         # one host read per tree: a leaf without refractive pixels warps as any other node
         leaf_spec = leaf_specular(ctx, mats, dec, WINDOW_DEG)
         return Prepared(camera=tree.camera, paths=paths, nodes=dec.nodes, materials=tree.materials, mats=mats, cam=cam,
