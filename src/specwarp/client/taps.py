@@ -156,15 +156,17 @@ class Taps:
             out += self.w[k] * self._pv[k]
         return out
 
-    def lerp_packets(self, arr, count: int):
-        """:meth:`lerp` of the ``count`` consecutive 16-byte packets per pixel of ``arr`` (4·count
-        floats per pixel): ``count`` Array4f interpolants, one packet load per tap and packet."""
+    def lerp_packets(self, arr, count: int, stride: int | None = None):
+        """:meth:`lerp` of the first ``count`` 16-byte packets per pixel of ``arr`` (``stride``
+        packets per pixel, default ``count``): ``count`` Array4f interpolants, one packet load per
+        tap and packet."""
         m = self.m
+        stride = count if stride is None else stride
         out = [m.Array4f(0.0) for _ in range(count)]
         for k in range(4):
             a = self.ok[k] & (self.w[k] > 0.0)
             for j in range(count):
-                out[j] += self.w[k] * dr.gather(m.Array4f, arr, self.idx[k] * count + j, a)
+                out[j] += self.w[k] * dr.gather(m.Array4f, arr, self.idx[k] * stride + j, a)
         return out
 
     def lerp_grad_p(self, source):

@@ -35,8 +35,9 @@ class OldNode:
         inside: the node's ray travels inside a dielectric (odd number of refractions).
         pk: (4N) a child's ``P`` (the root's old composite) and ``key`` interleaved per pixel, read
             together by the fetches (:class:`~specwarp.client.taps.Taps` ``pk``).
-        pn: (12N) the root's ``P``, ``normal`` and ``spec_old`` interleaved per pixel as three
-            packets ``(P, s.x), (normal, s.y), (s.z, 0, 0, 0)`` (its geometry read).
+        pn: (16N) the root's ``P``, ``normal`` and ``spec_old`` interleaved per pixel as four
+            packets ``(P, s.x), (normal, s.y), (s.z, 0, 0, 0), (0, 0, 0, 0)`` (its geometry read;
+            one 64-byte cache line per pixel).
         spec_old: the root only: the old composite minus the root's own colour (its children's
             contribution at the old view); ``pk`` then interleaves the old composite.
     """
