@@ -37,10 +37,12 @@ def node_radiance(ctx: Context, mats: MaterialArrays, paths: list[str], nodes: d
     return _radiance(ctx, mats, "D", nodes, filled, out)
 
 
-def local_radiance(ctx: Context, mats: MaterialArrays, p: str, nodes: dict, filled_children: dict, base=None):
+def local_radiance(ctx: Context, mats: MaterialArrays, p: str, nodes: dict, filled_children: dict, base=None,
+                   branch: bool = True):
     """``I(p) = base + Σ_c w_c·F(c)`` at one node, from its children's *hole-filled subtree
     radiance* ``F(c)`` (``filled_children``); ``base`` defaults to the node's own ``rgb``. Used
-    bottom-up by :func:`fill_and_composite` and recursively by :func:`node_radiance`."""
+    bottom-up by :func:`fill_and_composite` and recursively by :func:`node_radiance`. ``branch``:
+    as ``MaterialArrays.weights``'."""
     m = ctx.m
     node = nodes[p]
     c = node.rgb if base is None else base
@@ -49,22 +51,22 @@ def local_radiance(ctx: Context, mats: MaterialArrays, p: str, nodes: dict, fill
         return c
     # a symbolic ``if``: SIMD packets of diffuse surfaces only (no child needed anywhere in them)
     # skip the Fresnel weights and the children's reads (in a frozen warp, also their last push)
-    return _add_children(mats, node, nodes, kids, filled_children, m.Array3f(c))
+    return _add_children(mats, node, nodes, kids, filled_children, m.Array3f(c), branch)
 
 
-def fresnel_weights(mats: MaterialArrays, node: NewNode):
+def fresnel_weights(mats: MaterialArrays, node: NewNode, branch: bool = True):
     """The composite weights ``(w_R, w_T)`` of ``node``'s material at the new view, at
     ``cos θ = −dir_in·n`` (negative when the ray travels inside the medium)."""
     cos_i = dr.abs(dr.dot(node.dir_in, node.normal))
     cos_i = dr.select(node.inside, -cos_i, cos_i)
-    return mats.weights(node.material, cos_i, node.valid)
+    return mats.weights(node.material, cos_i, node.valid, branch)
 
 
 @dr.syntax
-def _add_children(mats: MaterialArrays, node: NewNode, nodes: dict, kids, filled_children: dict, c):
+def _add_children(mats: MaterialArrays, node: NewNode, nodes: dict, kids, filled_children: dict, c, branch=True):
     """``c + Σ_c w_c·F(c)`` on the node's non-diffuse pixels (a symbolic ``if``), ``c`` elsewhere."""
     if dr.hint(node.valid & (mats.kind_of(node.material, node.valid) != KIND_DIFFUSE), label="composite children"):
-        w_r, w_t = fresnel_weights(mats, node)
+        w_r, w_t = fresnel_weights(mats, node, branch)
         for e, cp in kids:
             # (``NewNode.weight``: given weights, the error budget's Fresnel oracle)
             wgt = nodes[cp].weight if nodes[cp].weight is not None else (w_r if e == "R" else w_t)
@@ -181,7 +183,7 @@ def fill_and_composite(ctx: Context, mats: MaterialArrays, paths: list[str], nod
     depth = max((node_depth(p) for p in paths), default=0)
     for lv in range(depth, 0, -1):
         level = [p for p in paths if node_depth(p) == lv]
-        rad = [_unverified_subtree(p, nodes, local_radiance(ctx, mats, p, nodes, filled)) for p in level]
+        rad = [_unverified_subtree(p, nodes, local_radiance(ctx, mats, p, nodes, filled, branch=False)) for p in level]
         # (a leaf's radiance is its colour: pulled straight from its packet, not written out first)
         outs = push_pull_many(ctx, [(r, nodes[p].valid, reader(ctx.m, nodes[p], "rgb", r)) for r, p in zip(rad, level)])
         filled.update(zip(level, outs))
@@ -191,7 +193,7 @@ def fill_and_composite(ctx: Context, mats: MaterialArrays, paths: list[str], nod
             # formed only where a parent needs it (measured at 720p, pool: a 2.4 ms full-size
             # R+T kernel less, with 2 threads)
             mark("hole_fill." + "+".join(level))
-    img = local_radiance(ctx, mats, "D", nodes, filled)
+    img = local_radiance(ctx, mats, "D", nodes, filled, branch=False)  # (see MaterialArrays.weights)
     if before_composite is not None:
         # (full-size reductions scheduled here run in the composite's kernel, not in one of
         # their own: measured at 720p, 2 threads, R+T fill −1.1 ms, composite +0.7 ms)

@@ -279,21 +279,29 @@ class MaterialArrays:
         fc = m.Array3f(*(fresnel_conductor_dr(cos_i, ce[c], ck[c]) for c in range(3)))
         return dr.select(perfect, 1.0, fc)
 
-    def weights(self, mat, cos_i, active=True):
+    def weights(self, mat, cos_i, active=True, branch: bool = True):
         """Composite weights ``(w_R, w_T)`` (Array3f each) of a surface of material ``mat`` seen at
         ``cos_i`` (docs/conventions.md §3 table; the formulas of :func:`specwarp.materials.child_weights`,
-        in Dr.Jit: ``materials.fresnel_reflectance_dr``, ``thin_dielectric_dr``, ``fresnel_conductor_dr``)."""
+        in Dr.Jit: ``materials.fresnel_reflectance_dr``, ``thin_dielectric_dr``, ``fresnel_conductor_dr``).
+        ``branch``: the thin-dielectric and conductor formulas under symbolic ``if``s (the same
+        values); False inside the warp's composite, itself under a symbolic ``if``, where the
+        nested branches cost more than they skip (720p/360p pool, AMD EPYC 2-core Zen 3: the
+        composite's kernel about 1.7× as long with them)."""
         m = self.m
         k = self.kind_of(mat, active)
         eta = dr.select(active, self.eta_of(mat, active), 1.0)
         f = fresnel_reflectance_dr(cos_i, eta)
-        # (symbolic ``if``s: SIMD packets without a thin dielectric or a conductor skip their
-        # formulas, whose values are selected only there)
-        r_thin = dr.if_stmt(args=(cos_i, eta), cond=k == KIND_THIN, label="weights: thin dielectric",
-                            true_fn=lambda c, e: thin_dielectric_dr(fresnel_reflectance_dr(dr.abs(c), e)),
-                            false_fn=lambda c, e: m.Float(0.0))
-        fc = dr.if_stmt(args=(cos_i, mat, active), cond=k == KIND_CONDUCTOR, label="weights: conductor",
-                        true_fn=self._conductor, false_fn=lambda c, mt, a: m.Array3f(0.0))
+        if not branch:
+            r_thin = thin_dielectric_dr(fresnel_reflectance_dr(dr.abs(cos_i), eta))
+            fc = self._conductor(cos_i, mat, active)
+        else:
+            # (symbolic ``if``s: SIMD packets without a thin dielectric or a conductor skip their
+            # formulas, whose values are selected only there)
+            r_thin = dr.if_stmt(args=(cos_i, eta), cond=k == KIND_THIN, label="weights: thin dielectric",
+                                true_fn=lambda c, e: thin_dielectric_dr(fresnel_reflectance_dr(dr.abs(c), e)),
+                                false_fn=lambda c, e: m.Float(0.0))
+            fc = dr.if_stmt(args=(cos_i, mat, active), cond=k == KIND_CONDUCTOR, label="weights: conductor",
+                            true_fn=self._conductor, false_fn=lambda c, mt, a: m.Array3f(0.0))
         w_r = dr.select(k == KIND_CONDUCTOR, fc, m.Array3f(dr.select(k == KIND_THIN, r_thin, f)))
         w_r = dr.select(active & (k != KIND_DIFFUSE), w_r, 0.0)
         w_t = m.Array3f(dr.select(k == KIND_THIN, 1.0 - r_thin, 1.0 - f))
