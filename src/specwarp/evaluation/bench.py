@@ -162,6 +162,7 @@ def run_bench(*, width: int = 1280, height: int = 720, depth: int = 1, runs: int
         if "frozen" in inspect.signature(Warper).parameters:
             fw = Warper(width, height, frozen=True)
             fprep = fw.prepare(tree)
+            t_fprep, _ = time_prepare(fw, tree, runs, warmup)  # the default prepare: one dr.freeze replay
             for label in ("naive", "ours-gd", "ours-gn"):
                 prog.update(task, description=f"warp {label}, frozen ({warmup} warm-up + {runs} runs)")
                 out[f"{label} (frozen)"] = time_warp(fw, fprep, cams[-1], label, runs, max(1, warmup))
@@ -179,6 +180,7 @@ def run_bench(*, width: int = 1280, height: int = 720, depth: int = 1, runs: int
                      "scene": scene, "motion": motion, "nodes": tree.paths, "render_runs": rr},
         "tree_render_s": t_tree,
         "prepare_ms": _median(t_prep),
+        "prepare_frozen_ms": _median(t_fprep) if "ours-gn (frozen)" in out else None,
         "decode_stages_ms": {k: _median(v) for k, v in dec_stages.items()},
         "full_ms": {lab: _median(t_prep) + out[lab]["total_ms"] for lab in out},
         "frozen_available": "ours-gn (frozen)" in out,
@@ -244,8 +246,10 @@ def table_markdown(doc: dict) -> str:
     lines.append(f"| **total: decode + warp (the paper's Total)** | **{f(full.get('ours-gd'))}** | **{f(full.get('ours-gn'))}** |")
     if "ours-gn (frozen)" in w:
         lines.append(f"| warp, frozen (the default `Warper()`, wall) | {f(w['ours-gd (frozen)']['wall_ms'])} | {f(w['ours-gn (frozen)']['wall_ms'])} |")
-        fz = {k: doc["prepare_ms"] + w[f"ours-{k} (frozen)"]["wall_ms"] for k in ("gd", "gn")}
-        lines.append(f"| **decode + frozen warp** | **{f(fz['gd'])}** | **{f(fz['gn'])}** |")
+        dfz = doc.get("prepare_frozen_ms") or doc["prepare_ms"]
+        lines.append(f"| decode, frozen (the default `Warper()`, wall) | {f(dfz)} | {f(dfz)} |")
+        fz = {k: dfz + w[f"ours-{k} (frozen)"]["wall_ms"] for k in ("gd", "gn")}
+        lines.append(f"| **frozen decode + frozen warp** | **{f(fz['gd'])}** | **{f(fz['gn'])}** |")
     lines += ["", "| reference, same frame | ms | ours-gd / ref | ours-gn / ref |", "|---|---:|---:|---:|"]
     # ratios: our warp total (per displayed frame) over each reference, except the paper's row
     r = doc["ratios"]
