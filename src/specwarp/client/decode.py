@@ -170,8 +170,7 @@ def decode_tree(ctx: Context, up: dict, cam: CamParams, mats: MaterialArrays, pa
     UInt32 or None)}): root positions, normals of the ``internal`` nodes (``normals``: given ones,
     {path: Array3f}), specular positions, the leaves' refractive masks and pixel counts, the
     interleaved copies the fetches read, and the old composite. Everything after the normals is per
-    pixel and evaluated as one kernel (each reads the parent's position, normal, direction and
-    material once)."""
+    pixel, evaluated as kernels of at most :data:`MAX_OUTPUTS` outputs (see :func:`_mark_node`)."""
     m = ctx.m
     nodes: dict[str, OldNode] = {"D": _root_node(ctx, cam, up["D"])}
     leaf_refr, leaf_mat = {}, {}

@@ -139,7 +139,11 @@ class Warper:
         ``normals``: optional {path: (H, W, 3) unit normals} of internal nodes given with the tree
         (the renderer's exact normals: the error budget's oracle, ``benchmarks/error_budget.py``);
         those pixels use them instead of the reconstruction. Default: ``tree.normals`` (sent on
-        the wire with ``wire.encode(normals=...)``), if any."""
+        the wire with ``wire.encode(normals=...)``), if any.
+
+        By default (``Warper(frozen=True)``) the device part is one ``dr.freeze`` recording per tree
+        shape, replayed for later trees; ``timings`` then has ``upload``, ``decode`` and
+        ``leaf_specular``. With ``Warper(frozen=False)`` each decode stage is synchronised and timed."""
         m, W, H = self.m, self.width, self.height
         self._check_tree(tree)
         if normals is None:
