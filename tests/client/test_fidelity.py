@@ -175,3 +175,60 @@ def test_refracted_subtree_with_unsure_normals_not_worse_than_naive(backend_name
         for mask in (spec, None):
             o, n = f(ref, img["ours"], mask), f(ref, img["naive"], mask)
             assert o >= n - 0.1, (f.__name__, mask is None, o, n)
+
+
+def test_parallax_of_a_virtual_image_closed_form(backend_name):
+    """``parallax.parallax_px`` / ``parallax_deg`` (the rigid and unverified-node rules): for a point
+    at distance d straight ahead and a virtual image Z behind it, a sideways move t gives
+    f·t·(1/d − 1/(d + Z)) pixels and atan(t/d) degrees (image at infinity); a move along the ray
+    gives 0, a pure rotation 0 (float32 tolerances)."""
+    import math
+
+    from specwarp.camera import Camera
+    from specwarp.client import Warper
+    from specwarp.client.kernels import CamParams
+    from specwarp.client.parallax import parallax_deg, parallax_px
+
+    m = Warper(W, H).m
+    kw = dict(width=W, height=H, fov_y_deg=50.0)
+    cam = Camera.look_at([0.0, 0.0, 0.0], [0.0, 0.0, -1.0], **kw)
+    d, z, t = 4.0, 6.0, 0.3
+    w = m.Array3f([0.0], [0.0], [-d])
+
+    def moved(eye):
+        return CamParams.upload(m, Camera.look_at(eye, [eye[0], eye[1], eye[2] - 1.0], **kw))
+
+    old = CamParams.upload(m, cam)
+    side, fwd = moved([t, 0.0, 0.0]), moved([0.0, 0.0, -t])
+    f = cam.focal_px
+    assert float(parallax_px(old, side, w, m.Float(z))[0]) == pytest.approx(f * t * (1 / d - 1 / (d + z)), rel=1e-4)
+    assert float(parallax_px(old, side, w, m.Float(math.inf))[0]) == pytest.approx(f * t / d, rel=1e-4)
+    assert float(parallax_deg(old, side, w)[0]) == pytest.approx(math.degrees(math.atan(t / d)), rel=1e-3)
+    assert float(parallax_px(old, fwd, w, m.Float(z))[0]) == pytest.approx(0.0, abs=1e-3)
+    assert float(parallax_deg(old, fwd, w)[0]) == pytest.approx(0.0, abs=1e-2)
+    turned = CamParams.upload(m, Camera.look_at([0.0, 0.0, 0.0], [0.3, 0.0, -1.0], **kw))
+    assert float(parallax_px(old, turned, w, m.Float(z))[0]) == pytest.approx(0.0, abs=1e-3)
+
+
+@pytest.mark.parametrize("name", ["chrome-sphere", "glass-sphere"])
+def test_forward_move_not_worse_than_naive(curved, name):
+    """5 % forward (the eye moves along its view ray): the parallax of the rigid and unverified-node
+    rules is measured in the new camera (``parallax.parallax_px``), which near the image centre is
+    far below the sideways bound ``f·|t|/d``, so ours keeps the naive value there and stays within
+    0.1 dB of naive (specular pixels and whole image, unfiltered and 2×2). Measured at 160×90
+    (spec, 2×2 spec), sideways bound -> projected: chrome sphere −0.28, −0.37 -> +0.01, −0.04; glass
+    ball at depth 2 −0.66, −0.64 -> −0.07, −0.06."""
+    from specwarp.metrics import psnr
+    from specwarp.poses.motions import make
+    from specwarp.server import render
+
+    warper, cases = curved
+    sc, cam, old, prep = cases[name]
+    cam2 = make("forward", sc, 0.05, width=W, height=H)[-1]
+    new = render(sc, cam2, depth=old.tree.depth)
+    ref, spec = new.composite, new.tree.root_specular_mask()
+    img = {m: warper.warp(prep, cam2, method=m).image for m in ("ours", "naive")}
+    for f in (psnr, psnr_box2):
+        for mask in (spec, None):
+            o, n = f(ref, img["ours"], mask), f(ref, img["naive"], mask)
+            assert o >= n - 0.1, (f.__name__, mask is None, o, n)

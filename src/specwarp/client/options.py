@@ -38,9 +38,13 @@ FALLBACK_DEG = 1e8
 #: the old view's own weights) where its subtree moves rigidly with the surface, instead of
 #: recomposing the nodes; blended out linearly up to twice the tolerance (see
 #: :func:`specwarp.client.composite.keep_naive_where_rigid`). ``AGREE_MODE = "parallax"`` (default): where the parallax that
-#: the eye's translation can cause between the surface point and each needed node's virtual image,
-#: ``f·|t|·(1/d − 1/(d + Z_s))``, is below ``AGREE_PX`` pixels (0 under a pure rotation, at any
-#: depth, whatever the solver found). ``"distance"``: where each node's solve stayed within
+#: the eye's translation can cause between the surface point and each needed node's virtual image
+#: (on the old eye's ray through the point, at most ``Z_s`` behind it: the distance between their
+#: projections into the new camera, ``parallax.parallax_px``; ``f·|t|·(1/d − 1/(d + Z_s))`` for a
+#: sideways move, less for one along the ray) is below ``AGREE_PX`` pixels (0 under a pure
+#: rotation, at any depth, whatever the solver found). (The lateral bound ``f·|t|·(1/d − 1/(d +
+#: Z_s))`` for every motion, before 2026-12-17 21:00 UTC, made ours worse than naive under a 5 %
+#: forward move on every scene of ``benchmarks/unseen_scenes.py``: down to −0.56 dB, now ≥ −0.10.) ``"distance"``: where each node's solve stayed within
 #: ``AGREE_PX`` of its parent's flow. 0: off. Measured (320×180, 2×2-filtered specular PSNR,
 #: naive / distance 0.5 px / parallax 0.25 px): pure 3° turn chrome-sphere 27.11 / 27.06 / 27.11,
 #: two spheres 30.36 / 30.32 / 30.36, curved-mirrors at depth 2 22.07 / 21.61 / 22.07, gold-torus
@@ -52,7 +56,8 @@ AGREE_PX = 0.25
 AGREE_MODE = "parallax"
 #: part of the parallax rule: a refracted internal node (a T node with children) blends its
 #: subtree radiance towards its old subtree read through the parent's flow, with the share
-#: ``min(turn / (UNSURE_TURN·max(ε, |t|/d)), 1)``: ``turn`` the larger of its parent's warped
+#: ``min(turn / (UNSURE_TURN·max(ε, φ)), 1)`` (φ: ``parallax.parallax_deg``, ``|t|/d`` for a
+#: sideways move): ``turn`` the larger of its parent's warped
 #: normal turn per new pixel and half its own estimated normal's turn at ``p*`` per old pixel
 #: (degrees; ``specular_flow._unsure_at``, ``composite.unverified_subtree``; measured:
 #: docs/client.md, "Never worse than naive")

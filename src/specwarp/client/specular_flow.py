@@ -11,7 +11,8 @@ import drjit as dr
 
 from .decode import specular_direction
 from .kernels import CamParams, MaterialArrays, angle_deg
-from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG, UNSURE_TURN
+from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG
+from .parallax import normal_turn, parallax_deg, parallax_px, unsure_at, warped_normal_turn
 from .specular_solve import (GN_TOL_DEG, _direction_at, _direction_from_taps, _direction_jacobian,
                              _direction_jacobian_from_taps, solve_gd, solve_gn)
 from .taps import TAU_DIFFUSE, TAU_SPECULAR, Taps
@@ -172,12 +173,11 @@ def _rigidity(cam_old, cam_new, ln: Lanes, zs_d, p, cand, agree_px: float, agree
     if agree_px <= 0:
         return None
     if agree_mode == "parallax" and cam_new is not None:
-        # the parallax between the surface point (at d from the old eye) and the node's virtual
-        # image (at most d + Z_s behind it) that the eye's translation t can cause, in pixels:
-        # f·|t|·(1/d − 1/(d + Z_s)); 0 for a pure rotation, whatever the solver found
-        d = dr.maximum(dr.norm(ln.w - cam_old.eye), 1e-6)
-        far = dr.select(dr.isinf(zs_d), 0.0, dr.select(zs_d > 0.0, dr.rcp(d + zs_d), 0.0))
-        par = cam_old.f * dr.norm(cam_new.eye - cam_old.eye) * (dr.rcp(d) - far)
+        # the parallax between the surface point and the node's virtual image (on the old eye's
+        # ray through it, at most Z_s behind it) in the new image, in pixels (f·|t|·(1/d −
+        # 1/(d + Z_s)) for a sideways move; much less for a move along the ray, as forward); 0
+        # for a pure rotation, whatever the solver found
+        par = parallax_px(cam_old, cam_new, ln.w, zs_d)
         # (on every needed lane: one the solve skipped, as total internal reflection, too)
         return dr.select(ln.act, dr.clip(2.0 - par * (1.0 / agree_px), 0.0, 1.0), 0.0)
     # the solve stayed within agree_px of the parent's flow
@@ -187,10 +187,9 @@ def _rigidity(cam_old, cam_new, ln: Lanes, zs_d, p, cand, agree_px: float, agree
 def _hole_naive(cam_old, cam_new, ln: Lanes, conv, eps_deg: float):
     """The share of the naive warp's value where the node is needed but its solve did not reach
     Δ < ε (unverified: a best candidate with a larger Δ, or a hole that push–pull would fill from
-    its neighbours, across silhouettes): 1 where the eye's translation ``t`` subtends less than
-    ``eps_deg`` at the parent's hit (``|t|/d``: the most parallax the naive value can have against
-    any virtual image behind it, as an angle), blended out linearly up to twice that; None without
-    a new camera. Part of the parallax rule (``agree_mode="parallax"``, ``agree_px > 0``).
+    its neighbours, across silhouettes): 1 where the most parallax the naive value can have against
+    any virtual image behind the parent's hit (:func:`~specwarp.client.parallax.parallax_deg`; ``|t|/d`` for a sideways move)
+    is below ``eps_deg``, blended out linearly up to twice that; None without a new camera. Part of the parallax rule (``agree_mode="parallax"``, ``agree_px > 0``).
 
     Measured (320×180, specular PSNR gain over naive, without -> with this rule): depth 2
     glass-torus 3% sideways −0.49 -> +0.21, head −1.07 -> −0.23; room-xml 3% −0.74 -> −0.15, head
@@ -200,54 +199,8 @@ def _hole_naive(cam_old, cam_new, ln: Lanes, conv, eps_deg: float):
     only, no candidate at all: about a quarter of that.)"""
     if cam_new is None:
         return None
-    d = dr.maximum(dr.norm(ln.w - cam_old.eye), 1e-6)
-    ang = dr.rad2deg(dr.norm(cam_new.eye - cam_old.eye) / d)
+    ang = parallax_deg(cam_old, cam_new, ln.w)
     return dr.select(ln.act & ~conv, dr.clip(2.0 - ang * (1.0 / eps_deg), 0.0, 1.0), 0.0)
-
-
-def normal_turn(taps: Taps, tn):
-    """The largest angle (degrees) between the estimated normals ``tn`` of two horizontally or
-    vertically adjacent taps of ``taps`` that both take part in the fetch: how fast the normal
-    field turns per pixel there (0 where fewer than two adjacent taps do)."""
-    turn = taps.m.Float(0.0)
-    for a, b in ((0, 1), (2, 3), (0, 2), (1, 3)):
-        both = taps.ok[a] & taps.ok[b] & (taps.w[a] > 0.0) & (taps.w[b] > 0.0)
-        turn = dr.maximum(turn, dr.select(both, angle_deg(tn[a], tn[b]), 0.0))
-    return turn
-
-
-def warped_normal_turn(ctx: Context, node: NewNode, ln: Lanes):
-    """The largest angle (degrees) between the warped normal of ``node`` (the parent of the lanes
-    ``ln``) at each lane's new pixel and at its four neighbours on the same surface (valid, finite,
-    same material): how fast the parent's normal field turns per new pixel there."""
-    m, width, height = ctx.m, ctx.width, ctx.height
-    x, y = m.Int32(ln.idx % width), m.Int32(ln.idx // width)
-    turn = m.Float(0.0)
-    for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-        xx, yy = x + dx, y + dy
-        inb = ln.act & (xx >= 0) & (xx < width) & (yy >= 0) & (yy < height)
-        j = m.UInt32(dr.clip(yy, 0, height - 1) * width + dr.clip(xx, 0, width - 1))
-        ok = inb & dr.gather(m.Bool, node.valid, j, inb)
-        ok &= ~packed_at(m, node, "inf", m.Bool, j, ok) & (packed_at(m, node, "material", m.UInt32, j, ok) == ln.mat)
-        turn = dr.maximum(turn, dr.select(ok, angle_deg(ln.n, packed_at(m, node, "normal", m.Array3f, j, ok)), 0.0))
-    return turn
-
-
-def _unsure_at(cam_old, cam_new, ln: Lanes, eps_deg: float):
-    """The normal turn per pixel (degrees) at which a refracted internal node takes its old subtree
-    alone (``NewNode.unsure`` = 1; a share in proportion below), per lane: ``UNSURE_TURN`` times
-    the larger of ε and ``|t|/d``, the most parallax the naive value can have against any virtual
-    image behind the parent's hit (as :func:`_hole_naive`). The normals are a 7×7 blur (σ 1.5 px)
-    of cross products of depth differences: where the normal field turns fast (a small curved body,
-    a rim, where the window is truncated) the blur's error grows with that turn; the parent's
-    normal places the node (its refracted ray) and the node's own normal refracts its children
-    once more; the naive value's error grows with the translation instead. None without a new
-    camera."""
-    if cam_new is None:
-        return None
-    d = dr.maximum(dr.norm(ln.w - cam_old.eye), 1e-6)
-    ang = dr.rad2deg(dr.norm(cam_new.eye - cam_old.eye) / d)
-    return UNSURE_TURN * dr.maximum(ang, eps_deg)
 
 
 def _put(m, n_pix: int, ln: Lanes, val):
@@ -260,15 +213,16 @@ def _put(m, n_pix: int, ln: Lanes, val):
 
 
 def _warped_geometry(ctx: Context, ln: Lanes, old: OldNode, taps: Taps, omega, cand, child_inside,
-                     unsure_at=None) -> dict:
+                     unsure=None) -> dict:
     """An internal node's warped geometry at ``p*`` on the lanes (its children need it); with
     ``old.sub``, also ``sub``: the node's subtree radiance as the old view saw it, read through the
     parent's flow (as a leaf whose hit is refractive, see ``Warper``'s leaf_flow), else at ``p*``,
     which the composite takes where a needed child of this node was not found
-    (:func:`specwarp.client.composite.fill_and_composite`); with ``unsure_at`` (``(at, the parent's
-    turn)`` per lane, :func:`_unsure_at`, :func:`warped_normal_turn`), also ``unsure``: the share of
-    ``sub`` in the node's subtree radiance, ``min(turn / at, 1)`` with ``turn`` the larger of the
-    parent's normal turn and half the node's own across the taps at ``p*`` (:func:`normal_turn`)."""
+    (:func:`specwarp.client.composite.fill_and_composite`); with ``unsure`` (``(at, the parent's
+    turn)`` per lane: :mod:`specwarp.client.parallax`'s ``unsure_at``, ``warped_normal_turn``),
+    also ``unsure``: the share of ``sub`` in the node's subtree radiance, ``min(turn / at, 1)`` with
+    ``turn`` the larger of the parent's normal turn and half the node's own across the taps at
+    ``p*`` (``parallax.normal_turn``)."""
     m, n_pix = ctx.m, ctx.n
     # (the four taps' normals, read once: the interpolated normal and, for ``unsure``, its turn)
     tn = [dr.gather(m.Array3f, old.normal, taps.idx[k], taps.ok[k] & (taps.w[k] > 0.0)) for k in range(4)]
@@ -280,9 +234,9 @@ def _warped_geometry(ctx: Context, ln: Lanes, old: OldNode, taps: Taps, omega, c
     out = dict(P=taps.lerp_p(old.P), inf=taps.nearest_inf() & cand, dir_in=omega,
                material=dr.select(cand, taps.nearest(m.UInt32, old.material), 0), normal=nn,
                inside=child_inside & cand)
-    if unsure_at is not None:
+    if unsure is not None:
         # (the parent's normal turn per new pixel, or half the node's own at p*; docs/client.md)
-        at, par_turn = unsure_at
+        at, par_turn = unsure
         turn = dr.maximum(par_turn, 0.5 * normal_turn(taps, tn))
         out["unsure"] = dr.select(cand, dr.minimum(turn / at, 1.0), 0.0)
     if old.sub is not None:
@@ -384,10 +338,10 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     if share is not None and sibling is None:
         res.sibling_needed = ln.sibling_needed
     if old.material is not None:  # an internal node: its children need its warped geometry
-        unsure_at = None
+        unsure = None
         if event == "T" and hole_naive is not None:
-            unsure_at = (_unsure_at(cam_old, cam_new, ln, eps_deg), warped_normal_turn(ctx, parent, ln))
-        fields.update(_warped_geometry(ctx, ln, old, taps, omega, cand, child_inside, unsure_at))
+            unsure = (unsure_at(cam_old, cam_new, ln, eps_deg), warped_normal_turn(ctx, parent, ln))
+        fields.update(_warped_geometry(ctx, ln, old, taps, omega, cand, child_inside, unsure))
     return _result(m, N, ln, res, fields)
 
 

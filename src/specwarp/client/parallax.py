@@ -1,0 +1,84 @@
+"""The geometric measures behind the client's "never worse than naive" rules (docs/client.md):
+how much parallax the naive value can have against a node's virtual image, and how fast the
+estimated normals that place a refracted node turn (its confidence). Functions of the compacted
+lanes of one child's solve (``specular_flow.Lanes``: ``w``, the parent's warped hit; ``n``, its
+normal; ``idx``, ``act``, ``mat``) and of the cameras as data.
+"""
+from __future__ import annotations
+
+import drjit as dr
+
+from .context import Context
+from .kernels import angle_deg
+from .options import UNSURE_TURN
+from .packets import gather as packed_at
+from .taps import Taps
+from .types import NewNode
+
+
+def parallax_px(cam_old, cam_new, w, zs):
+    """The largest parallax (new-image pixels) between the surface point ``w`` and a virtual image
+    on the old eye's ray through it, at most ``zs`` behind it (``+inf``, or 0 where unknown: at
+    infinity, the worst case): the distance between their projections into the new camera (they
+    coincide in the old one). 0 for a pure rotation; a large value where either is behind the new
+    camera."""
+    u = dr.normalize(w - cam_old.eye)
+    x0, y0, _, f0 = cam_new.project(w)
+    inf = dr.isinf(zs) | ~(zs > 0.0)
+    xp, yp, _, fp = cam_new.project(w + dr.select(inf, 0.0, zs) * u)
+    xd, yd, fd = cam_new.project_dir(u)
+    xv, yv, fv = dr.select(inf, xd, xp), dr.select(inf, yd, yp), dr.select(inf, fd, fp)
+    return dr.select(f0 & fv, dr.sqrt(dr.square(x0 - xv) + dr.square(y0 - yv)), 1e9)
+
+
+def parallax_deg(cam_old, cam_new, w):
+    """The largest parallax (degrees, seen from the new eye) between the surface point ``w`` and a
+    virtual image anywhere behind it on the old eye's ray through it (at infinity): the angle
+    between the old ray's direction and ``w`` seen from the new eye; ``|t|/d`` for a sideways move,
+    0 for a pure rotation."""
+    u = dr.normalize(w - cam_old.eye)
+    return angle_deg(dr.normalize(w - cam_new.eye), u)
+
+
+def normal_turn(taps: Taps, tn):
+    """The largest angle (degrees) between the estimated normals ``tn`` of two horizontally or
+    vertically adjacent taps of ``taps`` that both take part in the fetch: how fast the normal
+    field turns per pixel there (0 where fewer than two adjacent taps do)."""
+    turn = taps.m.Float(0.0)
+    for a, b in ((0, 1), (2, 3), (0, 2), (1, 3)):
+        both = taps.ok[a] & taps.ok[b] & (taps.w[a] > 0.0) & (taps.w[b] > 0.0)
+        turn = dr.maximum(turn, dr.select(both, angle_deg(tn[a], tn[b]), 0.0))
+    return turn
+
+
+def warped_normal_turn(ctx: Context, node: NewNode, ln):
+    """The largest angle (degrees) between the warped normal of ``node`` (the parent of the lanes
+    ``ln``) at each lane's new pixel and at its four neighbours on the same surface (valid, finite,
+    same material): how fast the parent's normal field turns per new pixel there."""
+    m, width, height = ctx.m, ctx.width, ctx.height
+    x, y = m.Int32(ln.idx % width), m.Int32(ln.idx // width)
+    turn = m.Float(0.0)
+    for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        xx, yy = x + dx, y + dy
+        inb = ln.act & (xx >= 0) & (xx < width) & (yy >= 0) & (yy < height)
+        j = m.UInt32(dr.clip(yy, 0, height - 1) * width + dr.clip(xx, 0, width - 1))
+        ok = inb & dr.gather(m.Bool, node.valid, j, inb)
+        ok &= ~packed_at(m, node, "inf", m.Bool, j, ok) & (packed_at(m, node, "material", m.UInt32, j, ok) == ln.mat)
+        turn = dr.maximum(turn, dr.select(ok, angle_deg(ln.n, packed_at(m, node, "normal", m.Array3f, j, ok)), 0.0))
+    return turn
+
+
+def unsure_at(cam_old, cam_new, ln, eps_deg: float):
+    """The normal turn per pixel (degrees) at which a refracted internal node takes its old subtree
+    alone (``NewNode.unsure`` = 1; a share in proportion below), per lane: ``UNSURE_TURN`` times
+    the larger of ε and :func:`parallax_deg` (``|t|/d`` for a sideways move), the most parallax
+    the naive value can have against any virtual image behind the parent's hit (as
+    ``specular_flow._hole_naive``). The normals are a 7×7 blur (σ 1.5 px)
+    of cross products of depth differences: where the normal field turns fast (a small curved body,
+    a rim, where the window is truncated) the blur's error grows with that turn; the parent's
+    normal places the node (its refracted ray) and the node's own normal refracts its children
+    once more; the naive value's error grows with the translation instead. None without a new
+    camera."""
+    if cam_new is None:
+        return None
+    return UNSURE_TURN * dr.maximum(parallax_deg(cam_old, cam_new, ln.w), eps_deg)
