@@ -147,7 +147,7 @@ def test_server_sent_normals_roundtrip_and_gain(curved):
     assert s1 >= s0 + 2.0, (s0, s1)
 
 
-#: refracted internal nodes whose normals turn fast (``specular_flow._unsure_at``): ours − naive
+#: refracted internal nodes whose normals turn fast (``parallax.unsure_at``): ours − naive
 #: at depth 2, 160×90, unfiltered / 2×2 (specular pixels), measured without -> with the rule:
 #: glass-torus head −0.36 / −0.33 -> +0.04 / +0.06; room-xml 3 % sideways −1.20 / −1.67 -> +0.05 / +0.27
 UNSURE_CASES = [("glass-torus", "head", 1.0), ("room-xml", "sideways", 0.03)]

@@ -150,7 +150,7 @@ def _unverified_subtree(p: str, nodes: dict, rad):
 def unverified_subtree(p: str, nodes: dict, rad):
     """:func:`_unverified_subtree`'s radiance and where it is ``NewNode.sub`` alone (None: nowhere):
     the node was found and a needed child of it was not, or its normals' share
-    ``NewNode.unsure`` (:func:`specwarp.client.specular_flow._unsure_at`: ``rad`` blended towards
+    ``NewNode.unsure`` (:func:`specwarp.client.parallax.unsure_at`: ``rad`` blended towards
     ``sub`` by it) is 1. Also the batched warp's rule (:mod:`specwarp.client.batch`)."""
     node = nodes[p]
     if node.sub is None:

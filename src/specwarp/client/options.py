@@ -59,7 +59,7 @@ AGREE_MODE = "parallax"
 #: ``min(turn / (UNSURE_TURN·max(ε, φ)), 1)`` (φ: ``parallax.parallax_deg``, ``|t|/d`` for a
 #: sideways move): ``turn`` the larger of its parent's warped
 #: normal turn per new pixel and half its own estimated normal's turn at ``p*`` per old pixel
-#: (degrees; ``specular_flow._unsure_at``, ``composite.unverified_subtree``; measured:
+#: (degrees; ``parallax.unsure_at``, ``composite.unverified_subtree``; measured:
 #: docs/client.md, "Never worse than naive")
 UNSURE_TURN = 3.0
 AGREE_MODES = ("parallax", "distance")

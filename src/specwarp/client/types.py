@@ -111,7 +111,7 @@ class NewNode:
     #: where ``valid``; the composite's fallback where a needed child was not found
     sub: Array3f | None = None
     #: a refracted internal node: the share in [0, 1] of ``sub`` in its subtree radiance, from how
-    #: fast the normals that place it and refract its children turn (``specular_flow._unsure_at``)
+    #: fast the normals that place it and refract its children turn (``parallax.unsure_at``)
     unsure: Float | None = None
     #: the packed fields (:mod:`specwarp.client.packets`): {"name,name,…": (4N) Float}; those
     #: fields are then None until :func:`~specwarp.client.packets.unpack`
