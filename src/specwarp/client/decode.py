@@ -207,12 +207,14 @@ def _interleave(ctx: Context, mats: MaterialArrays, paths, nodes):
     colour is that minus ``spec_old``, read on non-diffuse pixels only) and its P with its normal
     (one cache line per tap instead of several). Returns ``(comp, comp_k)``."""
     m = ctx.m
-    for p in paths[1:]:
-        nd = nodes[p]
-        nd.pk = interleave(m, [nd.P.x, nd.P.y, nd.P.z, nd.key])
-    # (an interleave is a scatter, run by the next evaluation whatever it evaluates: each is
-    # evaluated before the next one's inputs are formed, so that none of them is computed twice)
-    ctx.mark("specular_positions", *(nodes[p].pk for p in paths[1:]))
+    kids = paths[1:]
+    for g in range(0, len(kids), 2):
+        # (an interleave is a scatter, run by the next evaluation whatever it evaluates: each is
+        # formed just before its own evaluation; two per kernel: depth 2's six in one kernel, six
+        # packet outputs, took 35 ms at 720p against ~3 per two)
+        for p in kids[g:g + 2]:
+            nodes[p].pk = interleave(m, [nodes[p].P.x, nodes[p].P.y, nodes[p].P.z, nodes[p].key])
+        ctx.mark("specular_positions", *(nodes[p].pk for p in kids[g:g + 2]))
     root = nodes["D"]
     old = {p: as_view(ctx, nodes, mats, p) for p in paths}
     subs: dict = {}

@@ -170,8 +170,14 @@ class Warper:
         def decode(host, cam, mats_d, entries, nup, ctx=ctx):  # (every array an argument: a recording's inputs)
             # non-finite colours become 0 on the device, in the kernel that splits the interleaved
             # upload into channels (``decode.upload_rgb``; NumPy's nan_to_num took 8.5 ms per node)
-            up = {p: (upload_rgb(m, rgb, W * H), z, valid, mat) for p, (rgb, z, valid, mat) in host.items()}
-            ctx.mark("upload", *[a for t in up.values() for a in t if a is not None])
+            up = {}
+            items = list(host.items())
+            for g in range(0, len(items), 3):
+                # three nodes per kernel (nine outputs; depth 2's seven nodes in one kernel, 21
+                # outputs, took 38 ms at 720p against ~4 per three nodes)
+                for p, (rgb, z, valid, mat) in items[g:g + 3]:
+                    up[p] = (upload_rgb(m, rgb, W * H), z, valid, mat)
+                ctx.mark("upload", *[up[p][0] for p, _ in items[g:g + 3]])
             # (the table's reads: select chains among its entries, ``kernels.take_chain``)
             return decode_tree(ctx, up, cam, MaterialArrays(m, arrays=mats_d, entries=entries), paths, internal,
                                leaf_flow, normals=nup)
