@@ -309,7 +309,9 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     # fallback_deg instead of leaving a hole (see FALLBACK_DEG). A leaf only: an internal node's
     # children are solved from its warped geometry, which a wrong candidate would carry on
     cand = act & (e < fallback_deg) if fallback_deg > eps_deg and old.material is None else conv
-    dr.eval(p, e, it, conv, cand)
+    # (with the solve's kernel also Z_s at the parent's flow, which the parallax rule reads: the
+    # read below would otherwise fetch it again)
+    dr.eval(p, e, it, conv, cand, *([ig_out["zs"]] if agree_px > 0 and agree_mode == "parallax" else []))
     # ---- read the child at p* and scatter back to full-size images
     taps = Taps(ctx, old.key, p.x, p.y, TAU_SPECULAR, cand, pk=old.pk)
     # p* must lie on the node's own old image: a solution in the continuation of a surface beyond
