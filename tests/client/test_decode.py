@@ -123,7 +123,7 @@ def test_frozen_prepare_replays_across_trees(trees):
         tree = trees[name][1].tree
         a, b = fz.prepare(tree), ref.prepare(tree)
         for p in a.paths:
-            for f in ("valid", "key", "P", "dir_in", "rgb", "normal", "pk", "pn", "spec_old"):
+            for f in ("valid", "key", "P", "dir_in", "rgb", "normal", "pk", "ck", "pn", "spec_old"):
                 x, y = getattr(a.nodes[p], f), getattr(b.nodes[p], f)
                 assert (x is None) == (y is None), (name, p, f)
                 if x is not None:

@@ -215,6 +215,12 @@ def _interleave(ctx: Context, mats: MaterialArrays, paths, nodes):
         for p in kids[g:g + 2]:
             nodes[p].pk = interleave(m, [nodes[p].P.x, nodes[p].P.y, nodes[p].P.z, nodes[p].key])
         ctx.mark("specular_positions", *(nodes[p].pk for p in kids[g:g + 2]))
+        # (the colour with the key: the warp's reads of a child's colour, a 16-byte packet per tap
+        # instead of three scalar gathers; a kernel of its own, as the pk pairs)
+        for p in kids[g:g + 2]:
+            nd = nodes[p]
+            nd.ck = interleave(m, [nd.rgb.x, nd.rgb.y, nd.rgb.z, nd.key])
+        ctx.mark("specular_positions", *(nodes[p].ck for p in kids[g:g + 2]))
     root = nodes["D"]
     old = {p: as_view(ctx, nodes, mats, p) for p in paths}
     subs: dict = {}

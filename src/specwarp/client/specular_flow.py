@@ -248,10 +248,22 @@ def _warped_geometry(ctx: Context, ln: Lanes, old: OldNode, taps: Taps, omega, c
 def _leaf_read(ctx: Context, old: OldNode, ln: Lanes, spec_leaf):
     """A leaf read through the parent's flow on the compacted lanes: ``(rgb, use)``, ``use`` where
     the nearest tap's ``spec_leaf`` is set (its hit is refractive)."""
-    m = ctx.m
-    lt = Taps(ctx, old.key, ln.p_d.x, ln.p_d.y, TAU_DIFFUSE, ln.act)
+    lt = Taps(ctx, old.key, ln.p_d.x, ln.p_d.y, TAU_DIFFUSE, ln.act, pk=old.ck)
     ok_l = ln.act & lt.valid
-    return dr.select(ok_l, lt.lerp(m.Array3f, old.rgb), 0.0), ok_l & lt.nearest(m.Bool, spec_leaf)
+    return dr.select(ok_l, lt.lerp_p(old.rgb), 0.0), ok_l & lt.nearest(ctx.m.Bool, spec_leaf)
+
+
+def _colour_at(m, taps: Taps, old: OldNode, leaf_ck: bool):
+    """The node's colour at the taps: from the packets the taps loaded (``leaf_ck``: a leaf's taps
+    load ``old.ck``, its colour with the key), else one ``old.ck`` packet per tap (an internal
+    node's taps load ``old.pk``, its position with the key, for its warped geometry), else three
+    gathers per tap (bit-identical: the same weights, the same sums)."""
+    if leaf_ck:
+        return taps.lerp_p(old.rgb)
+    if old.ck is None:
+        return taps.lerp(m.Array3f, old.rgb)
+    c = taps.lerp_packets(old.ck, 1)[0]
+    return m.Array3f(c.x, c.y, c.z)
 
 
 def _with_leaf_read(mode: str, use_par, rgb_l, p_d, cand, conv, rgb, p, delta, it_f, rigid):
@@ -313,14 +325,15 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     # read below would otherwise fetch it again)
     dr.eval(p, e, it, conv, cand, *([ig_out["zs"]] if agree_px > 0 and agree_mode == "parallax" else []))
     # ---- read the child at p* and scatter back to full-size images
-    taps = Taps(ctx, old.key, p.x, p.y, TAU_SPECULAR, cand, pk=old.pk)
+    leaf_ck = old.material is None and old.ck is not None  # (see _colour_at)
+    taps = Taps(ctx, old.key, p.x, p.y, TAU_SPECULAR, cand, pk=old.ck if leaf_ck else old.pk)
     # p* must lie on the node's own old image: a solution in the continuation of a surface beyond
     # its rim (where the fetch repeats the rim's values) is not one (measured: planar mirror within
     # 0.5 px on 98.8% of the accepted pixels instead of 98.4%; the PSNR table within 0.01 dB)
     on_node = taps.valid & taps.inside()
     cand &= on_node
     conv &= on_node
-    rgb = dr.select(cand, taps.lerp(m.Array3f, old.rgb), 0.0)
+    rgb = dr.select(cand, _colour_at(m, taps, old, leaf_ck), 0.0)
     delta = dr.select(act, e, 1e9)
     it_f = m.Float(dr.select(act, it, 0))
     valid, loc = cand, p

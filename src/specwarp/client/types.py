@@ -35,6 +35,8 @@ class OldNode:
         inside: the node's ray travels inside a dielectric (odd number of refractions).
         pk: (4N) a child's ``P`` (the root's old composite) and ``key`` interleaved per pixel, read
             together by the fetches (:class:`~specwarp.client.taps.Taps` ``pk``).
+        ck: (4N) a child's ``rgb`` and ``key`` interleaved per pixel (its colour reads: a leaf's
+            :class:`~specwarp.client.taps.Taps` read both in one packet per tap).
         pn: (16N) the root's ``P``, ``normal`` and ``spec_old`` interleaved per pixel as four
             packets ``(P, s.x), (normal, s.y), (s.z, 0, 0, 0), (0, 0, 0, 0)`` (its geometry read;
             one 64-byte cache line per pixel).
@@ -53,6 +55,7 @@ class OldNode:
     normal: Array3f | None = None
     inside: Bool | None = None
     pk: Float | None = None
+    ck: Float | None = None
     pn: Float | None = None
     spec_old: Array3f | None = None
     #: an internal child node: its subtree radiance at the old view (``I(p)`` of the old composite)
