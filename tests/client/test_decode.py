@@ -134,3 +134,32 @@ def test_frozen_prepare_replays_across_trees(trees):
         assert np.array_equal(_bits(a.old_composite_k.numpy()), _bits(b.old_composite_k.numpy())), name
     rec = [r.n_recordings for k, r in fz.ctx.recordings.items() if k[0] == "decode"]
     assert sum(rec) == 2, rec  # one per table length: the second tree of each replays
+
+
+def test_frozen_warp_reads_the_table_entries(trees):
+    """The warp reads the material table by select chains among its entries (``Prepared.entries``,
+    one recording per table length): frozen warps of two trees of the same shape (5 and 2
+    materials), alternately and twice each, give the image and statistics of the instrumented
+    warp gathering the table (``entries=None``), and the second warp of each tree replays."""
+    from dataclasses import replace
+
+    from specwarp.camera import Camera
+    from specwarp.client import Warper
+
+    fz, ref = Warper(W, H), Warper(W, H, frozen=False)
+    preps = {}
+    for name in ("showcase", "pool"):
+        tree = trees[name][1].tree
+        preps[name] = (fz.prepare(tree), replace(ref.prepare(tree), entries=None), tree.camera, trees[name][0].scale)
+        assert preps[name][0].entries is not None and len(preps[name][0].entries["kind"]) == len(tree.materials)
+    assert len(preps["showcase"][0].entries["kind"]) != len(preps["pool"][0].entries["kind"])
+    for name in ("showcase", "pool", "showcase", "pool"):
+        pa, pb, cam, scale = preps[name]
+        c2w = cam.cam_to_world.copy()
+        c2w[:3, 3] += 0.03 * scale * cam.right
+        new = Camera.from_cam_to_world(c2w, width=W, height=H, fov_y_deg=cam.fov_y_deg)
+        ra, rb = fz.warp(pa, new), ref.warp(pb, new)
+        assert np.array_equal(_bits(ra.image), _bits(rb.image)), name
+        assert ra.converged == rb.converged and ra.iterations == rb.iterations, name
+    rec = [r.n_recordings for k, r in fz.ctx.recordings.items() if k[0] != "decode"]
+    assert rec and max(rec) == 1, rec  # a recording per stage and table length, replayed

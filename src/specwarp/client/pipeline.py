@@ -47,6 +47,9 @@ class StageInputs:
         old_composite: the composite at the old view (``naive``, ``none`` and the rigid rule).
         leaf_specular: {leaf path: Bool}, see ``Prepared.leaf_specular``.
         old_composite_k: (4N) the old composite with the root's key interleaved (``naive``), or None.
+        entries: the material table's entries (``Prepared.entries``), or None: with them the
+            table is read by select chains (``kernels.take_chain``), not vector gathers; a
+            recording's key holds their count (a list's length).
     """
 
     cam_new: CamParams
@@ -56,9 +59,10 @@ class StageInputs:
     old_composite: Array3f
     leaf_specular: dict[str, Bool] = field(default_factory=dict)
     old_composite_k: Float | None = None
+    entries: dict | None = None
 
     def materials(self, ctx: Context) -> MaterialArrays:
-        return MaterialArrays(ctx.m, arrays=self.mats)
+        return MaterialArrays(ctx.m, arrays=self.mats, entries=self.entries)
 
 
 def sibling_first(p: str, paths) -> str | None:
@@ -216,10 +220,12 @@ def stat_fractions(method: str, paths, cols: dict, n_pixels: int):
 
 def tree_shape(opts: WarpOptions, inp: StageInputs) -> tuple:
     """What a recording depends on besides the method, the solver and the options (all in its key):
-    the paths, which have materials, the leaves read through the parent's flow, the leaf rule."""
+    the paths, which have materials, the leaves read through the parent's flow, the leaf rule, the
+    number of material entries (None: the table is gathered)."""
     paths = preorder(inp.nodes)
+    n_entries = None if inp.entries is None else len(inp.entries["kind"])
     return tuple(paths) + tuple(p for p in paths if inp.nodes[p].material is not None) \
-        + tuple("leaf:" + p for p in inp.leaf_specular) + (opts.leaf_flow,)
+        + tuple("leaf:" + p for p in inp.leaf_specular) + (opts.leaf_flow, n_entries)
 
 
 def warp_nodes(ctx: Context, opts: WarpOptions, stages: Stages, inp: StageInputs, method: str, solver: str,

@@ -143,6 +143,8 @@ class Prepared:
             (see ``Warper``'s ``leaf_flow`` and ``options.WINDOW_DEG``).
         old_composite_k: (4N) the old composite and the root's key interleaved per pixel (the
             naive warp's read).
+        entries: the material table as opaque width-1 values (``MaterialArrays.table_entries``;
+            None for a long table): the warp reads it by select chains, not gathers.
     """
 
     camera: Camera
@@ -159,6 +161,7 @@ class Prepared:
     leaf_specular: dict[str, Bool] = field(default_factory=dict)
     old_composite_k: Float | None = None
     cpu_timings: dict[str, float] = field(default_factory=dict)
+    entries: dict | None = None
 
 
 @dataclass

@@ -197,7 +197,7 @@ class Warper:
         leaf_spec = leaf_specular(ctx, mats, dec, WINDOW_DEG)
         return Prepared(camera=tree.camera, paths=paths, nodes=dec.nodes, materials=tree.materials, mats=mats, cam=cam,
                         old_composite=dec.comp, old_composite_k=dec.comp_k, timings=clock.ms, cpu_timings=clock.cpu_ms,
-                        width=W, height=H, owner=id(self), leaf_specular=leaf_spec)
+                        width=W, height=H, owner=id(self), leaf_specular=leaf_spec, entries=entries)
 
     def _check_tree(self, tree) -> None:
         W, H = self.width, self.height
@@ -250,7 +250,7 @@ class Warper:
         clock = Clock()
         inp = StageInputs(cam_new=CamParams.upload(m, camera), cam_old=prep.cam, nodes=prep.nodes,
                           mats=prep.mats.as_dict(), old_composite=prep.old_composite, leaf_specular=prep.leaf_specular,
-                          old_composite_k=prep.old_composite_k if method == "naive" else None)
+                          old_composite_k=prep.old_composite_k if method == "naive" else None, entries=prep.entries)
         frozen = self.frozen and not (return_nodes or return_flows)
         out, nodes_new, filled = run(self.ctx.timed(None if frozen else clock), self.options, self.stages, inp, method,
                                      solver, frozen=frozen, parent_delta=bool(return_flows))
