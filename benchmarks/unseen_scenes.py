@@ -5,7 +5,10 @@ that no rule of the client was measured or tuned on, at tree depth 1 and 2.
   torus mesh made of glass (η 1.5) instead of gold;
 * ``small-glass``: three small glass balls (radius 0.25 at scale 4; η 1.5, 1.33, 1.7) in that room;
 * ``mixed``: a copper sphere, a glass ball and a glass torus standing upright behind them;
-* ``spheres-sky``: the error budget's gold and glass spheres under a uniform sky (depth 2 too).
+* ``spheres-sky``: the error budget's gold and glass spheres under a uniform sky (depth 2 too);
+* ``silver-torus``: a Mitsuba XML scene: the shipped torus mesh (``server/data/torus.obj``, scale 1.1,
+  tilted and turned) of silver (``Ag``) in a checker room with two point lights and a constant
+  ambient (loaded with ``environment="ambient"``).
 
 Motions: a pure 3° turn, 3 % and 10 % sideways, the head motion, 3 % + 2°, 5 % forward. Gains on
 the specular pixels and the whole image, unfiltered and after the 2×2 box filter (display values,
@@ -65,7 +68,45 @@ def scenes(tmp: str) -> dict:
             name="mixed", camera={"eye": [0.0, 1.7, 3.8], "target": [0.0, 0.6, 0.0], "fov_y_deg": 45.0}, **kw),
     }
     out["spheres-sky"] = custom_scene("spheres-sky")
+    out["silver-torus"] = _silver_torus(tmp)
     return out
+
+
+SILVER_TORUS_XML = """<scene version="3.0.0">
+  <sensor type="perspective"><float name="fov" value="50"/><string name="fov_axis" value="y"/>
+    <transform name="to_world"><lookat origin="-1.2, 1.1, 3.6" target="0.2, 0.6, 0" up="0, 1, 0"/></transform>
+    <film type="hdrfilm"><integer name="width" value="640"/><integer name="height" value="360"/></film></sensor>
+  <emitter type="constant"><rgb name="radiance" value="0.3, 0.3, 0.35"/></emitter>
+  <emitter type="point"><point name="position" x="-1.5" y="3.5" z="2.5"/><rgb name="intensity" value="18, 17, 15"/></emitter>
+  <emitter type="point"><point name="position" x="2.5" y="2.0" z="1.0"/><rgb name="intensity" value="5, 6, 8"/></emitter>
+  <bsdf type="diffuse" id="floor"><texture type="checkerboard" name="reflectance">
+    <rgb name="color0" value="0.2, 0.5, 0.25"/><rgb name="color1" value="0.9, 0.9, 0.85"/>
+    <transform name="to_uv"><scale x="16" y="16"/></transform></texture></bsdf>
+  <bsdf type="diffuse" id="wall"><texture type="checkerboard" name="reflectance">
+    <rgb name="color0" value="0.25, 0.3, 0.7"/><rgb name="color1" value="0.9, 0.8, 0.6"/>
+    <transform name="to_uv"><scale x="10" y="5"/></transform></texture></bsdf>
+  <shape type="rectangle"><transform name="to_world"><scale x="4" y="4"/><rotate x="1" angle="-90"/></transform><ref id="floor"/></shape>
+  <shape type="rectangle"><transform name="to_world"><scale x="4" y="2"/><translate x="0" y="2" z="-2"/></transform><ref id="wall"/></shape>
+  <shape type="rectangle"><transform name="to_world"><scale x="2" y="2"/><rotate y="1" angle="90"/><translate x="-2.5" y="2" z="0"/></transform><ref id="wall"/></shape>
+  <shape type="obj"><string name="filename" value="torus.obj"/>
+    <transform name="to_world"><scale value="1.1"/><rotate x="1" angle="50"/><rotate y="1" angle="-25"/><translate x="0.1" y="0.9" z="0.0"/></transform>
+    <bsdf type="conductor"><string name="material" value="Ag"/></bsdf></shape>
+</scene>
+"""
+
+
+def _silver_torus(tmp: str):
+    """The ``silver-torus`` XML scene, written to ``tmp`` beside a copy of the shipped torus mesh."""
+    import shutil
+
+    from specwarp import server
+    from specwarp.server import load_scene
+
+    shutil.copy(os.path.join(os.path.dirname(server.__file__), "data", "torus.obj"), os.path.join(tmp, "torus.obj"))
+    path = os.path.join(tmp, "silver-torus.xml")
+    with open(path, "w") as fh:
+        fh.write(SILVER_TORUS_XML)
+    return load_scene(path, environment="ambient")
 
 
 def run(width: int, height: int) -> list[dict]:
