@@ -162,7 +162,7 @@ def test_bad_input_is_a_clear_error(batch_setup):
 
 def test_depth2_batch_parity_with_single_warps(backend_name):
     """A depth-2 glass torus (refracted internal nodes: the old-subtree rules of
-    ``composite._unverified_subtree``): ``mean=False`` gives each single warp's image (1e-5), and
+    ``composite.unverified_subtree``): ``mean=False`` gives each single warp's image (1e-5), and
     ``fill="once"`` of one camera equals the single warp (1e-4) wherever the root and every needed
     child of the root were found: an internal child whose own child is missing (or whose normals
     are unsure) takes its old subtree in both, so it counts as complete, not as a hole to fill."""

@@ -227,7 +227,7 @@ def _subtree(ctx: Context, mats, p, nodes_new):
     if not kids:
         return base, ok
     rad = local_radiance(ctx, mats, p, nodes_new, sub, base=base)
-    # as a single warp (composite._unverified_subtree): where a needed child was not found or the
+    # as a single warp (composite.unverified_subtree): where a needed child was not found or the
     # node's normal is unsure, its old subtree read through the parent's flow, complete there
     rad, use = unverified_subtree(p, nodes_new, rad)
     return rad, (ok if use is None else ok | use)

@@ -133,7 +133,7 @@ def _blend_naive(ctx: Context, rootw: NewNode, old_root: OldNode, old_composite,
     return img
 
 
-def _unverified_subtree(p: str, nodes: dict, rad):
+def unverified_subtree(p: str, nodes: dict, rad):
     """An internal node's subtree radiance ``rad``, replaced where the node was found but a needed
     child of it was not (its warped geometry is then unverified: the children's holes, filled by
     push–pull across the node's silhouette, and Fresnel weights from its estimated normal cost more
@@ -143,15 +143,12 @@ def _unverified_subtree(p: str, nodes: dict, rad):
     at depth 2 (320×180, specular PSNR gain over naive, before -> after): glass-sphere head −0.16 ->
     +0.25, glass-torus 3% sideways −0.54 -> −0.49, head −1.18 -> −1.07, 10% +0.15 -> +0.48;
     room-xml 3% −0.92 -> −0.74, head −1.11 -> −0.91, 10% +0.46 -> +0.64; glass-panes 10% +5.42 ->
-    +5.55; every other row tried within 0.01 dB (160×90 glass ball at 10%: +0.77 -> +1.92)."""
-    return unverified_subtree(p, nodes, rad)[0]
+    +5.55; every other row tried within 0.01 dB (160×90 glass ball at 10%: +0.77 -> +1.92).
 
-
-def unverified_subtree(p: str, nodes: dict, rad):
-    """:func:`_unverified_subtree`'s radiance and where it is ``NewNode.sub`` alone (None: nowhere):
-    the node was found and a needed child of it was not, or its normals' share
-    ``NewNode.unsure`` (:func:`specwarp.client.parallax.unsure_at`: ``rad`` blended towards
-    ``sub`` by it) is 1. Also the batched warp's rule (:mod:`specwarp.client.batch`)."""
+    Returns ``(radiance, use)``: ``use`` where it is ``NewNode.sub`` alone (None: nowhere): the
+    node was found and a needed child of it was not, or its normals' share ``NewNode.unsure``
+    (:func:`specwarp.client.parallax.unsure_at`: ``rad`` blended towards ``sub`` by it) is 1.
+    Also the batched warp's rule (:mod:`specwarp.client.batch`)."""
     node = nodes[p]
     if node.sub is None:
         return rad, None
@@ -183,7 +180,8 @@ def fill_and_composite(ctx: Context, mats: MaterialArrays, paths: list[str], nod
     depth = max((node_depth(p) for p in paths), default=0)
     for lv in range(depth, 0, -1):
         level = [p for p in paths if node_depth(p) == lv]
-        rad = [_unverified_subtree(p, nodes, local_radiance(ctx, mats, p, nodes, filled, branch=False)) for p in level]
+        rad = [unverified_subtree(p, nodes, local_radiance(ctx, mats, p, nodes, filled, branch=False))[0]
+               for p in level]
         # (a leaf's radiance is its colour: pulled straight from its packet, not written out first)
         outs = push_pull_many(ctx, [(r, nodes[p].valid, reader(ctx.m, nodes[p], "rgb", r)) for r, p in zip(rad, level)])
         filled.update(zip(level, outs))

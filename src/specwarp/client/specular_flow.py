@@ -225,10 +225,8 @@ def _warped_geometry(ctx: Context, ln: Lanes, old: OldNode, taps: Taps, omega, c
     ``p*`` (``parallax.normal_turn``)."""
     m, n_pix = ctx.m, ctx.n
     # (the four taps' normals, read once: the interpolated normal and, for ``unsure``, its turn)
-    tn = [dr.gather(m.Array3f, old.normal, taps.idx[k], taps.ok[k] & (taps.w[k] > 0.0)) for k in range(4)]
-    nn = dr.zeros(m.Array3f)
-    for k in range(4):
-        nn += taps.w[k] * tn[k]
+    tn = taps.values(m.Array3f, old.normal)
+    nn = taps.lerp_values(m.Array3f, tn)
     nn = dr.select(dr.squared_norm(nn) > 1e-12, dr.normalize(nn), -omega)
     nn = dr.select(dr.dot(nn, omega) > 0.0, -nn, nn)
     out = dict(P=taps.lerp_p(old.P), inf=taps.nearest_inf() & cand, dir_in=omega,

@@ -116,9 +116,17 @@ class Taps:
 
     def lerp(self, tp, source):
         """The fetched value of ``source`` (an image of type ``tp``): bilinear or nearest."""
+        return self.lerp_values(tp, self.values(tp, source))
+
+    def values(self, tp, source):
+        """The four taps' values of ``source`` (0 at a tap that takes no part in the fetch)."""
+        return [dr.gather(tp, source, self.idx[k], self.ok[k] & (self.w[k] > 0.0)) for k in range(4)]
+
+    def lerp_values(self, tp, vals):
+        """The fetched value from the four taps' ``vals`` (:meth:`values`): ``Σ w_k·vals_k``."""
         out = dr.zeros(tp)
         for k in range(4):
-            out += self.w[k] * dr.gather(tp, source, self.idx[k], self.ok[k] & (self.w[k] > 0.0))
+            out += self.w[k] * vals[k]
         return out
 
     def inside(self):
