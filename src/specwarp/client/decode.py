@@ -67,24 +67,35 @@ def specular_positions(ctx: Context, mats: MaterialArrays, event: str, parent: O
     return P, d, inf, inside, ok
 
 
-def upload_rgb(m, flat, n: int):
+def upload_rgb(m, flat, n: int, valid=None, z=None):
     """An uploaded interleaved ``(r, g, b)`` image (``flat``: 3·n Float) as an Array3f with
-    non-finite values set to 0. Where ``n`` is a multiple of 8, each lane reads the 24 floats of
-    8 pixels as three packets and writes each channel as one packet (instead of three stride-3
-    gathers per pixel); bit-identical."""
+    non-finite values set to 0 (and, with ``valid`` (an evaluated (n) Bool), 0 where not valid:
+    a decoded node's colour). Where ``n`` is a multiple of 8, each lane reads the 24 floats of 8
+    pixels as three packets (and their 8 ``valid`` as one) and writes each channel as one packet
+    (instead of three stride-3 gathers per pixel); bit-identical."""
     if n % BLOCK:
-        return finite3(m, dr.unravel(m.Array3f, flat))
+        rgb = finite3(m, dr.unravel(m.Array3f, flat))
+        return rgb if valid is None else dr.select(valid, rgb, 0.0)
     L = n // BLOCK
     lane = dr.arange(m.UInt32, L)
     v = []
     for k in range(3):
         a = dr.gather(m.ArrayXf, flat, lane * 3 + k, shape=(BLOCK, L))
         v += [a[i] for i in range(BLOCK)]
-    ch = []
+    ok = None if valid is None else dr.gather(m.ArrayXb, valid, lane, shape=(BLOCK, L))
+    ch, planes = [], []
     for c in range(3):
-        vals = [v[3 * i + c] for i in range(BLOCK)]
-        ch.append(dr.ravel(m.ArrayXf(*(dr.select(dr.isfinite(x), x, 0.0) for x in vals))))
-    return m.Array3f(*ch)
+        vals = [dr.select(dr.isfinite(x), x, 0.0) for x in (v[3 * i + c] for i in range(BLOCK))]
+        if ok is not None:
+            vals = [dr.select(ok[i], x, 0.0) for i, x in enumerate(vals)]
+        ch.append(vals)
+        planes.append(dr.ravel(m.ArrayXf(*vals)))
+    if z is None:
+        return m.Array3f(*planes)
+    zz = dr.gather(m.ArrayXf, z, lane, shape=(BLOCK, L))
+    key = [dr.select(ok[i], zz[i], -1.0) for i in range(BLOCK)]
+    ck = dr.ravel(m.ArrayXf(*[x for i in range(BLOCK) for x in (ch[0][i], ch[1][i], ch[2][i], key[i])]))
+    return m.Array3f(*planes), ck
 
 
 # =================================================================================== the whole tree
@@ -109,18 +120,29 @@ class Decoded:
 
 
 def _root_node(ctx: Context, cam: CamParams, up) -> OldNode:
-    """Stage 1 on the uploaded root ``(rgb, z, valid, material)``; non-positive depths are invalid."""
+    """Stage 1 on the uploaded root ``(rgb, z, valid, material)`` (``rgb``: the interleaved
+    upload, 3·N Float); non-positive depths are invalid."""
     m = ctx.m
     rgb, z, valid, mat = up
     z = dr.select(valid & ~(z > 0.0), 0.0, z)
     valid = valid & (z > 0.0) & ~dr.isnan(z)
     P, d, inf = decode_positions(ctx, cam, z, valid)
-    root = OldNode(valid=valid, key=dr.select(valid, z, -1.0), z=z, inf=inf, P=P, dir_in=d,
-                   rgb=dr.select(valid, rgb, 0.0), material=mat, inside=dr.zeros(m.Bool, ctx.n))
     ctx.mark("decode_positions", d, valid)  # (kernels of at most MAX_OUTPUTS outputs)
     ctx.mark("decode_positions", P, inf)
+    root = OldNode(valid=valid, key=dr.select(valid, z, -1.0), z=z, inf=inf, P=P, dir_in=d,
+                   rgb=_colour(ctx, rgb, valid), material=mat, inside=dr.zeros(m.Bool, ctx.n))
     ctx.mark("decode_positions", root.key, root.z)
     return root
+
+
+def _colour(ctx: Context, flat, valid, z=None):
+    """A node's colour from its interleaved upload, 0 where not ``valid`` (evaluated first): one
+    kernel of packet loads and stores (:func:`upload_rgb`) instead of an upload of the channels and
+    a second pass that masks them (720p, three nodes: 1.3 ms less)."""
+    ctx.mark("upload", valid)
+    rgb = upload_rgb(ctx.m, flat, ctx.n, valid, z)
+    ctx.mark("upload", rgb)
+    return rgb
 
 
 def _child_node(ctx: Context, mats: MaterialArrays, event: str, parent: OldNode, up) -> OldNode:
@@ -129,8 +151,13 @@ def _child_node(ctx: Context, mats: MaterialArrays, event: str, parent: OldNode,
     valid = valid & (z > 0.0) & ~dr.isnan(z)
     P, d, inf, inside, ok = specular_positions(ctx, mats, event, parent, z, valid)
     valid = ok  # (``ok`` includes ``valid``; the same variable as ``inf``'s and ``P``'s, evaluated once)
+    ctx.mark("specular_positions", d, valid)  # (the colour's upload reads the mask)
+    if ctx.n % BLOCK == 0:
+        rgb, ck = _colour(ctx, rgb, valid, z)
+    else:
+        rgb, ck = _colour(ctx, rgb, valid), None
     return OldNode(valid=valid, key=dr.select(valid, z, -1.0), z=z, inf=inf, P=P, dir_in=d,
-                   rgb=dr.select(valid, rgb, 0.0), material=mat, inside=inside)
+                   rgb=rgb, material=mat, inside=inside, ck=ck)
 
 
 def _normals(ctx: Context, nd: OldNode, used, given=None):
@@ -160,15 +187,16 @@ def _mark_node(ctx: Context, nd: OldNode, used=None) -> None:
     direction first, then what reads it."""
     ctx.mark("specular_positions", nd.dir_in, nd.valid)
     ctx.mark("specular_positions", nd.P, nd.inf)
-    ctx.mark("specular_positions", *(a for a in (nd.key, nd.z, nd.inside, nd.material) if a is not None))
-    ctx.mark("specular_positions", nd.rgb, *(() if used is None else (used,)))
+    ctx.mark("specular_positions", *(a for a in (nd.key, nd.z, nd.inside, nd.material, used) if a is not None))
+    ctx.mark("specular_positions", nd.rgb)  # (evaluated already: :func:`_colour`)
 
 
 def decode_tree(ctx: Context, up: dict, cam: CamParams, mats: MaterialArrays, paths: list[str], internal: list[str],
                 leaf_flow: str = "parent", normals: dict | None = None) -> Decoded:
-    """Stages 1–3 of an uploaded tree (``up``: {path: (rgb Array3f, z Float, valid Bool, material
-    UInt32 or None)}): root positions, normals of the ``internal`` nodes (``normals``: given ones,
-    {path: Array3f}), specular positions, the leaves' refractive masks and pixel counts, the
+    """Stages 1–3 of an uploaded tree (``up``: {path: (rgb (3N) Float: the interleaved colours,
+    z Float, valid Bool, material UInt32 or None)}): each node's colour (:func:`upload_rgb`), root
+    positions, normals of the ``internal`` nodes (``normals``: given ones, {path: Array3f}),
+    specular positions, the leaves' refractive masks and pixel counts, the
     interleaved copies the fetches read, and the old composite. Everything after the normals is per
     pixel, evaluated as kernels of at most :data:`MAX_OUTPUTS` outputs (see :func:`_mark_node`)."""
     m = ctx.m
@@ -193,10 +221,9 @@ def decode_tree(ctx: Context, up: dict, cam: CamParams, mats: MaterialArrays, pa
             nd.material = None
     for nd in nodes.values():
         _mark_node(ctx, nd)
-    ctx.mark("specular_positions", *leaf_refr.values())
-    # (after the masks: a reduction is a side effect, run by the next evaluation whatever it is)
+    # (a reduction is a side effect, run by the next evaluation whatever it is: here the masks')
     counts = {p: sum1(m, 1.0, r) for p, r in leaf_refr.items()}
-    ctx.mark("specular_positions", *counts.values())
+    ctx.mark("specular_positions", *leaf_refr.values(), *counts.values())
     comp, comp_k = _interleave(ctx, mats, paths, nodes)
     return Decoded(nodes=nodes, comp=comp, comp_k=comp_k, leaf_refr=leaf_refr, leaf_mat=leaf_mat, counts=counts)
 
@@ -219,7 +246,8 @@ def _interleave(ctx: Context, mats: MaterialArrays, paths, nodes):
         # instead of three scalar gathers; a kernel of its own, as the pk pairs)
         for p in kids[g:g + 2]:
             nd = nodes[p]
-            nd.ck = interleave(m, [nd.rgb.x, nd.rgb.y, nd.rgb.z, nd.key])
+            if nd.ck is None:
+                nd.ck = interleave(m, [nd.rgb.x, nd.rgb.y, nd.rgb.z, nd.key])
         ctx.mark("specular_positions", *(nodes[p].ck for p in kids[g:g + 2]))
     root = nodes["D"]
     old = {p: as_view(ctx, nodes, mats, p) for p in paths}

@@ -22,7 +22,7 @@ from ..errors import WarpError
 from ..raytree import RayTree
 from .batch import warp_many as _warp_many
 from .context import Clock, Context
-from .decode import decode_tree, leaf_specular, upload_rgb
+from .decode import decode_tree, leaf_specular
 from .holes import push_pull
 from .kernels import CamParams, MaterialArrays, concat, host_array
 from .options import AGREE_MODE, AGREE_MODES, AGREE_PX, FALLBACK_DEG, LEAF_FLOWS, METHODS, SOLVERS, WINDOW_DEG, WarpOptions
@@ -169,15 +169,9 @@ class Warper:
 
         def decode(host, cam, mats_d, entries, nup, ctx=ctx):  # (every array an argument: a recording's inputs)
             # non-finite colours become 0 on the device, in the kernel that splits the interleaved
-            # upload into channels (``decode.upload_rgb``; NumPy's nan_to_num took 8.5 ms per node)
-            up = {}
-            items = list(host.items())
-            for g in range(0, len(items), 3):
-                # three nodes per kernel (nine outputs; depth 2's seven nodes in one kernel, 21
-                # outputs, took 38 ms at 720p against ~4 per three nodes)
-                for p, (rgb, z, valid, mat) in items[g:g + 3]:
-                    up[p] = (upload_rgb(m, rgb, W * H), z, valid, mat)
-                ctx.mark("upload", *[up[p][0] for p, _ in items[g:g + 3]])
+            # upload into channels and masks them by the node's validity (``decode.upload_rgb``;
+            # NumPy's nan_to_num took 8.5 ms per node)
+            up = {p: (rgb, z, valid, mat) for p, (rgb, z, valid, mat) in host.items()}
             # (the table's reads: select chains among its entries, ``kernels.take_chain``)
             return decode_tree(ctx, up, cam, MaterialArrays(m, arrays=mats_d, entries=entries), paths, internal,
                                leaf_flow, normals=nup)
