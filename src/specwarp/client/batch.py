@@ -298,7 +298,7 @@ def _finish_mean(ctx: Context, acc, inv):
         for p, f in zip(kids, filled):
             img = img + acc[p][2] * f
     img = dr.select(found, img * rn, 0.0)
-    img = push_pull_many(ctx, [(img, n_d * inv)])[0]
+    img = push_pull_many(ctx, [(img, n_d * inv)], branch=True)[0]
     return img, sum1(m, 1.0, found)
 
 

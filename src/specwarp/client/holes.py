@@ -12,7 +12,7 @@ def push_pull(ctx: Context, rgb, valid):
     of the valid pixels, weights clamped to 1; push: each level's holes take the bilinear upsampling
     of the coarser level, ``c = w·c_fine + (1 − w)·c_coarse``. Valid pixels are kept as they are;
     an image without valid pixels comes back black. Returns Array3f (N)."""
-    return push_pull_many(ctx, [(rgb, valid)])[0]
+    return push_pull_many(ctx, [(rgb, valid)], branch=True)[0]
 
 
 def _pull(m, w0: int, h0: int, lv0, reads, prev):
@@ -52,7 +52,7 @@ def _pull(m, w0: int, h0: int, lv0, reads, prev):
     return nxt
 
 
-def push_pull_many(ctx: Context, items):
+def push_pull_many(ctx: Context, items, branch: bool = False):
     """:func:`push_pull` of several images ``[(rgb, valid), …]`` in lockstep: one kernel per
     pyramid level for all of them (shared index arithmetic, half the launches for R and T).
 
@@ -64,7 +64,13 @@ def push_pull_many(ctx: Context, items):
     so the masked colour and the 0/1 weight of the full-size level are never written to memory;
     only the coarser levels are. An item ``(rgb, valid, read)`` gives ``read(index, active)``: the
     same values as ``dr.gather(Array3f, rgb, index, active)`` from where ``rgb`` is stored (a lazy
-    read of a packet, :func:`specwarp.client.packets.reader`), which is then not evaluated."""
+    read of a packet, :func:`specwarp.client.packets.reader`), which is then not evaluated.
+
+    ``branch``: the finest level's push as a symbolic ``if`` on its holes, for an image with few
+    (the warped image: SIMD packets without a hole skip the coarser level's gathers; measured at
+    720p pool, 2 threads, the warp's finish kernel 10.4 -> 3.0 ms, the naive warp's 10.0 -> 2.0);
+    not for the children's images, whose holes are in most packets (the composite's kernel took
+    1.7x as long)."""
     m, width, height = ctx.m, ctx.width, ctx.height
     lv0 = [(it[0], it[1] if isinstance(it[1], m.Bool) else dr.clip(it[1], 0.0, 1.0)) for it in items]
     reads = [it[2] if len(it) > 2 and it[2] is not None else None for it in items]
@@ -102,11 +108,21 @@ def push_pull_many(ctx: Context, items):
         new_ups = []
         for (c0, a0), c_up in zip(cur, ups):
             need = a0 < 1.0  # only pixels that are not fully valid read the coarser level
-            up = ((1 - fx) * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x0, need) \
-                + (fx * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x1, need) \
-                + ((1 - fx) * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x0, need) \
-                + (fx * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x1, need)
-            new_ups.append(a0 * c0 + (1.0 - a0) * up)
+
+            def fill(c0, a0, need, c_up=c_up, fx=fx, fy=fy, x0=x0, x1=x1, y0=y0, y1=y1, w1=w1):
+                up = ((1 - fx) * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x0, need) \
+                    + (fx * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x1, need) \
+                    + ((1 - fx) * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x0, need) \
+                    + (fx * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x1, need)
+                return a0 * c0 + (1.0 - a0) * up
+
+            if lv > 0 or not branch:
+                new_ups.append(fill(c0, a0, need))
+            else:
+                # the finest level as a symbolic ``if``: SIMD packets without a hole skip its gathers
+                # (the final select below reads it only where ``need``; elsewhere any value does)
+                new_ups.append(dr.if_stmt(args=(c0, a0, need), cond=need, true_fn=fill,
+                                          false_fn=lambda c0, a0, need: m.Array3f(c0), label="push: finest level"))
         if lv > 0:
             dr.eval(new_ups)
         ups = new_ups
