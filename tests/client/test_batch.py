@@ -164,8 +164,10 @@ def test_depth2_batch_parity_with_single_warps(backend_name):
     """A depth-2 glass torus (refracted internal nodes: the old-subtree rules of
     ``composite.unverified_subtree``): ``mean=False`` gives each single warp's image (1e-5), and
     ``fill="once"`` of one camera equals the single warp (1e-4) wherever the root and every needed
-    child of the root were found: an internal child whose own child is missing (or whose normals
-    are unsure) takes its old subtree in both, so it counts as complete, not as a hole to fill."""
+    node were found: an internal child whose own child is missing (or whose normals are unsure)
+    takes its old subtree in both, so it counts as complete, not as a hole to fill. (A node read at
+    an unverified candidate, Δ ≥ ε, shares its pixel with its neighbours' fill in a single warp,
+    ``options.UNVERIFIED_SHARE``; ``fill="once"`` has no per-sample fill and keeps the candidate.)"""
     from specwarp.client import Warper
     from specwarp.poses.motions import make
     from specwarp.server import load_scene, render
@@ -182,7 +184,7 @@ def test_depth2_batch_parity_with_single_warps(backend_name):
     for cam, s in zip(cams, singles):
         once = warper.warp_many(prep, [cam], fill="once").image
         ok = s.nodes["D"][1].copy()
-        for p in ("R", "T"):
+        for p in s.delta:  # every specular node, R, T and their children
             ok &= s.nodes[p][1] | ~np.isfinite(s.delta[p])  # found where solved
         assert ok.mean() > 0.5
         np.testing.assert_allclose(once[ok], s.image[ok], atol=1e-4)

@@ -22,10 +22,12 @@ from specwarp.metrics import psnr_box2
 W, H = 160, 90
 CASES = {"chrome-sphere": 1, "au-torus": 1, "glass-sphere": 2}
 #: required ours − naive on the specular pixels at 10% sideways (dB, display values after the 2×2
-#: box filter). Measured at 160×90: chrome sphere +2.26, gold torus +0.35, glass ball (depth 2)
-#: +2.38 (issue 12 asks +1 there; +0.34 before an internal node whose child is missing took its old
-#: subtree through the parent's flow); the 320×180 budget is docs/evaluation.md, "Error budget"
-MIN_GAIN_SIDE10 = {"chrome-sphere": 2.0, "au-torus": 0.25, "glass-sphere": 1.0}
+#: box filter). Measured at 160×90: chrome sphere +2.52, gold torus +0.69 (+0.35 before an
+#: unverified candidate shared its pixel with the fill, ``options.UNVERIFIED_SHARE``), glass ball
+#: (depth 2) +2.66 (issue 12 asks +1 there; +0.34 before an internal node whose child is missing
+#: took its old subtree through the parent's flow); the 320×180 budget is docs/evaluation.md,
+#: "Error budget"
+MIN_GAIN_SIDE10 = {"chrome-sphere": 2.0, "au-torus": 0.5, "glass-sphere": 1.0}
 
 
 @pytest.fixture(scope="module")
@@ -92,6 +94,42 @@ def test_chosen_delta_never_above_parent_flow_delta(curved, name):
         # a lane whose parent-flow candidate was defined always has a Δ of its own
         assert not np.any(np.isfinite(dp) & ~np.isfinite(d)), p
     assert n > 100
+
+
+#: depth 2, conductors whose reflected nodes converge on few pixels (the gold torus mesh: 56 % at
+#: 10 %; the two spheres under a sky): ours − naive on the specular pixels, 2×2 box filter, 160×90.
+#: Measured: au-torus 10 % +0.26, 3 % + 2° +0.16; spheres-sky 10 % +1.83, 3 % + 2° −0.01; before
+#: a reflected internal node's candidate on a surface without children was read as a leaf's and
+#: unverified candidates shared their pixel with the fill: −1.49, −1.04, +1.28, −1.50
+UNVERIFIED_CASES = [("au-torus", "side10"), ("au-torus", "side3turn2"), ("spheres-sky", "side10"),
+                    ("spheres-sky", "side3turn2")]
+
+
+@pytest.fixture(scope="module")
+def depth2_conductors(backend_name):
+    from specwarp.client import Warper
+    from specwarp.server import render
+
+    warper = Warper(W, H)
+    out = {}
+    for name in {n for n, _ in UNVERIFIED_CASES}:
+        sc = custom_scene(name)
+        cam = sc.default_camera(W, H)
+        old = render(sc, cam, depth=2)
+        out[name] = (sc, cam, old, warper.prepare(old.tree))
+    return warper, out
+
+
+@pytest.mark.parametrize("name,motion", UNVERIFIED_CASES)
+def test_unconverged_reflections_at_depth_2_not_worse_than_naive(depth2_conductors, name, motion):
+    """An unverified reflected node (Δ ≥ ε) at depth 2: its candidate, where its hit spawns no
+    child, is read as a depth-1 leaf's, and shares its pixel with the hole filling
+    (``options.UNVERIFIED_SHARE``); ours stays within 0.1 dB of naive or above it."""
+    warper, cases = depth2_conductors
+    s = _scores(warper, cases[name], motion)
+    print(name, motion, s)
+    assert s["ours"][0] >= s["naive"][0] - 0.1, s
+    assert s["ours"][1] >= s["naive"][1] - 0.1, s
 
 
 @pytest.mark.parametrize("name", ["au-torus", "chrome-sphere"])

@@ -167,15 +167,27 @@ def unverified_subtree(p: str, nodes: dict, rad):
     return dr.select(use, node.sub, rad), use
 
 
+def fill_weight(node: NewNode, share: float):
+    """The weight of a node's pixels in its hole filling: 1 where it was found (Δ < ε), ``share``
+    where it was read at an unverified candidate (``valid`` but not ``converged``: the rest of its
+    value is push–pull's estimate from its neighbours, ``options.UNVERIFIED_SHARE``), 0 at a hole;
+    ``valid`` itself where every pixel counts fully."""
+    if share >= 1.0 or node.converged is None:
+        return node.valid
+    return dr.select(node.converged, 1.0, dr.select(node.valid, share, 0.0))
+
+
 def fill_and_composite(ctx: Context, mats: MaterialArrays, paths: list[str], nodes: dict, mark=None,
-                       before_composite=None):
+                       before_composite=None, unverified_share: float = 1.0):
     """Stages 6 + 7 bottom-up: for the deepest level first, every node's subtree radiance
     ``I(p) = rgb(p) + Σ_c w_c·F(c)`` is formed where the node was found, then hole-filled by
     push–pull over the node's valid pixels, ``F(p)`` (all nodes of a level in one lockstep pyramid).
     Filling the subtree radiance, not just the node's own colour, keeps the contribution of an
     internal node's children where the node itself did not converge (a glass face whose own colour
-    is 0). Returns ``(composite at valid root pixels, {path: F(path)})``; the root's holes are left
-    to the caller. ``before_composite``: called just before the composite is evaluated."""
+    is 0). A pixel read at an unverified candidate keeps ``unverified_share`` of its value and takes
+    the rest from the fill (:func:`fill_weight`). Returns ``(composite at valid root pixels, {path:
+    F(path)})``; the root's holes are left to the caller. ``before_composite``: called just before
+    the composite is evaluated."""
     filled: dict = {}
     depth = max((node_depth(p) for p in paths), default=0)
     for lv in range(depth, 0, -1):
@@ -183,7 +195,8 @@ def fill_and_composite(ctx: Context, mats: MaterialArrays, paths: list[str], nod
         rad = [unverified_subtree(p, nodes, local_radiance(ctx, mats, p, nodes, filled, branch=False))[0]
                for p in level]
         # (a leaf's radiance is its colour: pulled straight from its packet, not written out first)
-        outs = push_pull_many(ctx, [(r, nodes[p].valid, reader(ctx.m, nodes[p], "rgb", r)) for r, p in zip(rad, level)])
+        outs = push_pull_many(ctx, [(r, fill_weight(nodes[p], unverified_share), reader(ctx.m, nodes[p], "rgb", r))
+                                    for r, p in zip(rad, level)])
         filled.update(zip(level, outs))
         if mark is not None:
             # the coarse levels are evaluated; the finest stays lazy, fused into its reader (the

@@ -63,6 +63,18 @@ AGREE_MODE = "parallax"
 #: docs/client.md, "Never worse than naive")
 UNSURE_TURN = 3.0
 AGREE_MODES = ("parallax", "distance")
+#: the share of its own value that a pixel of a node keeps in the hole filling where the node was
+#: read at an *unverified* candidate (Δ ≥ ε: a leaf's best candidate, :data:`FALLBACK_DEG`, or an
+#: internal node's whose hit there spawns no child); the rest is push–pull's estimate from the
+#: node's neighbours (``composite.fill_and_composite``). The two are independent estimates of a
+#: value neither finds (the candidate: a sharp read of a nearby part of the old reflection, or of
+#: the same part seen through normals whose error does not cancel; the fill: a smooth blend of
+#: the converged neighbours), so their blend is closer than either. 1: the candidate alone.
+#: Measured (320×180, specular PSNR gain over naive unfiltered / 2×2, share 1 -> 0.3): gold-torus
+#: 10 % +0.86 / +1.35 -> +1.79 / +2.00 (depth 2 +1.50 / +1.31 -> +1.78 / +1.97); silver-torus
+#: (benchmarks/unseen_scenes.py) 10 % +0.72 / +0.99 -> +1.66 / +1.74, depth 2 3 % +0.39 / −0.26 ->
+#: +0.60 / +0.46 (with the internal nodes' rule of ``specular_flow``); docs/evaluation.md.
+UNVERIFIED_SHARE = 0.3
 
 
 @dataclass(frozen=True)
@@ -75,7 +87,7 @@ class WarpOptions:
         fpi_iterations: fixed-point iterations of the diffuse flow.
         leaf_flow: one of :data:`LEAF_FLOWS`. px_tol: ``gn``'s location tolerance in pixels, or None.
         fallback_deg: :data:`FALLBACK_DEG`. agree_px, agree_mode: :data:`AGREE_PX` (0: the rigid
-            rule off), :data:`AGREE_MODE`.
+            rule off), :data:`AGREE_MODE`. unverified_share: :data:`UNVERIFIED_SHARE`.
     """
 
     eps_deg: float = 1.0
@@ -86,6 +98,7 @@ class WarpOptions:
     fallback_deg: float = FALLBACK_DEG
     agree_px: float = AGREE_PX
     agree_mode: str = AGREE_MODE
+    unverified_share: float = UNVERIFIED_SHARE
 
     def iterations(self, solver: str) -> int:
         """The iteration cap of ``solver``: ``max_iter``, or its default (``gd`` 10, ``gn`` ``GN_MAX_ITER``)."""

@@ -167,7 +167,7 @@ def _composite(ctx: Context, opts: WarpOptions, inp: StageInputs, nodes_new: dic
     before the composite, so that they run in its kernel)."""
     m = ctx.m
     rootw = nodes_new["D"]
-    img, fl = fill_and_composite(ctx, inp.materials(ctx), paths, nodes_new,
+    img, fl = fill_and_composite(ctx, inp.materials(ctx), paths, nodes_new, unverified_share=opts.unverified_share,
                                  before_composite=lambda: stats.update(node_stats(m, method, paths, nodes_new)))
     if filled is not None:
         filled.update(fl)

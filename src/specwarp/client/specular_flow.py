@@ -277,6 +277,39 @@ def _with_leaf_read(mode: str, use_par, rgb_l, p_d, cand, conv, rgb, p, delta, i
             dr.select(use_par, 1e9, delta), dr.select(use_par, 0.0, it_f), rigid)
 
 
+def _candidates(ctx: Context, mats: MaterialArrays, old: OldNode, p, e, it, act, eps_deg: float, fallback_deg: float,
+                also_eval: list):
+    """Where the solve's ``p*`` is read: ``(conv, cand, taps, leaf_ck)``: ``conv`` Δ < ε, ``cand``
+    the lanes read (``conv``, or the best candidate, see below), the taps at ``p*``, and whether they
+    loaded the leaf's colour packets (:func:`_colour_at`); both masks on the node's own pixels."""
+    m = ctx.m
+    conv = act & (e < eps_deg)
+    # the best candidate of a lane that did not converge (the solver keeps the smallest Δ it met:
+    # ≤ the initial guesses', among them the parent's flow ``p_d``); used where its Δ is below
+    # fallback_deg instead of leaving a hole (see FALLBACK_DEG). A leaf, or an internal node whose
+    # hit there spawns no child (below): elsewhere an internal node's children are solved from its
+    # warped geometry, which a wrong candidate would carry on
+    best = act & (e < fallback_deg) if fallback_deg > eps_deg else conv
+    cand = best if old.material is None else conv
+    # (``also_eval``: with the solve's kernel also Z_s at the parent's flow, which the parallax rule
+    # reads: the read below would otherwise fetch it again)
+    dr.eval(p, e, it, conv, best, *also_eval)
+    leaf_ck = old.material is None and old.ck is not None  # (see _colour_at)
+    taps = Taps(ctx, old.key, p.x, p.y, TAU_SPECULAR, best, pk=old.ck if leaf_ck else old.pk)
+    if old.material is not None and best is not conv:
+        # an internal node's candidate on a surface that spawns no child (a diffuse wall seen in a
+        # mirror at depth 2) is read as the leaf's would be at depth 1: nothing is solved from it.
+        # (Measured with UNVERIFIED_SHARE 0.5, without -> with: silver-torus depth 2, 3 % sideways,
+        # 2×2 specular gain −0.19 -> +0.39; gold-torus depth 2, 10 %, +1.54 / +1.36 -> +1.63 /
+        # +1.81, unfiltered / 2×2)
+        cand = conv | (best & ~mats.has_child(taps.nearest(m.UInt32, old.material), "R", best))
+    # p* must lie on the node's own old image: a solution in the continuation of a surface beyond
+    # its rim (where the fetch repeats the rim's values) is not one (measured: planar mirror within
+    # 0.5 px on 98.8% of the accepted pixels instead of 98.4%; the PSNR table within 0.01 dB)
+    on_node = taps.valid & taps.inside()
+    return conv & on_node, cand & on_node, taps, leaf_ck
+
+
 def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event: str, parent: NewNode,
                   old: OldNode, solver: str = "gn", eps_deg: float = 1.0, max_iter: int = 10,
                   px_tol: float | None = None, leaf=None, share: str | None = None, sibling: NewNode | None = None,
@@ -313,24 +346,8 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     act = act & ok
     ig_out = {}  # receives the Δ of the parent flow's candidate and the child's Z_s there
     p, e, it = _solve(ctx, cam_old, old, event, ln, omega, act, solver, max_iter, px_tol, ig_out)
-    conv = act & (e < eps_deg)
-    # the best candidate of a lane that did not converge (the solver keeps the smallest Δ it met:
-    # ≤ the initial guesses', among them the parent's flow ``p_d``); used where its Δ is below
-    # fallback_deg instead of leaving a hole (see FALLBACK_DEG). A leaf only: an internal node's
-    # children are solved from its warped geometry, which a wrong candidate would carry on
-    cand = act & (e < fallback_deg) if fallback_deg > eps_deg and old.material is None else conv
-    # (with the solve's kernel also Z_s at the parent's flow, which the parallax rule reads: the
-    # read below would otherwise fetch it again)
-    dr.eval(p, e, it, conv, cand, *([ig_out["zs"]] if agree_px > 0 and agree_mode == "parallax" else []))
-    # ---- read the child at p* and scatter back to full-size images
-    leaf_ck = old.material is None and old.ck is not None  # (see _colour_at)
-    taps = Taps(ctx, old.key, p.x, p.y, TAU_SPECULAR, cand, pk=old.ck if leaf_ck else old.pk)
-    # p* must lie on the node's own old image: a solution in the continuation of a surface beyond
-    # its rim (where the fetch repeats the rim's values) is not one (measured: planar mirror within
-    # 0.5 px on 98.8% of the accepted pixels instead of 98.4%; the PSNR table within 0.01 dB)
-    on_node = taps.valid & taps.inside()
-    cand &= on_node
-    conv &= on_node
+    conv, cand, taps, leaf_ck = _candidates(ctx, mats, old, p, e, it, act, eps_deg, fallback_deg,
+                                            [ig_out["zs"]] if agree_px > 0 and agree_mode == "parallax" else [])
     rgb = dr.select(cand, _colour_at(m, taps, old, leaf_ck), 0.0)
     delta = dr.select(act, e, 1e9)
     it_f = m.Float(dr.select(act, it, 0))

@@ -25,7 +25,8 @@ from .context import Clock, Context
 from .decode import decode_tree, leaf_specular
 from .holes import push_pull
 from .kernels import CamParams, MaterialArrays, concat, host_array
-from .options import AGREE_MODE, AGREE_MODES, AGREE_PX, FALLBACK_DEG, LEAF_FLOWS, METHODS, SOLVERS, WINDOW_DEG, WarpOptions
+from .options import (AGREE_MODE, AGREE_MODES, AGREE_PX, FALLBACK_DEG, LEAF_FLOWS, METHODS, SOLVERS, UNVERIFIED_SHARE,
+                      WINDOW_DEG, WarpOptions)
 from .pipeline import Stages, StageInputs, check_camera, run, stat_fractions
 from .types import BatchResult, Prepared, WarpResult
 
@@ -41,7 +42,8 @@ def _check_int(name: str, v, lo: int, hi: int | None = None, none_ok: bool = Fal
     return int(v)
 
 
-def _options(eps_deg, max_iter, fpi_iterations, leaf_flow, px_tol, fallback_deg, agree_px, agree_mode) -> WarpOptions:
+def _options(eps_deg, max_iter, fpi_iterations, leaf_flow, px_tol, fallback_deg, agree_px, agree_mode,
+             unverified_share=UNVERIFIED_SHARE) -> WarpOptions:
     """The validated options (``WarpError`` naming the field)."""
     if not (np.isfinite(eps_deg) and 0 < eps_deg < 90):
         raise WarpError(f"eps_deg: expected a value in (0, 90), got {eps_deg!r}")
@@ -55,10 +57,12 @@ def _options(eps_deg, max_iter, fpi_iterations, leaf_flow, px_tol, fallback_deg,
         raise WarpError(f"agree_px: expected a non-negative number of pixels, got {agree_px!r}")
     if agree_mode not in AGREE_MODES:
         raise WarpError(f"agree_mode: expected one of {', '.join(AGREE_MODES)}, got {agree_mode!r}")
+    if not (isinstance(unverified_share, (int, float)) and 0.0 <= unverified_share <= 1.0):
+        raise WarpError(f"unverified_share: expected a number in [0, 1], got {unverified_share!r}")
     return WarpOptions(eps_deg=float(eps_deg), max_iter=_check_int("max_iter", max_iter, 0, none_ok=True),
                        fpi_iterations=int(fpi_iterations), leaf_flow=leaf_flow,
                        px_tol=None if px_tol is None else float(px_tol), fallback_deg=float(fallback_deg),
-                       agree_px=float(agree_px), agree_mode=agree_mode)
+                       agree_px=float(agree_px), agree_mode=agree_mode, unverified_share=float(unverified_share))
 
 
 class Warper:
@@ -99,6 +103,8 @@ class Warper:
             value where the parallax between the surface and each needed node's virtual image
             (``"parallax"``) or each node's distance from its parent's flow (``"distance"``) is
             below ``agree_px`` pixels; 0: off.
+        unverified_share: the share of its own value a node keeps in the hole filling where it was
+            read at a candidate with Δ ≥ ε (``options.UNVERIFIED_SHARE``; 1: the candidate alone).
         stages: the stage functions (:class:`~specwarp.client.pipeline.Stages`, the default); a
             subclass replaces one (the error budget's oracles).
     """
@@ -106,10 +112,11 @@ class Warper:
     def __init__(self, width: int, height: int, backend: str | None = None, *, eps_deg: float = 1.0,
                  max_iter: int | None = None, fpi_iterations: int = 4, frozen: bool = True, leaf_flow: str = "parent",
                  px_tol: float | None = None, fallback_deg: float = FALLBACK_DEG, agree_px: float = AGREE_PX,
-                 agree_mode: str = AGREE_MODE, stages: Stages | None = None):
+                 agree_mode: str = AGREE_MODE, unverified_share: float = UNVERIFIED_SHARE, stages: Stages | None = None):
         self.width = _check_int("width", width, 1, 16384)
         self.height = _check_int("height", height, 1, 16384)
-        self.options = _options(eps_deg, max_iter, fpi_iterations, leaf_flow, px_tol, fallback_deg, agree_px, agree_mode)
+        self.options = _options(eps_deg, max_iter, fpi_iterations, leaf_flow, px_tol, fallback_deg, agree_px, agree_mode,
+                                unverified_share)
         self.backend = _backend.init(backend) if backend is not None else _backend.current()
         self.m = _backend.dr_module(self.backend)
         self.ctx = Context(m=self.m, width=self.width, height=self.height)
