@@ -51,6 +51,15 @@ def cpu_name() -> str:
 
 # ---- a ray tree to time, Dr.Jit kernel work ----------------------------------------------------
 
+def print_kernels(kernels: list, min_ms: float = 0.0) -> None:
+    """The table of a kernel profile (``{min_ms, median_ms, size, ops, inputs, outputs}`` per
+    kernel; those with a median below ``min_ms`` left out)."""
+    print("   min ms  median      lanes    ops  in  out")
+    for k in kernels:
+        if k["median_ms"] >= min_ms:
+            print(f"  {k['min_ms']:7.2f} {k['median_ms']:7.2f} {k['size']:10d} {k['ops']:6d} {k['inputs']:3d} {k['outputs']:4d}")
+
+
 def add_tree_args(ap, width: int, height: int) -> None:
     """``--scene``, ``--tree``, ``--width``, ``--height``: the tree :func:`load_tree` gives."""
     ap.add_argument("--scene", default="pool")

@@ -138,9 +138,7 @@ def main() -> int:
         print(f"{k}, {w}x{h}: wall median {statistics.median(r['wall_ms']):.1f} min {min(r['wall_ms']):.1f} ms; "
               f"{len(r['kernels'])} kernels, sum of minima {sum(x['min_ms'] for x in r['kernels']):.1f} ms, "
               f"summed median {statistics.median(r['sum_ms']):.1f}")
-        print("   min ms  median      lanes    ops  in  out")
-        for x in r["kernels"]:
-            print(f"  {x['min_ms']:7.2f} {x['median_ms']:7.2f} {x['size']:10d} {x['ops']:6d} {x['inputs']:3d} {x['outputs']:4d}")
+        _common.print_kernels(r["kernels"])
     print(f"({out['cpu']}, {out['threads']} threads, load {load0:.1f} -> {os.getloadavg()[0]:.1f})")
     _common.write_json(args.json, out)
     return 0

@@ -79,10 +79,7 @@ def main() -> int:
         print(f"{method} {cam.width}x{cam.height}: wall median {statistics.median(res['wall_ms']):.1f} "
               f"min {min(res['wall_ms']):.1f} ms; kernels {len(res['kernels'])}, summed median "
               f"{statistics.median(res['sum_ms']):.1f} min {min(res['sum_ms']):.1f} ms; load {os.getloadavg()[0]:.1f}")
-        print("   min ms  median      lanes    ops  in  out")
-        for k in res["kernels"]:
-            if k["median_ms"] >= args.min_ms:
-                print(f"  {k['min_ms']:7.2f} {k['median_ms']:7.2f} {k['size']:10d} {k['ops']:6d} {k['inputs']:3d} {k['outputs']:4d}")
+        _common.print_kernels(res["kernels"], args.min_ms)
     print(f"({out['cpu']})")
     _common.write_json(args.json, out)
     return 0
