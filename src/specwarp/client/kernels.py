@@ -217,9 +217,13 @@ class MaterialArrays:
     """The material table as small Dr.Jit arrays (``MaterialTable.arrays()``), gathered per pixel;
     with ``entries`` (:meth:`table_entries`), read by :func:`take_chain` select chains instead."""
 
-    def __init__(self, m, table=None, arrays: dict | None = None, entries: dict | None = None):
+    def __init__(self, m, table=None, arrays: dict | None = None, entries: dict | None = None,
+                 kinds: tuple | None = None):
         self.m = m
         self.entries = entries
+        #: the material kinds the table holds (:meth:`table_kinds`), or None (any): the weights
+        #: then leave out the formulas of the absent ones (a recording's key holds them)
+        self.kinds = None if kinds is None else tuple(kinds)
         if arrays is not None:  # rebuilt from :meth:`as_dict` (inside a frozen function)
             for k, v in arrays.items():
                 setattr(self, k, v)
@@ -248,6 +252,15 @@ class MaterialArrays:
                 "eta": [dr.opaque(m.Float, float(v)) for v in a["eta"]],
                 "cond_eta": [vec(r) for r in a["cond_eta"]], "cond_k": [vec(r) for r in a["cond_k"]],
                 "perfect": [dr.opaque(m.Bool, bool(v)) for v in a["perfect"]]}
+
+    @staticmethod
+    def table_kinds(table) -> tuple:
+        """The kinds (indices into ``materials.KINDS``) of the materials in ``table``, sorted."""
+        return tuple(sorted({int(k) for k in table.arrays()["kind"]}))
+
+    def has_kind(self, kind: int) -> bool:
+        """Whether a material of ``kind`` may be in the table (always, without :attr:`kinds`)."""
+        return self.kinds is None or kind in self.kinds
 
     def _take(self, tp, name: str, mat, active):
         if self.entries is None:
@@ -286,14 +299,20 @@ class MaterialArrays:
         ``branch``: the thin-dielectric and conductor formulas under symbolic ``if``s (the same
         values); False inside the warp's composite, itself under a symbolic ``if``, where the
         nested branches cost more than they skip (720p/360p pool, AMD EPYC 2-core Zen 3: the
-        composite's kernel about 1.7× as long with them)."""
+        composite's kernel about 1.7× as long with them). With :attr:`kinds`, the formula of a
+        kind the table does not hold is left out (its value is selected only on that kind's
+        pixels: the same weights; 720p pool, whose table has no conductor and no thin dielectric:
+        the composite kernel 11.5 -> 10.4 ms with one thread, 514 -> 345 operations)."""
         m = self.m
         k = self.kind_of(mat, active)
         eta = dr.select(active, self.eta_of(mat, active), 1.0)
         f = fresnel_reflectance_dr(cos_i, eta)
-        if not branch:
-            r_thin = thin_dielectric_dr(fresnel_reflectance_dr(dr.abs(cos_i), eta))
-            fc = self._conductor(cos_i, mat, active)
+        if not (self.has_kind(KIND_THIN) or self.has_kind(KIND_CONDUCTOR)):
+            r_thin, fc = m.Float(0.0), m.Array3f(0.0)
+        elif not branch:
+            r_thin = thin_dielectric_dr(fresnel_reflectance_dr(dr.abs(cos_i), eta)) if self.has_kind(KIND_THIN) \
+                else m.Float(0.0)
+            fc = self._conductor(cos_i, mat, active) if self.has_kind(KIND_CONDUCTOR) else m.Array3f(0.0)
         else:
             # (symbolic ``if``s: SIMD packets without a thin dielectric or a conductor skip their
             # formulas, whose values are selected only there)

@@ -50,6 +50,8 @@ class StageInputs:
         entries: the material table's entries (``Prepared.entries``), or None: with them the
             table is read by select chains (``kernels.take_chain``), not vector gathers; a
             recording's key holds their count (a list's length).
+        kinds: the material kinds in the table (``MaterialArrays.table_kinds``), or None: the
+            Fresnel weights then leave out the absent kinds' formulas (in a recording's key).
     """
 
     cam_new: CamParams
@@ -60,9 +62,10 @@ class StageInputs:
     leaf_specular: dict[str, Bool] = field(default_factory=dict)
     old_composite_k: Float | None = None
     entries: dict | None = None
+    kinds: tuple | None = None
 
     def materials(self, ctx: Context) -> MaterialArrays:
-        return MaterialArrays(ctx.m, arrays=self.mats, entries=self.entries)
+        return MaterialArrays(ctx.m, arrays=self.mats, entries=self.entries, kinds=self.kinds)
 
 
 def sibling_first(p: str, paths) -> str | None:
@@ -221,11 +224,11 @@ def stat_fractions(method: str, paths, cols: dict, n_pixels: int):
 def tree_shape(opts: WarpOptions, inp: StageInputs) -> tuple:
     """What a recording depends on besides the method, the solver and the options (all in its key):
     the paths, which have materials, the leaves read through the parent's flow, the leaf rule, the
-    number of material entries (None: the table is gathered)."""
+    number of material entries (None: the table is gathered), the material kinds."""
     paths = preorder(inp.nodes)
     n_entries = None if inp.entries is None else len(inp.entries["kind"])
     return tuple(paths) + tuple(p for p in paths if inp.nodes[p].material is not None) \
-        + tuple("leaf:" + p for p in inp.leaf_specular) + (opts.leaf_flow, n_entries)
+        + tuple("leaf:" + p for p in inp.leaf_specular) + (opts.leaf_flow, n_entries, inp.kinds)
 
 
 def warp_nodes(ctx: Context, opts: WarpOptions, stages: Stages, inp: StageInputs, method: str, solver: str,

@@ -251,7 +251,8 @@ class Warper:
         clock = Clock()
         inp = StageInputs(cam_new=CamParams.upload(m, camera), cam_old=prep.cam, nodes=prep.nodes,
                           mats=prep.mats.as_dict(), old_composite=prep.old_composite, leaf_specular=prep.leaf_specular,
-                          old_composite_k=prep.old_composite_k if method == "naive" else None, entries=prep.entries)
+                          old_composite_k=prep.old_composite_k if method == "naive" else None, entries=prep.entries,
+                          kinds=MaterialArrays.table_kinds(prep.materials))
         frozen = self.frozen and not (return_nodes or return_flows)
         out, nodes_new, filled = run(self.ctx.timed(None if frozen else clock), self.options, self.stages, inp, method,
                                      solver, frozen=frozen, parent_delta=bool(return_flows))
