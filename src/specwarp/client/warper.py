@@ -173,6 +173,7 @@ class Warper:
                    for p in internal if p in normals}
         leaf_flow = self.options.leaf_flow
         entries = MaterialArrays.table_entries(m, tree.materials)
+        kinds = MaterialArrays.table_kinds(tree.materials)  # (the old composite's weights: see there)
 
         def decode(host, cam, mats_d, entries, nup, ctx=ctx):  # (every array an argument: a recording's inputs)
             # non-finite colours become 0 on the device, in the kernel that splits the interleaved
@@ -180,14 +181,14 @@ class Warper:
             # NumPy's nan_to_num took 8.5 ms per node)
             up = {p: (rgb, z, valid, mat) for p, (rgb, z, valid, mat) in host.items()}
             # (the table's reads: select chains among its entries, ``kernels.take_chain``)
-            return decode_tree(ctx, up, cam, MaterialArrays(m, arrays=mats_d, entries=entries), paths, internal,
-                               leaf_flow, normals=nup)
+            mats_k = MaterialArrays(m, arrays=mats_d, entries=entries, kinds=kinds)
+            return decode_tree(ctx, up, cam, mats_k, paths, internal, leaf_flow, normals=nup)
 
         if self.frozen:
             # one ``dr.freeze`` recording per tree shape (which nodes, which carry materials or
-            # given normals): no Python tracing per tree
+            # given normals, the material kinds): no Python tracing per tree
             shape = (tuple(paths), tuple(internal), tuple(p for p in paths if p in tree.material),
-                     None if nup is None else tuple(nup), leaf_flow)
+                     None if nup is None else tuple(nup), leaf_flow, kinds)
             clock.mark("upload", *[a for t in host.values() for a in t if a is not None])
             dec = self.ctx.frozen(("decode", shape), lambda h, c, md, e, n: decode(h, c, md, e, n, self.ctx))(
                 host, cam, mats.as_dict(), entries, nup)
