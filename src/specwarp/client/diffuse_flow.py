@@ -162,7 +162,9 @@ def diffuse_flow(ctx: Context, cam_new: CamParams, root: OldNode, iterations: in
     # the fixed point reads the target and the key of each tap as one 16-byte packet:
     # ``(x, y, key, key)`` interleaved, written by this kernel
     tk = dr.ravel(m.Array4f(target.x, target.y, fwd_key, fwd_key))
-    dr.eval(target, tk, buf)
+    # (the target itself is formed again by the splat's kernel, with the distance it reads: two
+    # full-size outputs fewer)
+    dr.eval(tk, buf)
     buf = splat(ctx, target, dist, ok, buf)
     dr.eval(buf)
     buf = close_holes(ctx, buf)
