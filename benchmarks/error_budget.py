@@ -105,6 +105,7 @@ def oracle_stages_class():
             if "nodes" in o and p in o["nodes"]:
                 rgb, ok = o["nodes"][p]
                 nw.valid = ok & nw.needed
+                nw.converged = nw.valid  # (the renderer's colour is verified: the fill keeps all of it)
                 nw.rgb = dr.select(nw.valid, rgb, 0.0)
             if "geometry" in o and p in o["geometry"] and nw.normal is not None:
                 P, n, ok = o["geometry"][p]
