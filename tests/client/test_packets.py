@@ -56,6 +56,27 @@ def test_pack_unpack_gather_bit_identical(m):
         assert np.array_equal(got.view(np.uint8), want[_host(idx)].view(np.uint8)), f
 
 
+def test_dense_root_packets_bit_identical(m):
+    """The root's dense layout (``pipeline.ROOT_PACKETS``: vectors split over two packets, the
+    flow left unpacked): four packets, every field back bit for bit, full-size and gathered."""
+    import drjit as dr
+
+    from specwarp.client.packets import gather, pack, unpack
+    from specwarp.client.pipeline import ROOT_PACKETS
+
+    node = _node(m, np.random.default_rng(4))
+    packed = pack(m, N, node, dense=ROOT_PACKETS)
+    assert len(packed.packets) == 4 and packed.loc is node.loc
+    dr.eval(*packed.packets.values())
+    back = unpack(m, N, packed)
+    idx = m.UInt32(np.random.default_rng(5).integers(0, N, 300).astype(np.uint32))
+    for f in ("P", "inf", "dir_in", "rgb", "normal", "naive", "material"):
+        want = _host(getattr(node, f))
+        assert np.array_equal(_host(getattr(back, f)).view(np.uint8), want.view(np.uint8)), f
+        got = _host(gather(m, packed, f, type(getattr(node, f)), idx))
+        assert np.array_equal(got.view(np.uint8), want[_host(idx)].view(np.uint8)), f
+
+
 def test_put_scatters_lanes(m):
     from specwarp.client.packets import put, unpack
     from specwarp.client.types import NewNode

@@ -81,7 +81,7 @@ def _slots(m, fields: dict, items: list[str]) -> list:
             out.append(dr.reinterpret_array(m.Float, bits))
         elif "." in f:
             name, c = f.split(".")
-            out.append(fields[name]["xy".index(c)])
+            out.append(fields[name]["xyz".index(c)])
         elif FIELDS[f] == "u":
             out.append(dr.reinterpret_array(m.Float, m.UInt32(fields[f])))
         elif FIELDS[f] == "b":
@@ -114,15 +114,23 @@ def _packable(node) -> list[str]:
     return [f for f in FIELDS if getattr(node, f, None) is not None and not literal(getattr(node, f))]
 
 
-def pack(m, n: int, node):
+def pack(m, n: int, node, dense: list[str] | None = None):
     """``node`` with its full-size fields (see :data:`FIELDS`) moved into packets (lazy: evaluate
-    ``node.packets``); a node that is packed already or has nothing to pack is returned as it is."""
+    ``node.packets``); a node that is packed already or has nothing to pack is returned as it is.
+
+    ``dense``: the slot items in this order, four per packet (a vector's components ``name.x``,
+    ``name.y``, ``name.z`` may lie in two packets; ``material+inf`` one slot): the fields it names
+    are packed so, the others (as ``loc`` of the root, whose fixed point wrote it already) stay
+    as they are."""
     if node.packets is not None:
         return node
     fields = {f: getattr(node, f) for f in _packable(node)}
+    if dense is not None:
+        fields = {f: v for f, v in fields.items() if f in _fields_of(",".join(dense))}
     if not fields:
         return node
-    packets = {_key(p): dr.ravel(m.Array4f(*_slots(m, fields, p))) for p in layout(fields)}
+    packs = layout(fields) if dense is None else [dense[i:i + 4] for i in range(0, len(dense), 4)]
+    packets = {_key(p): dr.ravel(m.Array4f(*_slots(m, fields, p))) for p in packs}
     return replace(node, packets=packets, **{f: None for f in fields})
 
 
@@ -154,6 +162,8 @@ def _read(m, packets: dict, want: set | None = None) -> dict:
         if f == _MAT_INF:
             bits = dr.reinterpret_array(m.UInt32, v)
             out["material"], out["inf"] = bits & m.UInt32(0x7FFF_FFFF), (bits >> 31) != 0
+        elif f.endswith(".x") and f[:-2] + ".z" in slots:  # (a vector split over slots)
+            out[f[:-2]] = m.Array3f(v, slots[f[:-2] + ".y"], slots[f[:-2] + ".z"])
         elif f.endswith(".x") and f[:-2] + ".y" in slots:
             out[f[:-2]] = m.Array2f(v, slots[f[:-2] + ".y"])
         elif "." in f:

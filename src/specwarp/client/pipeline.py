@@ -88,8 +88,10 @@ class Stages:
         ctx.mark("diffuse_flow", loc, valid)
         if method == "naive":
             return NewNode(valid=valid, needed=m.Bool(valid) | True, loc=loc, P=None, inf=None, dir_in=None, rgb=None)
-        # (packed: six full-size outputs instead of eighteen, see :mod:`specwarp.client.packets`)
-        rootw = pack(m, ctx.n, warp_root(ctx, inp.cam_new, root_old, loc, valid, inp.materials(ctx)))
+        # (packed: five full-size outputs instead of eighteen, see :mod:`specwarp.client.packets`;
+        # the flow stays as the fixed point wrote it)
+        rootw = pack(m, ctx.n, warp_root(ctx, inp.cam_new, root_old, loc, valid, inp.materials(ctx)),
+                     dense=ROOT_PACKETS if root_old.material is not None and root_old.spec_old is not None else None)
         ctx.mark("warp_nodes.D", rootw.valid, *_outputs(rootw))
         return rootw
 
@@ -144,6 +146,13 @@ class Stages:
         ctx.mark("composite" if method == "none" else "hole_fill.D", *[v for k, v in out.items() if k != "stats"],
                  *stats.values())
         return out
+
+
+#: the root's packets (the solves' parent reads: the first two and a half; the composite: all
+#: four): fifteen values and the material in four 16-byte packets, one full-size output less than
+#: each vector starting a packet (720p pool, one thread, in-process A/B: the root read 16.0 -> 15.0 ms)
+ROOT_PACKETS = ["P.x", "P.y", "P.z", "material+inf", "dir_in.x", "dir_in.y", "dir_in.z", "normal.x",
+                "normal.y", "normal.z", "rgb.x", "rgb.y", "rgb.z", "naive.x", "naive.y", "naive.z"]
 
 
 def _outputs(nw: NewNode) -> list:
