@@ -261,12 +261,14 @@ def _interleave(ctx: Context, mats: MaterialArrays, paths, nodes):
     ctx.mark("specular_positions", comp)
     comp_k = interleave(m, [comp.x, comp.y, comp.z, root.key])
     ctx.mark("specular_positions", comp_k)
-    root.pk, root.spec_old = comp_k, comp - root.rgb
-    ctx.mark("specular_positions", root.spec_old)
-    if root.normal is not None:  # (and spec_old in the free slots: the root read's taps load 3 packets)
+    root.pk, so = comp_k, comp - root.rgb
+    if root.normal is None:
+        root.spec_old = so
+        ctx.mark("specular_positions", so)
+    else:  # (spec_old in the free slots: the root read's taps load 3 packets; formed in that kernel)
         # 16 floats per pixel (the 4th packet unused): a power-of-two interleave is one packet store
         # per lane, 12 channels were 12 strided stores (720p: 8.5 against 4.5 ms); one cache line
-        zero, so = m.Float(0.0) * root.key, root.spec_old
+        zero = m.Float(0.0) * root.key
         root.pn = interleave(m, [root.P.x, root.P.y, root.P.z, so.x, root.normal.x, root.normal.y, root.normal.z, so.y,
                                  so.z, zero, zero, zero, zero, zero, zero, zero])
     ctx.mark("specular_positions", root.pn, *(nd.normal for nd in nodes.values() if nd.normal is not None))

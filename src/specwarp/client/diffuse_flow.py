@@ -203,8 +203,9 @@ def warp_root(ctx: Context, cam_new: CamParams, root: OldNode, loc, valid, mats:
     ``normal``, ``dir_in``) is formed only where the material is not diffuse, in a symbolic ``if``
     (SIMD packets of diffuse pixels skip its gathers), and is 0 elsewhere. The colours are read
     with the key from ``root.pk``, the geometry from ``root.pn`` (interleaved per pixel, see
-    :func:`specwarp.client.decode.decode_tree`); with ``root.spec_old`` the colour read is the old
-    composite (``NewNode.naive``, the naive warp's value, read by the same taps)."""
+    :func:`specwarp.client.decode.decode_tree`); with ``root.spec_old`` (or ``root.pn``, which
+    carries it) the colour read is the old composite (``NewNode.naive``, the naive warp's value,
+    read by the same taps)."""
     m, width, height = ctx.m, ctx.width, ctx.height
     if mats is None or root.material is None:
         return _warp_root_all(ctx, cam_new, root, loc, valid)
@@ -216,7 +217,7 @@ def warp_root(ctx: Context, cam_new: CamParams, root: OldNode, loc, valid, mats:
     # value); the root's own colour is that minus the old children's contribution, read on
     # non-diffuse pixels only. On a diffuse new pixel the root keeps the composite's read: where
     # its taps reach a specular neighbour on the same surface that is the naive warp's value
-    comp_aos = root.spec_old is not None
+    comp_aos = root.spec_old is not None or root.pn is not None  # (``pn`` carries ``spec_old``)
     rgb_read = taps.lerp_p(root.rgb) if not comp_aos else taps.lerp_p(None)
     P, v, n, s = _root_geometry(ctx, cam_new, root, taps, inf, ok & (mats.kind_of(material, ok) != KIND_DIFFUSE))
     return NewNode(

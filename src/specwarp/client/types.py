@@ -40,8 +40,9 @@ class OldNode:
         pn: (16N) the root's ``P``, ``normal`` and ``spec_old`` interleaved per pixel as four
             packets ``(P, s.x), (normal, s.y), (s.z, 0, 0, 0), (0, 0, 0, 0)`` (its geometry read;
             one 64-byte cache line per pixel).
-        spec_old: the root only: the old composite minus the root's own colour (its children's
-            contribution at the old view); ``pk`` then interleaves the old composite.
+        spec_old: the root only, where it has no ``pn`` (which carries it): the old composite minus
+            the root's own colour (its children's contribution at the old view); ``pk`` then
+            interleaves the old composite (as it does with ``pn``).
     """
 
     valid: Bool
