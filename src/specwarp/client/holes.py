@@ -110,10 +110,10 @@ def push_pull_many(ctx: Context, items, branch: bool = False):
             need = a0 < 1.0  # only pixels that are not fully valid read the coarser level
 
             def fill(c0, a0, need, c_up=c_up, fx=fx, fy=fy, x0=x0, x1=x1, y0=y0, y1=y1, w1=w1):
-                up = ((1 - fx) * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x0, need) \
-                    + (fx * (1 - fy)) * dr.gather(m.Array3f, c_up, y0 * w1 + x1, need) \
-                    + ((1 - fx) * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x0, need) \
-                    + (fx * fy) * dr.gather(m.Array3f, c_up, y1 * w1 + x1, need)
+                up = ((1 - fx) * (1 - fy)) * _tap(m, c_up, y0 * w1 + x0, need) \
+                    + (fx * (1 - fy)) * _tap(m, c_up, y0 * w1 + x1, need) \
+                    + ((1 - fx) * fy) * _tap(m, c_up, y1 * w1 + x0, need) \
+                    + (fx * fy) * _tap(m, c_up, y1 * w1 + x1, need)
                 return a0 * c0 + (1.0 - a0) * up
 
             if lv > 0 or not branch:
@@ -124,6 +124,22 @@ def push_pull_many(ctx: Context, items, branch: bool = False):
                 new_ups.append(dr.if_stmt(args=(c0, a0, need), cond=need, true_fn=fill,
                                           false_fn=lambda c0, a0, need: m.Array3f(c0), label="push: finest level"))
         if lv > 0:
+            # (each coarse level's push as (r, g, b, 0) packets: the next finer level's bilinear
+            # taps load one 16-byte packet each instead of three scalar gathers; 720p pool, four
+            # variants as recordings in one process, one thread, minima of 25 warps: the children's
+            # level-1 push 2.95 -> 2.21 ms, the composite (their finest level) 18.0 -> 17.5, the
+            # finish 3.03 -> 2.38, the image's level-1 push 1.16 -> 1.39. The pull levels as
+            # (r, g, b, weight) packets: level 1's 3.11 -> 4.44 ms, not done)
+            new_ups = [dr.ravel(m.Array4f(u[0], u[1], u[2], m.Float(0.0))) for u in new_ups]
             dr.eval(new_ups)
         ups = new_ups
     return [dr.select(v, c, u) if isinstance(v, m.Bool) else dr.select(v < 1.0, u, c) for (c, v), u in zip(lv0, ups)]
+
+
+def _tap(m, c, idx, active):
+    """A push level's colour (Array3f, or (r, g, b, 0) packets: a Float array of 4 entries per
+    pixel) at the pixels ``idx``."""
+    if isinstance(c, m.Float):
+        v = dr.gather(m.Array4f, c, idx, active)
+        return m.Array3f(v[0], v[1], v[2])
+    return dr.gather(m.Array3f, c, idx, active)
