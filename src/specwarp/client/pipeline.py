@@ -90,8 +90,8 @@ class Stages:
             return NewNode(valid=valid, needed=m.Bool(valid) | True, loc=loc, P=None, inf=None, dir_in=None, rgb=None)
         # (packed: five full-size outputs instead of eighteen, see :mod:`specwarp.client.packets`;
         # the flow stays as the fixed point wrote it)
-        rootw = pack(m, ctx.n, warp_root(ctx, inp.cam_new, root_old, loc, valid, inp.materials(ctx)),
-                     dense=ROOT_PACKETS if root_old.material is not None and root_old.spec_old is not None else None)
+        rootw = warp_root(ctx, inp.cam_new, root_old, loc, valid, inp.materials(ctx))
+        rootw = pack(m, ctx.n, rootw, dense=ROOT_PACKETS if rootw.naive is not None and rootw.material is not None else None)
         ctx.mark("warp_nodes.D", rootw.valid, *_outputs(rootw))
         return rootw
 
