@@ -96,7 +96,8 @@ def test_block_normals_fall_back_on_odd_widths(backend_name):
 
 @pytest.mark.parametrize("n", [96, 13])
 def test_upload_rgb_bit_identical_and_sanitised(backend_name, n):
-    """The packet upload (n a multiple of 8) and the plain one: NumPy's values, non-finite ones 0."""
+    """The packet upload (n a multiple of 8) and the plain one: NumPy's values, non-finite ones 0
+    (and, given the node's ``valid``, invalid ones 0)."""
     from specwarp import backend
     from specwarp.client.decode import upload_rgb
 
@@ -108,6 +109,11 @@ def test_upload_rgb_bit_identical_and_sanitised(backend_name, n):
     got = np.stack([np.asarray(c.numpy()) for c in upload_rgb(m, flat, n)], -1)
     want = np.where(np.isfinite(host), host, 0.0)
     assert np.array_equal(_bits(got), _bits(want))
+    # a node's colour: also 0 where not valid (one pixel valid with a NaN: 0 as well)
+    valid = rng.random(n) < 0.6
+    valid[0] = True
+    got = np.stack([np.asarray(c.numpy()) for c in upload_rgb(m, flat, n, m.Bool(valid))], -1)
+    assert np.array_equal(_bits(got), _bits(np.where(valid[:, None], want, 0.0).astype(np.float32)))
 
 
 def test_frozen_prepare_replays_across_trees(trees):
