@@ -12,9 +12,11 @@ compared bit for bit first. On a shared machine prefer the minima.
 from __future__ import annotations
 
 import argparse
+import atexit
 import dataclasses
 import importlib.util
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -33,6 +35,7 @@ def import_client(rev: str):
     root = subprocess.check_output(["git", "rev-parse", "--show-toplevel"], text=True,
                                    cwd=os.path.dirname(os.path.abspath(__file__))).strip()
     tmp = tempfile.mkdtemp(prefix="decode_kernels_")
+    atexit.register(shutil.rmtree, tmp, True)  # (its modules stay importable until the process ends)
     tar = os.path.join(tmp, "client.tar")
     subprocess.check_call(["git", "archive", "-o", tar, rev, "src/specwarp/client"], cwd=root)
     with tarfile.open(tar) as t:
