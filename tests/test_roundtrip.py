@@ -16,7 +16,7 @@ def frame(backend_name):
 
     r = Renderer(depth=1)
     sc = r.scene("chrome-sphere")
-    cams = make("sideways-turn", sc, None, width=W, height=H)
+    cams = make("sideways", sc, None, width=W, height=H)
     (old, t_old), (new, _) = r.render(sc, cams[0]), r.render(sc, cams[-1])
     assert t_old > 0 and r.scene("chrome-sphere") is sc  # the scene is loaded once
     return sc, cams, old, new
@@ -56,5 +56,5 @@ def test_warp_and_score(frame):
     assert stale.metrics == metrics.all_metrics(ref, stale.image, spec)  # the score is specwarp.metrics'
     assert np.abs(stale.image - old.composite).mean() < 0.02  # "none" shows the old frame (the client's composite of it)
     ours = warp_and_score(warper, prep, cams[-1], "ours-gn", ref, spec, repeats=2)
-    assert ours.metrics["psnr_spec"] > stale.metrics["psnr_spec"]  # chrome sphere, 3 % + 2°: ours moves the reflection
+    assert ours.metrics["psnr_spec"] > stale.metrics["psnr_spec"] + 1.0  # chrome sphere, 3 % sideways: ours moves the reflection (+2.5 dB)
     assert set(ours.to_json()) >= {"psnr", "psnr_spec", "timings_ms", "total_ms", "wall_ms", "converged"}
