@@ -22,9 +22,9 @@ from specwarp.metrics import psnr_box2
 W, H = 160, 90
 CASES = {"chrome-sphere": 1, "au-torus": 1, "glass-sphere": 2}
 #: required ours − naive on the specular pixels at 10% sideways (dB, display values after the 2×2
-#: box filter). Measured at 160×90: chrome sphere +2.52, gold torus +0.69 (+0.35 before an
+#: box filter). Measured at 160×90: chrome sphere +2.50, gold torus +0.72 (+0.35 before an
 #: unverified candidate shared its pixel with the fill, ``options.UNVERIFIED_SHARE``), glass ball
-#: (depth 2) +2.66 (issue 12 asks +1 there; +0.34 before an internal node whose child is missing
+#: (depth 2) +2.64 (issue 12 asks +1 there; +0.34 before an internal node whose child is missing
 #: took its old subtree through the parent's flow); the 320×180 budget is docs/evaluation.md,
 #: "Error budget"
 MIN_GAIN_SIDE10 = {"chrome-sphere": 2.0, "au-torus": 0.5, "glass-sphere": 1.0}
@@ -98,7 +98,7 @@ def test_chosen_delta_never_above_parent_flow_delta(curved, name):
 
 #: depth 2, conductors whose reflected nodes converge on few pixels (the gold torus mesh: 56 % at
 #: 10 %; the two spheres under a sky): ours − naive on the specular pixels, 2×2 box filter, 160×90.
-#: Measured: au-torus 10 % +0.26, 3 % + 2° +0.16; spheres-sky 10 % +1.83, 3 % + 2° −0.01; before
+#: Measured: au-torus 10 % +0.24, 3 % + 2° +0.12; spheres-sky 10 % +1.81, 3 % + 2° −0.01; before
 #: a reflected internal node's candidate on a surface without children was read as a leaf's and
 #: unverified candidates shared their pixel with the fill: −1.49, −1.04, +1.28, −1.50
 UNVERIFIED_CASES = [("au-torus", "side10"), ("au-torus", "side3turn2"), ("spheres-sky", "side10"),

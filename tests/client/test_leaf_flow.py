@@ -102,7 +102,7 @@ def test_ours_not_below_naive_with_leaf_materials(glass_scenes, name):
     assert row["ours"][0] >= row["naive"][0] - TOL_DB, row
     assert row["ours"][1] >= row["naive"][1] - TOL_DB, row
     # measured +2.8 / +0.7 / +0.13 dB before non-converged lanes took their best candidate instead
-    # of a hole (stages.FALLBACK_DEG: both variants gain from it; glass-slab then −0.004 dB; −0.07
+    # of a hole (stages.FALLBACK_DEG: both variants gain from it; glass-slab then −0.004 dB; −0.06
     # since an unverified candidate shares its pixel with the fill, options.UNVERIFIED_SHARE: the
     # specular variant's unconverged T leaves gain more from it)
     gain = {"glass-sphere": 2.0, "showcase": 0.4, "glass-slab": -0.1}[name]

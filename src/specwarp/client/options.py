@@ -66,15 +66,21 @@ AGREE_MODES = ("parallax", "distance")
 #: the share of its own value that a pixel of a node keeps in the hole filling where the node was
 #: read at an *unverified* candidate (Δ ≥ ε: a leaf's best candidate, :data:`FALLBACK_DEG`, or an
 #: internal node's whose hit there spawns no child); the rest is push–pull's estimate from the
-#: node's neighbours (``composite.fill_and_composite``). The two are independent estimates of a
-#: value neither finds (the candidate: a sharp read of a nearby part of the old reflection, or of
-#: the same part seen through normals whose error does not cancel; the fill: a smooth blend of
-#: the converged neighbours), so their blend is closer than either. 1: the candidate alone.
-#: Measured (320×180, specular PSNR gain over naive unfiltered / 2×2, share 1 -> 0.3): gold-torus
-#: 10 % +0.86 / +1.35 -> +1.79 / +2.00 (depth 2 +1.50 / +1.31 -> +1.78 / +1.97); silver-torus
-#: (benchmarks/unseen_scenes.py) 10 % +0.72 / +0.99 -> +1.66 / +1.74, depth 2 3 % +0.39 / −0.26 ->
-#: +0.60 / +0.46 (with the internal nodes' rule of ``specular_flow``); docs/evaluation.md.
-UNVERIFIED_SHARE = 0.3
+#: node's neighbours (``composite.fill_weight``). The two are independent estimates of a value
+#: neither finds (the candidate: a sharp read of a nearby part of the old reflection, or of the same
+#: part seen through normals whose error does not cancel; the fill: a smooth blend of the converged
+#: neighbours), so their blend is closer than either. 1: the candidate alone. The best share falls
+#: as the image grows (the fill's neighbours lie closer in the scene): ours' specular PSNR at
+#: shares 0.3 / 0.4 / 0.5, chrome sphere 3 % + 2° at 48×32 20.46 / 20.60 / 20.68 dB (the stale frame
+#: 20.48); gain over naive, gold torus mesh at 10 %, 160×90 +0.69 / +0.72 /
+#: +0.72, 320×180 +1.79 / +1.73 / +1.65, 640×360 +1.91 / – / +1.77: 0.4 is within 0.1 dB of the
+#: best at each size where all three were measured. Measured (320×180, specular gain over naive unfiltered / 2×2, share
+#: 1 -> 0.4, with the internal nodes' rule of ``specular_flow._candidates``): gold-torus 10 % +0.86
+#: / +1.35 -> +1.73 / +1.94; silver-torus (benchmarks/unseen_scenes.py) 10 % +0.72 / +0.99 -> +1.62
+#: / +1.67, depth 2 3 % +0.39 / −0.26 -> +0.59 / +0.44; docs/evaluation.md. Tried: a share falling
+#: with Δ (0.45·ε/Δ within [0.1, 0.6]): +0.05–0.15 dB on the torus rows, −0.02 on the small glass
+#: balls, at the cost of each node's Δ in the fill (one more field per lane): not kept.
+UNVERIFIED_SHARE = 0.4
 
 
 @dataclass(frozen=True)
