@@ -40,15 +40,23 @@ def _dilate3(mask):
     return out
 
 
-def _reference(ctx, nd):
+#: (central differences, local-linear fit): the root's estimator, a child's (the paper's), the fit
+ESTIMATORS = {"root": (True, False), "child": (False, False), "linear": (True, True)}
+
+
+def _reference(ctx, nd, fit=ESTIMATORS["root"]):
     from specwarp.client import normals as NB
 
-    n, ok = NB.raw_normals(ctx, nd.P, nd.valid, nd.inf, nd.material, nd.dir_in)
-    return NB.blur_normals(ctx, n, ok, nd.P, nd.material, nd.dir_in)
+    n, ok = NB.raw_normals(ctx, nd.P, nd.valid, nd.inf, nd.material, nd.dir_in, central=fit[0])
+    return NB.blur_normals(ctx, n, ok, nd.P, nd.material, nd.dir_in, linear=fit[1])
 
 
+@pytest.mark.parametrize("est", list(ESTIMATORS))
 @pytest.mark.parametrize("name,node", [("showcase", "D"), ("glass-slab", "D"), ("glass-slab", "T"), ("pool", "D")])
-def test_block_normals_bit_identical(trees, name, node):
+def test_block_normals_bit_identical(trees, name, node, est):
+    """Every estimator (the root's central differences, a child's one-sided differences, the
+    local-linear fit): block layout = per-pixel reference, bit for bit; the decode's own normals
+    are the root's on the root and a child's on children."""
     import drjit as dr
 
     from specwarp.client import Warper
@@ -59,19 +67,20 @@ def test_block_normals_bit_identical(trees, name, node):
     w = Warper(W, H)
     prep = w.prepare(res.tree)
     nd = prep.nodes[node]
-    ref = _img3(dr, _reference(w.ctx, nd), H, W)
-    blk = _img3(dr, NB.reconstruct_normals(w.ctx, nd), H, W)
+    fit = ESTIMATORS[est]
+    ref = _img3(dr, _reference(w.ctx, nd, fit), H, W)
+    blk = _img3(dr, NB.reconstruct_normals(w.ctx, nd, central=fit[0], linear=fit[1]), H, W)
     used = nd.valid & (prep.mats.kind_of(nd.material, nd.valid) != KIND_DIFFUSE)
-    part = _img3(dr, NB.reconstruct_normals(w.ctx, nd, used=used), H, W)
+    part = _img3(dr, NB.reconstruct_normals(w.ctx, nd, used=used, central=fit[0], linear=fit[1]), H, W)
     assert np.isfinite(blk).all() and np.isfinite(part).all()
     assert np.array_equal(_bits(ref), _bits(blk))
     u = np.asarray(used.numpy()).reshape(H, W)
     assert u.any()
     near = _dilate3(u)
     assert np.array_equal(_bits(ref[near]), _bits(part[near]))
-    # the prepared tree's own normals are the restricted ones
-    got = _img3(dr, nd.normal, H, W)
-    assert np.array_equal(_bits(ref[near]), _bits(got[near]))
+    if est == ("root" if node == "D" else "child"):  # the prepared tree's own normals are the restricted ones
+        got = _img3(dr, nd.normal, H, W)
+        assert np.array_equal(_bits(ref[near]), _bits(got[near]))
 
 
 def test_block_normals_fall_back_on_odd_widths(backend_name):

@@ -71,19 +71,22 @@ def test_positions_match_twin(scenes, name):
         assert np.abs(h3(old.dir_in) - dc)[v].max(initial=0.0) < 1e-5, p
 
 
+@pytest.mark.parametrize("fit", [(True, False), (False, False), (True, True)], ids=["root", "child", "linear"])
 @pytest.mark.parametrize("name,node", [("pool", "D"), ("chrome-sphere", "D"), ("glass-slab", "T"), ("showcase", "D")])
-def test_normals_match_twin(scenes, name, node):
-    """Stage 2: the block-layout normals (every pixel) within 0.1° of the twin's on 99.9 % of the
-    valid pixels (float32 cross products of neighbouring positions: 0.03° at most seen here; a
-    neighbour choice at a tie can flip on rounding)."""
+def test_normals_match_twin(scenes, name, node, fit):
+    """Stage 2, every estimator (``central``, ``linear``: the root's, a child's, the fit): the
+    block-layout normals (every pixel) within 0.1° of the twin's on 99.9 % of the valid pixels
+    (float32 cross products of neighbouring positions: 0.03° at most seen here; a neighbour choice
+    at a tie can flip on rounding)."""
     from specwarp.client.normals import reconstruct_normals
     from specwarp.client.reference import normals as R
 
     wp, sc_ = scenes
     nd = sc_[name][3].nodes[node]
-    got = h3(reconstruct_normals(wp.ctx, nd))
+    got = h3(reconstruct_normals(wp.ctx, nd, central=fit[0], linear=fit[1]))
     mat = None if nd.material is None else h1(nd.material)
-    want = R.normals(h3(nd.P), h1(nd.valid).astype(bool), h1(nd.inf).astype(bool), mat, h3(nd.dir_in))
+    want = R.normals(h3(nd.P), h1(nd.valid).astype(bool), h1(nd.inf).astype(bool), mat, h3(nd.dir_in),
+                     central=fit[0], linear=fit[1])
     v = h1(nd.valid).astype(bool) & ~h1(nd.inf).astype(bool)
     err = angle(got, want)[v]
     assert v.sum() > 100 and np.isfinite(got).all()

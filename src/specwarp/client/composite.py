@@ -164,7 +164,27 @@ def unverified_subtree(p: str, nodes: dict, rad):
         rad = dr.select(node.valid, rad + node.unsure * (node.sub - rad), rad)
         miss = miss | (node.unsure >= 1.0)
     use = node.valid & miss
+    hole = unread_refracted(node)
+    if hole is not None:
+        use = use | hole
     return dr.select(use, node.sub, rad), use
+
+
+def unread_refracted(node: NewNode):
+    """Where a refracted internal node (one with ``NewNode.unsure``: the refracted-node rule,
+    :func:`specwarp.client.parallax.unsure_at`) is needed but was not found and its old subtree
+    radiance was read through the parent's flow (``NewNode.sub`` ≥ 0,
+    :func:`specwarp.client.parallax.refracted_sub`); None for other nodes. There the old view's
+    recomposition of that subtree stands in for the hole and counts in the fill as a value read
+    at an unverified candidate does (:func:`fill_weight`): two estimates of a value the solve did
+    not find, instead of push–pull's smear of the neighbours alone. (A ball refracts a minified,
+    inverted room that it images close to itself, which the parent's flow carries almost rightly;
+    at 10 % sideways the T solve of the three small glass balls of ``benchmarks/unseen_scenes.py``
+    finds 68 % of their T lanes; their gain over naive at depth 2 +0.13 / −0.22 -> +0.36 / +0.13 dB,
+    unfiltered / 2×2; docs/client.md.)"""
+    if node.unsure is None or node.sub is None:
+        return None
+    return node.needed & ~node.valid & (node.sub.x >= 0.0)
 
 
 def fill_weight(node: NewNode, share: float):
@@ -175,6 +195,17 @@ def fill_weight(node: NewNode, share: float):
     if share >= 1.0 or node.converged is None:
         return node.valid
     return dr.select(node.converged, 1.0, dr.select(node.valid, share, 0.0))
+
+
+def _fill_weight(node: NewNode, share: float):
+    """:func:`fill_weight`, and ``share`` (at most 1) where :func:`unread_refracted` holds."""
+    w = fill_weight(node, share)
+    hole = unread_refracted(node)
+    if hole is None:
+        return w
+    if isinstance(w, type(hole)):  # (a Bool: every pixel counts fully)
+        w = dr.select(w, 1.0, 0.0)
+    return dr.select(hole, min(share, 1.0), w)
 
 
 def fill_and_composite(ctx: Context, mats: MaterialArrays, paths: list[str], nodes: dict, mark=None,
@@ -195,7 +226,7 @@ def fill_and_composite(ctx: Context, mats: MaterialArrays, paths: list[str], nod
         rad = [unverified_subtree(p, nodes, local_radiance(ctx, mats, p, nodes, filled, branch=False))[0]
                for p in level]
         # (a leaf's radiance is its colour: pulled straight from its packet, not written out first)
-        outs = push_pull_many(ctx, [(r, fill_weight(nodes[p], unverified_share), reader(ctx.m, nodes[p], "rgb", r))
+        outs = push_pull_many(ctx, [(r, _fill_weight(nodes[p], unverified_share), reader(ctx.m, nodes[p], "rgb", r))
                                     for r, p in zip(rad, level)])
         filled.update(zip(level, outs))
         if mark is not None:

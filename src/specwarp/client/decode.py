@@ -160,11 +160,15 @@ def _child_node(ctx: Context, mats: MaterialArrays, event: str, parent: OldNode,
                    rgb=rgb, material=mat, inside=inside, ck=ck)
 
 
-def _normals(ctx: Context, nd: OldNode, used, given=None):
+def _normals(ctx: Context, nd: OldNode, used, given=None, root: bool = False):
     """Stage 2 of an internal node where it is read (``used``: the non-diffuse pixels, for their
     specular children and Fresnel weights; the bilinear taps around them are exact too); ``given``
-    (Array3f): the renderer's normals, used where they are non-zero."""
-    rec = reconstruct_normals(ctx, nd, used=used)
+    (Array3f): the renderer's normals, used where they are non-zero. ``root``: the root's
+    positions are the camera's rays at the decoded depth, and its normals take central
+    differences (``normals.reconstruct_normals``); a child's positions are placed along
+    directions formed from its parent's estimated normals, and it keeps the paper's one-sided
+    differences, which measured better there (docs/evaluation.md, "Reconstructed normals")."""
+    rec = reconstruct_normals(ctx, nd, used=used, central=root, linear=False)
     return rec if given is None else _with_given(nd, rec, given)
 
 
@@ -210,7 +214,7 @@ def decode_tree(ctx: Context, up: dict, cam: CamParams, mats: MaterialArrays, pa
             used = nd.valid & (mats.kind_of(nd.material, nd.valid) != KIND_DIFFUSE)
             if p != "D":
                 _mark_node(ctx, nd, used)
-            nd.normal = _normals(ctx, nd, used, (normals or {}).get(p))
+            nd.normal = _normals(ctx, nd, used, (normals or {}).get(p), root=p == "D")
             ctx.mark("normals", nd.normal)
         elif nd.material is not None:
             # a leaf: its material spawns nothing in this tree, but says where its hit is specular
@@ -305,7 +309,7 @@ def leaf_specular(ctx: Context, mats: MaterialArrays, dec: Decoded, window_deg: 
     for p, refr in dec.leaf_refr.items():
         if p == "T" and n_refr[p] > 0.0:
             nd = replace(nodes[p], valid=refr, material=dec.leaf_mat[p])
-            nrm = reconstruct_normals(ctx, nd, used=refr)
+            nrm = reconstruct_normals(ctx, nd, used=refr, central=False, linear=False)  # (a child: as _normals)
             e, ok, _ = specular_direction(ctx, mats, "T", nd.dir_in, nrm, nd.material, nd.inside, refr)
             window = ok & nd.inside & (dr.dot(e, nodes["D"].dir_in) > math.cos(math.radians(window_deg)))
             refr = refr & ~window

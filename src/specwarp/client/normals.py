@@ -34,7 +34,7 @@ from __future__ import annotations
 import drjit as dr
 
 from .kernels import gaussian_kernel
-from .normals_pixel import blur_normals, raw_normals
+from .normals_pixel import blur_normals, ll_add, ll_zero, local_linear, pick_tangent, plane_ok, raw_normals
 from .types import OldNode
 from .context import Context
 
@@ -45,8 +45,6 @@ BLOCK = 8
 PARTS = 2
 #: ``matok`` of a pixel without a raw normal (no material index reaches it)
 NO_MAT = 0xFFFF_FFFF
-#: the plane test of the blur (sine of the angle off the centre's tangent plane)
-PLANE_TOL = 0.15
 
 
 def supported(width: int, height: int) -> bool:
@@ -140,7 +138,7 @@ def _and(a, b):
     return a & b
 
 
-def _raw_at(m, B: _Blocks, r: int, g0, gu, gd, P0, Pu, Pd, d0):
+def _raw_at(m, B: _Blocks, r: int, g0, gu, gd, P0, Pu, Pd, d0, central=True):
     """The raw normal (as ``stages.raw_normals``) of relative column ``r`` of the block's row:
     ``(n, ok)``. ``g*``: ``matg`` of the rows at, above and below; ``P*`` positions; ``d0`` dir_in."""
     P = P0[r]
@@ -148,15 +146,14 @@ def _raw_at(m, B: _Blocks, r: int, g0, gu, gd, P0, Pu, Pd, d0):
     good_p = gp != NO_MAT
 
     def side(q, gq, inb):
-        ok = _and(inb, good_p & (gq == gp))
-        return dr.select(ok, q, 0.0), ok
+        # (``q`` unmasked: ``pick_tangent`` reads a neighbour only where its ``ok`` holds, and a
+        # pixel without a neighbour pair gets no normal)
+        return q, _and(inb, good_p & (gq == gp))
 
     def tangent(qf_, gf, hi, qb_, gb, lo):
         qf, okf = side(qf_, gf, hi)
         qb, okb = side(qb_, gb, lo)
-        tf, tb = qf - P, P - qb
-        use_f = okf & (~okb | (dr.squared_norm(tf) <= dr.squared_norm(tb)))
-        return dr.select(use_f, tf, tb), okf | okb
+        return pick_tangent(P, qf, okf, qb, okb, central)
 
     # x: the columns r ± 1 of this row (in the image when their block is); y: the rows above/below
     tx, okx = tangent(P0[r + 1], g0[r + 1], B.col_in(r + 1), P0[r - 1], g0[r - 1], B.col_in(r - 1))
@@ -168,13 +165,15 @@ def _raw_at(m, B: _Blocks, r: int, g0, gu, gd, P0, Pu, Pd, d0):
     return n, ok
 
 
-def _blur_tap(acc, use, wk, n_j, dp, n_c, k):
+def _blur_tap(acc, use, wk, n_j, dp, n_c, k, linear):
+    """One tap of the blur (as ``normals_pixel.blur_normals``): the plane test, then the tap's
+    share of the local-linear sums. (``dp`` matters only where ``use``: the test is and-ed.)"""
     if k != 0:
-        use = use & (dr.abs(dr.dot(dp, n_c)) <= PLANE_TOL * dr.norm(dp))
-    return acc + dr.select(use, wk * n_j, 0.0)
+        use = use & plane_ok(dp, n_c)
+    return ll_add(acc, use, wk, k, n_j, linear)
 
 
-def _raw_and_row_blur(m, B: _Blocks, P, matg, dir_in, taps, active):
+def _raw_and_row_blur(m, B: _Blocks, P, matg, dir_in, taps, active, central, linear):
     """Kernel 1: returns flat images ``(hb Array3f, rn Array3f, matok UInt32)``."""
     R = (len(taps) - 1) // 2
 
@@ -188,17 +187,17 @@ def _raw_and_row_blur(m, B: _Blocks, P, matg, dir_in, taps, active):
         lo = BLOCK + 4 * h
         raw = {}
         for r in range(lo - R, lo + 4 + R):
-            raw[r] = _raw_at(m, B, r, g0, gu, gd, P0, Pu, Pd, d0)
+            raw[r] = _raw_at(m, B, r, g0, gu, gd, P0, Pu, Pd, d0, central)
         matok = {r: dr.select(raw[r][1], g0[r], NO_MAT) for r in raw}
         hb = []
         for r in range(lo, lo + 4):
             n_c, ok_p = raw[r]
-            acc = dr.zeros(m.Array3f, B.L)
+            acc = ll_zero(m, B.L)
             for k, wk in zip(range(-R, R + 1), taps):
                 j = r + k
                 use = _and(B.col_in(j), ok_p & (matok[j] == matok[r]))
-                acc = _blur_tap(acc, use, wk, raw[j][0], dr.select(use, P0[j], 0.0) - P0[r], n_c, k)
-            hb.append(acc)
+                acc = _blur_tap(acc, use, wk, raw[j][0], P0[j] - P0[r], n_c, k, linear)
+            hb.append(local_linear(acc, linear))
         return hb, [raw[r][0] for r in range(lo, lo + 4)], [matok[r] for r in range(lo, lo + 4)]
 
     def compute():
@@ -223,7 +222,7 @@ def _raw_and_row_blur(m, B: _Blocks, P, matg, dir_in, taps, active):
     return m.Array3f(st[0], st[1], st[2]), m.Array3f(st[3], st[4], st[5]), st[6]
 
 
-def _column_blur(m, B: _Blocks, P, hb, rn, matok, dir_in, taps, active):
+def _column_blur(m, B: _Blocks, P, hb, rn, matok, dir_in, taps, active, linear):
     """Kernel 2: the column pass, normalised and facing against ``dir_in`` (Array3f image)."""
     R = (len(taps) - 1) // 2
     d0 = B.load3(dir_in, 0)
@@ -236,19 +235,20 @@ def _column_blur(m, B: _Blocks, P, hb, rn, matok, dir_in, taps, active):
         nc = B.load3(rn, 0, part=h)
         n = len(mo0)
         ok_p = [mo0[i] != NO_MAT for i in range(n)]
-        acc = [dr.zeros(m.Array3f, B.L) for _ in range(n)]
+        acc = [ll_zero(m, B.L) for _ in range(n)]
         for k, wk in zip(range(-R, R + 1), taps):
             mk = mo0 if k == 0 else B.load(m.UInt32, matok, k, part=h)
             Pk = P0 if k == 0 else B.load3(P, k, part=h)
             hk = B.load3(hb, k, part=h)
             for i in range(n):
                 use = _and(B.row_in(k), ok_p[i] & (mk[i] == mo0[i]))
-                acc[i] = _blur_tap(acc[i], use, wk, hk[i], dr.select(use, Pk[i], 0.0) - P0[i], nc[i], k)
+                acc[i] = _blur_tap(acc[i], use, wk, hk[i], Pk[i] - P0[i], nc[i], k, linear)
         outs = []
         for i in range(n):
             d = d0[h * n + i]
-            good = dr.squared_norm(acc[i]) > 1e-12
-            out = dr.select(good, dr.normalize(acc[i]), -d)
+            a = local_linear(acc[i], linear, scaled=True)
+            good = dr.squared_norm(a) > 1e-12
+            out = dr.select(good, dr.normalize(a), -d)
             out = dr.select(dr.dot(out, d) > 0.0, -out, out)
             outs.append(out)
         return outs
@@ -305,23 +305,24 @@ _FROZEN: dict = {}
 
 
 def block_normals(ctx: Context, P, valid, inf, material, dir_in, used=None, radius: int = 3,
-                  sigma: float = 1.5):
+                  sigma: float = 1.5, central: bool = True, linear: bool = False):
     """The filtered normals of a node (``stages.raw_normals`` + ``stages.blur_normals``) in the
     block layout; ``used``: see the module doc (None: every pixel). Returns Array3f."""
     m, width, height = ctx.m, ctx.width, ctx.height
     if dr.flag(dr.JitFlag.FreezingScope):  # (inside a recording: part of it)
-        return _block_normals(m, width, height, P, valid, inf, material, dir_in, used, radius, sigma)
-    key = (m.__name__, width, height, radius, sigma, material is None, used is None)
+        return _block_normals(m, width, height, P, valid, inf, material, dir_in, used, radius, sigma, central, linear)
+    key = (m.__name__, width, height, radius, sigma, material is None, used is None, central, linear)
     fn = _FROZEN.get(key)
     if fn is None:
         def run(P, valid, inf, material, dir_in, used):
-            return _block_normals(m, width, height, P, valid, inf, material, dir_in, used, radius, sigma)
+            return _block_normals(m, width, height, P, valid, inf, material, dir_in, used, radius, sigma, central,
+                                  linear)
 
         fn = _FROZEN[key] = dr.freeze(run, auto_opaque=False)
     return fn(m.Array3f(P), m.Bool(valid), m.Bool(inf), material, m.Array3f(dir_in), used)
 
 
-def _block_normals(m, width, height, P, valid, inf, material, dir_in, used, radius, sigma):
+def _block_normals(m, width, height, P, valid, inf, material, dir_in, used, radius, sigma, central, linear):
     B = _Blocks(m, width, height)
     taps = gaussian_kernel(radius, sigma)
     good = valid & ~inf
@@ -331,12 +332,13 @@ def _block_normals(m, width, height, P, valid, inf, material, dir_in, used, radi
     if used is not None:
         # the column pass reads rows ± radius; a used pixel's taps read the 3×3 around it
         act_v, act_h = _block_masks(m, B, used, 1, 1 + radius)
-    hb, rn, matok = _raw_and_row_blur(m, B, P, matg, dir_in, taps, act_h)
+    hb, rn, matok = _raw_and_row_blur(m, B, P, matg, dir_in, taps, act_h, central, linear)
     dr.eval(hb, rn, matok)
-    return _column_blur(m, B, P, hb, rn, matok, dir_in, taps, act_v)
+    return _column_blur(m, B, P, hb, rn, matok, dir_in, taps, act_v, linear)
 
 
-def reconstruct_normals(ctx: Context, node: OldNode, radius: int = 3, sigma: float = 1.5, used=None):
+def reconstruct_normals(ctx: Context, node: OldNode, radius: int = 3, sigma: float = 1.5, used=None,
+                        central: bool = True, linear: bool = False):
     """Stage 2: screen-space normals of ``node`` (raw cross products, then the filtered blur):
     :func:`block_normals` where the width is a multiple of 8 (bit-identical), else the reference
     :func:`raw_normals` + :func:`blur_normals`. ``used``: the pixels whose own normal is read (see
@@ -345,7 +347,7 @@ def reconstruct_normals(ctx: Context, node: OldNode, radius: int = 3, sigma: flo
     width, height = ctx.width, ctx.height
     if supported(width, height):
         return block_normals(ctx, node.P, node.valid, node.inf, node.material, node.dir_in, used,
-                             radius, sigma)
-    n, ok = raw_normals(ctx, node.P, node.valid, node.inf, node.material, node.dir_in)
+                             radius, sigma, central, linear)
+    n, ok = raw_normals(ctx, node.P, node.valid, node.inf, node.material, node.dir_in, central)
     dr.eval(n, ok)
-    return blur_normals(ctx, n, ok, node.P, node.material, node.dir_in, radius, sigma)
+    return blur_normals(ctx, n, ok, node.P, node.material, node.dir_in, radius, sigma, linear)

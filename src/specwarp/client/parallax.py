@@ -1,6 +1,7 @@
 """The geometric measures behind the client's "never worse than naive" rules (docs/client.md):
 how much parallax the naive value can have against a node's virtual image, and how fast the
-estimated normals that place a refracted node turn (its confidence). Functions of the compacted
+estimated normals that place a refracted node turn (its confidence), and a refracted node's old
+subtree read through the parent's flow where it was not found. Functions of the compacted
 lanes of one child's solve (``specular_flow.Lanes``: ``w``, the parent's warped hit; ``n``, its
 normal; ``idx``, ``act``, ``mat``) and of the cameras as data.
 """
@@ -12,7 +13,7 @@ from .context import Context
 from .kernels import angle_deg
 from .options import UNSURE_TURN
 from .packets import gather as packed_at
-from .taps import Taps
+from .taps import TAU_DIFFUSE, Taps
 from .types import NewNode
 
 
@@ -82,3 +83,14 @@ def unsure_at(cam_old, cam_new, ln, eps_deg: float):
     if cam_new is None:
         return None
     return UNSURE_TURN * dr.maximum(parallax_deg(cam_old, cam_new, ln.w), eps_deg)
+
+
+def refracted_sub(ctx: Context, old, ln, taps: Taps, cand):
+    """A refracted internal node's ``NewNode.sub`` on the lanes ``ln`` of its solve: its old subtree
+    radiance read through the parent's flow, on every needed lane (not only where it was found:
+    :func:`specwarp.client.composite.unread_refracted`), at ``p*`` where it was found and the
+    parent's flow has no tap, and −1 (no radiance is negative) where neither."""
+    m = ctx.m
+    nt = Taps(ctx, old.key, ln.p_d.x, ln.p_d.y, TAU_DIFFUSE, ln.act, pk=old.pk)
+    at_pd = nt.lerp(m.Array3f, old.sub)
+    return dr.select(nt.valid, at_pd, dr.select(cand, taps.lerp(m.Array3f, old.sub), -1.0))

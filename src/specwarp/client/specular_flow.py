@@ -12,7 +12,7 @@ import drjit as dr
 from .decode import specular_direction
 from .kernels import CamParams, MaterialArrays, angle_deg
 from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG
-from .parallax import normal_turn, parallax_deg, parallax_px, unsure_at, warped_normal_turn
+from .parallax import normal_turn, parallax_deg, parallax_px, refracted_sub, unsure_at, warped_normal_turn
 from .specular_solve import (GN_TOL_DEG, _direction_at, _direction_from_taps, _direction_jacobian,
                              _direction_jacobian_from_taps, solve_gd, solve_gn)
 from .taps import TAU_DIFFUSE, TAU_SPECULAR, Taps
@@ -63,8 +63,8 @@ def initial_guess(ctx: Context, cam_old: CamParams, old: OldNode, event: str, w,
     big = 180.0
     e_d = dr.select(ok_d, angle_deg(d_d, omega), big)
     e_s = dr.select(ok_s, angle_deg(d_s, omega), big)
-    if out is not None:  # Δ of the parent flow's candidate (``p_d``), for the tests and eval
-        out["e_d"] = e_d
+    if out is not None:  # Δ of the parent flow's candidate (``p_d``), for the tests and eval (1e9: none)
+        out["e_d"] = dr.select(ok_d, e_d, 1e9)
     lam = 1.0 - e_d / dr.maximum(e_d + e_s, 1e-12)
     p_b = lam * p_d + (1.0 - lam) * p_s
     if done_deg is not None:
@@ -238,8 +238,11 @@ def _warped_geometry(ctx: Context, ln: Lanes, old: OldNode, taps: Taps, omega, c
         turn = dr.maximum(par_turn, 0.5 * normal_turn(taps, tn))
         out["unsure"] = dr.select(cand, dr.minimum(turn / at, 1.0), 0.0)
     if old.sub is not None:
-        nt = Taps(ctx, old.key, ln.p_d.x, ln.p_d.y, TAU_DIFFUSE, cand, pk=old.pk)
-        out["sub"] = dr.select(cand & nt.valid, nt.lerp(m.Array3f, old.sub), taps.lerp(m.Array3f, old.sub))
+        if unsure is None:
+            nt = Taps(ctx, old.key, ln.p_d.x, ln.p_d.y, TAU_DIFFUSE, cand, pk=old.pk)
+            out["sub"] = dr.select(cand & nt.valid, nt.lerp(m.Array3f, old.sub), taps.lerp(m.Array3f, old.sub))
+        else:  # a refracted node: also where it was not found (−1 where the parent's flow has no tap)
+            out["sub"] = refracted_sub(ctx, old, ln, taps, cand)
     return out
 
 

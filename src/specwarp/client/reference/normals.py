@@ -1,12 +1,18 @@
 """NumPy twin of :mod:`specwarp.client.normals` (stage 2, paper §3.3, float64): screen-space
-normals ``(W(l+(0,1)) − W(l)) × (W(l+(1,0)) − W(l))`` from the valid, same-material neighbour with
-the smaller jump on each axis, then a separable 7×7 Gaussian that skips neighbours without a raw
-normal, of another material, or off the centre's tangent plane (sine of the angle > ``plane_tol``);
-``-dir_in`` where nothing counts. All arrays (H, W[, 3]).
+normals from central differences ``W(l+1) − W(l−1)`` on each axis where both neighbours are valid,
+of the same material and within ``CENTRAL_RATIO`` steps of each other, else the one-sided difference
+to the valid, same-material neighbour with the smaller jump, then a separable 7×7 Gaussian-weighted
+local-linear fit per axis (its value at the centre) over the neighbours with a raw normal, of the
+same material and on the centre's tangent plane (sine of the angle ≤ ``plane_tol``); ``-dir_in``
+where nothing counts. All arrays (H, W[, 3]).
 """
 from __future__ import annotations
 
 import numpy as np
+
+#: as :data:`specwarp.client.normals_pixel.CENTRAL_RATIO` and ``LL_RIDGE``
+CENTRAL_RATIO = 3.0
+LL_RIDGE = 0.25
 
 
 def _shift(a: np.ndarray, dy: int, dx: int, fill):
@@ -19,8 +25,9 @@ def _shift(a: np.ndarray, dy: int, dx: int, fill):
     return out
 
 
-def raw_normals(P, valid, inf, material, dir_in):
-    """``(n, ok)``: unit raw normals facing against ``dir_in`` and where a neighbour pair exists."""
+def raw_normals(P, valid, inf, material, dir_in, central: bool = True):
+    """``(n, ok)``: unit raw normals facing against ``dir_in`` and where a neighbour pair exists
+    (``central=False``: one-sided differences only)."""
     good = valid & ~inf
     mat = np.zeros(good.shape, np.int64) if material is None else material.astype(np.int64)
 
@@ -32,8 +39,11 @@ def raw_normals(P, valid, inf, material, dir_in):
         qf, okf = side(dy, dx)
         qb, okb = side(-dy, -dx)
         tf, tb = qf - P, P - qb
-        use_f = okf & (~okb | (np.sum(tf * tf, -1) <= np.sum(tb * tb, -1)))
-        return np.where(use_f[..., None], tf, tb), okf | okb
+        nf, nb = np.sum(tf * tf, -1), np.sum(tb * tb, -1)
+        use_f = okf & (~okb | (nf <= nb))
+        r2 = CENTRAL_RATIO * CENTRAL_RATIO
+        both = okf & okb & (nf <= r2 * nb) & (nb <= r2 * nf) & central
+        return np.where(both[..., None], qf - qb, np.where(use_f[..., None], tf, tb)), okf | okb
 
     tx, okx = tangent(0, 1)
     ty, oky = tangent(1, 0)
@@ -50,28 +60,47 @@ def gaussian_kernel(radius: int = 3, sigma: float = 1.5) -> np.ndarray:
     return w / w.sum()
 
 
-def blur_normals(n, ok, P, material, dir_in, radius: int = 3, sigma: float = 1.5, plane_tol: float = 0.15):
-    """The filtered unit normals facing against ``dir_in`` (rows first, then columns)."""
+def _local_linear(s0, s1, s2, m0, m1, ridge: float):
+    """The value at offset 0 of the weighted least-squares line through the taps (as
+    ``normals_pixel.local_linear``)."""
+    c = s2 + ridge * s0
+    d = s0 * c - s1 * s1
+    has = s0 > 0.0
+    a = m0 * c[..., None] - m1 * s1[..., None]
+    return np.where(has[..., None], a / np.where(has, d, 1.0)[..., None], 0.0)
+
+
+def blur_normals(n, ok, P, material, dir_in, radius: int = 3, sigma: float = 1.5, plane_tol: float = 0.15,
+                 ridge: float = LL_RIDGE, linear: bool = False):
+    """The filtered unit normals facing against ``dir_in``: per axis (rows first, then columns) the
+    Gaussian-weighted local-linear fit of the taps that count, evaluated at the centre
+    (``linear=False``: their weighted sum, the paper's Gaussian)."""
     mat = np.zeros(ok.shape, np.int64) if material is None else material.astype(np.int64)
     taps = gaussian_kernel(radius, sigma)
     out = n
     for axis in (0, 1):
-        acc = np.zeros_like(n)
+        s0, s1, s2 = (np.zeros(ok.shape) for _ in range(3))
+        m0, m1 = np.zeros_like(n), np.zeros_like(n)
         for k, wk in zip(range(-radius, radius + 1), taps):
             dy, dx = (0, k) if axis == 0 else (k, 0)
             use = ok & _shift(ok, dy, dx, False) & (_shift(mat, dy, dx, -1) == mat)
             if k != 0:
                 dp = _shift(P, dy, dx, 0.0) - P
                 use &= np.abs(np.sum(dp * n, -1)) <= plane_tol * np.linalg.norm(dp, axis=-1)
-            acc += np.where(use[..., None], wk * _shift(out, dy, dx, 0.0), 0.0)
-        out = acc
+            w = np.where(use, wk, 0.0)
+            v = _shift(out, dy, dx, 0.0)
+            s0, s1, s2 = s0 + w, s1 + w * k, s2 + w * k * k
+            m0, m1 = m0 + w[..., None] * v, m1 + (w * k)[..., None] * v
+        out = _local_linear(s0, s1, s2, m0, m1, ridge) if linear else m0
     ln = np.linalg.norm(out, axis=-1, keepdims=True)
     good = ln[..., 0] ** 2 > 1e-12
     out = np.where(good[..., None], out / np.where(good[..., None], ln, 1.0), -dir_in)
     return np.where((np.sum(out * dir_in, -1) > 0.0)[..., None], -out, out)
 
 
-def normals(P, valid, inf, material, dir_in, radius: int = 3, sigma: float = 1.5):
-    """Stage 2 of a node: :func:`raw_normals` then :func:`blur_normals`."""
-    n, ok = raw_normals(P, valid, inf, material, dir_in)
-    return blur_normals(n, ok, P, material, dir_in, radius, sigma)
+def normals(P, valid, inf, material, dir_in, radius: int = 3, sigma: float = 1.5, central: bool = True,
+            linear: bool = False):
+    """Stage 2 of a node: :func:`raw_normals` then :func:`blur_normals` (the root's estimator;
+    ``central=linear=False``: a child's)."""
+    n, ok = raw_normals(P, valid, inf, material, dir_in, central)
+    return blur_normals(n, ok, P, material, dir_in, radius, sigma, linear=linear)
