@@ -51,14 +51,19 @@ def import_client(rev: str):
     return mod
 
 
-def same_fields(a, b) -> list[str]:
-    """The fields of two prepared trees whose bits differ (empty: identical)."""
+def same_fields(a, b, full=(None, None)) -> list[str]:
+    """The fields of two prepared trees whose bits differ (empty: identical). ``full``: per tree,
+    ``(prepared, path) -> OldNode`` with every field (a leaf's formed from its packets), or None."""
     import numpy as np
+
+    def node(prep, fn, p):
+        return prep.nodes[p] if fn is None else fn(prep, p)
 
     bad = []
     for p in a.nodes:
-        for f in dataclasses.fields(a.nodes[p]):
-            x, y = getattr(a.nodes[p], f.name), getattr(b.nodes[p], f.name)
+        na, nb = node(a, full[0], p), node(b, full[1], p)
+        for f in dataclasses.fields(na):
+            x, y = getattr(na, f.name), getattr(nb, f.name)
             if (x is None) != (y is None) or (x is not None and np.asarray(x).tobytes() != np.asarray(y).tobytes()):
                 bad.append(f"{p}.{f.name}")
     for f in ("old_composite", "old_composite_k"):
@@ -68,6 +73,13 @@ def same_fields(a, b) -> list[str]:
             if p not in a.leaf_specular or p not in b.leaf_specular
             or np.asarray(a.leaf_specular[p]).tobytes() != np.asarray(b.leaf_specular[p]).tobytes()]
     return bad
+
+
+def full_node(warper):
+    """``(prepared, path) -> OldNode`` of ``warper``'s client (its ``decode.full_node``), or None
+    (a client whose decode keeps every field)."""
+    fn = getattr(sys.modules[type(warper).__module__.rsplit(".", 1)[0] + ".decode"], "full_node", None)
+    return None if fn is None else (lambda prep, p: fn(warper.ctx, prep.mats, prep.nodes, p))
 
 
 def profile(warpers: dict, tree, runs: int) -> dict:
@@ -131,7 +143,7 @@ def main() -> int:
     warpers["this tree"] = Warper(w, h)
     if args.against:
         a, b = (x.prepare(tree) for x in warpers.values())
-        bad = same_fields(a, b)
+        bad = same_fields(a, b, tuple(full_node(w) for w in warpers.values()))
         print("prepared fields:", "bit-identical" if not bad else "differ: " + ", ".join(bad))
     load0 = os.getloadavg()[0]
     res = profile(warpers, tree, args.runs)

@@ -100,7 +100,9 @@ def classify(sc, W: int, H: int, motion: str, mag: float, cap: list) -> dict:
     seen = fin & (dist < 0.02 * np.maximum(z_t, 1e-6))
     qxy = np.stack([q % W + 0.5, q // W + 0.5], -1)
     # the client's decoded old R positions: its own Δ at the true old pixel
-    P_c = np.stack([np.asarray(c_.numpy()) for c_ in prep.nodes["R"].P], -1)
+    from specwarp.client.decode import full_node  # (a leaf's P: in its packets only)
+
+    P_c = np.stack([np.asarray(c_.numpy()) for c_ in full_node(warper.ctx, prep.mats, prep.nodes, "R").P], -1)
     e_q = _angle(P_c[q] - w, om)
     om_err = np.where(fin, _angle(om, X - new.positions["D"].reshape(-1, 3)[idx]), np.nan)
     # seen directly by the old camera

@@ -8,6 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from specwarp.client.decode import full_node
+
 from client_scenes import DEPTH, moved
 
 W, H = 96, 56  # a multiple of 8: the block-layout normals
@@ -57,7 +59,8 @@ def test_positions_match_twin(scenes, name):
     assert v.any() and np.array_equal(h1(got.inf).astype(bool)[v], inf[v])
     assert np.abs(h3(got.P) - P)[v].max() < tol and np.abs(h3(got.dir_in) - d)[v].max() < 1e-6
     for p in prep.paths[1:]:
-        par, old = prep.nodes[parent_of(p)], prep.nodes[p]
+        # (a leaf's position: in its packets only, read with decode.full_node)
+        par, old = prep.nodes[parent_of(p)], full_node(wp.ctx, prep.mats, prep.nodes, p)
         pv = h1(par.valid).astype(bool)
         Pc, dc, infc, inside, ok = R.specular_positions(
             tree.materials, p[-1], h3(par.P), h3(par.dir_in), h3(par.normal), np.where(pv, h1(par.material), 0),
@@ -103,7 +106,7 @@ def test_old_composite_matches_twin(scenes, name):
     _, _, tree, prep = sc_[name]
     nodes = {}
     for p in prep.paths:
-        nd = prep.nodes[p]
+        nd = full_node(wp.ctx, prep.mats, prep.nodes, p)
         valid = h1(nd.valid).astype(bool)
         if p == "D":
             needed = np.ones((H, W), bool)
@@ -180,7 +183,7 @@ def test_specular_solutions_meet_eps_in_twin(scenes, name, solver):
     _, nodes_new, _ = run(wp.ctx, wp.options, wp.stages, inp, "ours", solver)
     checked = 0
     for p in prep.paths[1:]:
-        par, nw, old = nodes_new[parent_of(p)], nodes_new[p], prep.nodes[p]
+        par, nw, old = nodes_new[parent_of(p)], nodes_new[p], full_node(wp.ctx, prep.mats, prep.nodes, p)
         conv = h1(nw.found()).astype(bool) & h1(nw.needed).astype(bool)
         leaf = prep.leaf_specular.get(p)
         if leaf is not None:  # those pixels are read through the parent's flow, not solved

@@ -67,12 +67,14 @@ def specular_positions(ctx: Context, mats: MaterialArrays, event: str, parent: O
     return P, d, inf, inside, ok
 
 
-def upload_rgb(m, flat, n: int, valid=None, z=None):
+def upload_rgb(m, flat, n: int, valid=None, z=None, planes: bool = True):
     """An uploaded interleaved ``(r, g, b)`` image (``flat``: 3·n Float) as an Array3f with
     non-finite values set to 0 (and, with ``valid`` (an evaluated (n) Bool), 0 where not valid:
     a decoded node's colour). Where ``n`` is a multiple of 8, each lane reads the 24 floats of 8
     pixels as three packets (and their 8 ``valid`` as one) and writes each channel as one packet
-    (instead of three stride-3 gathers per pixel); bit-identical."""
+    (instead of three stride-3 gathers per pixel); bit-identical. With ``z`` (block layout only)
+    also the colour and the key ``select(valid, z, -1)`` interleaved per pixel: ``(rgb, ck)``;
+    ``planes=False``: ``(key, ck)``, the colour only inside ``ck`` and the key as a plane."""
     if n % BLOCK:
         rgb = finite3(m, dr.unravel(m.Array3f, flat))
         return rgb if valid is None else dr.select(valid, rgb, 0.0)
@@ -83,19 +85,19 @@ def upload_rgb(m, flat, n: int, valid=None, z=None):
         a = dr.gather(m.ArrayXf, flat, lane * 3 + k, shape=(BLOCK, L))
         v += [a[i] for i in range(BLOCK)]
     ok = None if valid is None else dr.gather(m.ArrayXb, valid, lane, shape=(BLOCK, L))
-    ch, planes = [], []
+    ch = []
     for c in range(3):
         vals = [dr.select(dr.isfinite(x), x, 0.0) for x in (v[3 * i + c] for i in range(BLOCK))]
         if ok is not None:
             vals = [dr.select(ok[i], x, 0.0) for i, x in enumerate(vals)]
         ch.append(vals)
-        planes.append(dr.ravel(m.ArrayXf(*vals)))
+    rgb = m.Array3f(*(dr.ravel(m.ArrayXf(*vals)) for vals in ch)) if planes or z is None else None
     if z is None:
-        return m.Array3f(*planes)
+        return rgb
     zz = dr.gather(m.ArrayXf, z, lane, shape=(BLOCK, L))
     key = [dr.select(ok[i], zz[i], -1.0) for i in range(BLOCK)]
     ck = dr.ravel(m.ArrayXf(*[x for i in range(BLOCK) for x in (ch[0][i], ch[1][i], ch[2][i], key[i])]))
-    return m.Array3f(*planes), ck
+    return (rgb if planes else dr.ravel(m.ArrayXf(*key))), ck
 
 
 # =================================================================================== the whole tree
@@ -135,22 +137,33 @@ def _root_node(ctx: Context, cam: CamParams, up) -> OldNode:
     return root
 
 
-def _colour(ctx: Context, flat, valid, z=None):
+def _colour(ctx: Context, flat, valid, z=None, planes: bool = True):
     """A node's colour from its interleaved upload, 0 where not ``valid`` (evaluated first): one
     kernel of packet loads and stores (:func:`upload_rgb`) instead of an upload of the channels and
     a second pass that masks them (720p, three nodes: 1.3 ms less)."""
     ctx.mark("upload", valid)
-    rgb = upload_rgb(ctx.m, flat, ctx.n, valid, z)
-    ctx.mark("upload", rgb)
+    rgb = upload_rgb(ctx.m, flat, ctx.n, valid, z, planes)
+    ctx.mark("upload", *(rgb if isinstance(rgb, tuple) else (rgb,)))
     return rgb
 
 
-def _child_node(ctx: Context, mats: MaterialArrays, event: str, parent: OldNode, up) -> OldNode:
-    """Stage 3 on an uploaded child ``(rgb, z, valid, material)`` of the decoded ``parent``."""
+def _child_node(ctx: Context, mats: MaterialArrays, event: str, parent: OldNode, up, leaf: bool = False) -> OldNode:
+    """Stage 3 on an uploaded child ``(rgb, z, valid, material)`` of the decoded ``parent``.
+    ``leaf`` (and N a multiple of 8): its position, colour and direction only inside its packets
+    ``pk`` and ``ck`` (no consumer of the prepared tree reads them field by field;
+    :func:`full_node` forms them again where one does)."""
     rgb, z, valid, mat = up
     valid = valid & (z > 0.0) & ~dr.isnan(z)
     P, d, inf, inside, ok = specular_positions(ctx, mats, event, parent, z, valid)
     valid = ok  # (``ok`` includes ``valid``; the same variable as ``inf``'s and ``P``'s, evaluated once)
+    if leaf and ctx.n % BLOCK == 0:
+        # one kernel: the direction, the masks and (P, key) interleaved; the key then as a plane
+        # with the colour's packets (no P, dir_in or rgb planes: 36 bytes per pixel less)
+        pk = interleave(ctx.m, [P.x, P.y, P.z, dr.select(valid, z, -1.0)])
+        ctx.mark("specular_positions", valid, inf, inside, pk)
+        key, ck = _colour(ctx, rgb, valid, z, planes=False)
+        return OldNode(valid=valid, key=key, z=z, inf=inf, P=None, dir_in=None, rgb=None, material=mat,
+                       inside=inside, pk=pk, ck=ck)
     ctx.mark("specular_positions", d, valid)  # (the colour's upload reads the mask)
     if ctx.n % BLOCK == 0:
         rgb, ck = _colour(ctx, rgb, valid, z)
@@ -189,6 +202,8 @@ MAX_OUTPUTS = 4
 def _mark_node(ctx: Context, nd: OldNode, used=None) -> None:
     """Evaluate a decoded node's fields as kernels of at most :data:`MAX_OUTPUTS` outputs: the
     direction first, then what reads it."""
+    if nd.pk is not None:  # (a leaf of :func:`_child_node`: evaluated already)
+        return
     ctx.mark("specular_positions", nd.dir_in, nd.valid)
     ctx.mark("specular_positions", nd.P, nd.inf)
     ctx.mark("specular_positions", *(a for a in (nd.key, nd.z, nd.inside, nd.material, used) if a is not None))
@@ -208,7 +223,7 @@ def decode_tree(ctx: Context, up: dict, cam: CamParams, mats: MaterialArrays, pa
     leaf_refr, leaf_mat = {}, {}
     for p in paths:
         if p != "D":
-            nodes[p] = _child_node(ctx, mats, p[-1], nodes[parent_of(p)], up[p])
+            nodes[p] = _child_node(ctx, mats, p[-1], nodes[parent_of(p)], up[p], leaf=p not in internal)
         nd = nodes[p]
         if p in internal:
             used = nd.valid & (mats.kind_of(nd.material, nd.valid) != KIND_DIFFUSE)
@@ -244,7 +259,8 @@ def _interleave(ctx: Context, mats: MaterialArrays, paths, nodes):
         # formed just before its own evaluation; two per kernel: depth 2's six in one kernel, six
         # packet outputs, took 35 ms at 720p against ~3 per two)
         for p in kids[g:g + 2]:
-            nodes[p].pk = interleave(m, [nodes[p].P.x, nodes[p].P.y, nodes[p].P.z, nodes[p].key])
+            if nodes[p].pk is None:
+                nodes[p].pk = interleave(m, [nodes[p].P.x, nodes[p].P.y, nodes[p].P.z, nodes[p].key])
         ctx.mark("specular_positions", *(nodes[p].pk for p in kids[g:g + 2]))
         # (the colour with the key: the warp's reads of a child's colour, a 16-byte packet per tap
         # instead of three scalar gathers; a kernel of its own, as the pk pairs)
@@ -256,7 +272,7 @@ def _interleave(ctx: Context, mats: MaterialArrays, paths, nodes):
     root = nodes["D"]
     old = {p: as_view(ctx, nodes, mats, p) for p in paths}
     subs: dict = {}
-    comp = node_radiance(ctx, mats, paths, old, {p: nodes[p].rgb for p in paths}, out=subs)
+    comp = node_radiance(ctx, mats, paths, old, {p: old[p].rgb for p in paths}, out=subs)
     # the internal children's subtree radiance (``OldNode.sub``), deepest first: comp reads them
     for p in reversed(paths[1:]):
         if nodes[p].material is not None:
@@ -280,8 +296,11 @@ def _interleave(ctx: Context, mats: MaterialArrays, paths, nodes):
 
 
 def as_view(ctx: Context, nodes: dict, mats: MaterialArrays, p: str) -> NewNode:
-    """An old node seen from its own (old) view, for the old-view composite."""
+    """An old node seen from its own (old) view, for the old-view composite (a leaf's colour read
+    from its packets ``ck``, its position and direction left out: the composite reads neither)."""
     nd = nodes[p]
+    if nd.rgb is None:
+        nd = replace(nd, rgb=_packet3(ctx.m, nd.ck, ctx.n))
     par = parent_of(p)
     if par is None:
         needed = ctx.m.Bool(nd.valid) | True
@@ -290,6 +309,26 @@ def as_view(ctx: Context, nodes: dict, mats: MaterialArrays, p: str) -> NewNode:
         needed = pn.valid & mats.has_child(pn.material, p[-1], pn.valid)
     return NewNode(valid=nd.valid, needed=needed, loc=None, P=nd.P, inf=nd.inf, dir_in=nd.dir_in, rgb=nd.rgb,
                    material=nd.material, normal=nd.normal, inside=nd.inside)
+
+
+def _packet3(m, buf, n: int):
+    """The first three slots of the ``(a, b, c, key)`` packets ``buf`` (4n Float) as a lazy
+    Array3f: one 16-byte load per pixel, the same bits."""
+    v = dr.gather(m.Array4f, buf, dr.arange(m.UInt32, n))
+    return m.Array3f(v.x, v.y, v.z)
+
+
+def full_node(ctx: Context, mats: MaterialArrays, nodes: dict, p: str) -> OldNode:
+    """Node ``p`` of a decoded tree with every field: a leaf child keeps its ``P`` and ``rgb`` only
+    in its packets ``pk`` and ``ck`` and no ``dir_in`` (:func:`_child_node`); here they are lazy
+    reads of the packets and the direction formed again from the parent's fields, as the decode
+    formed it (the same bits). Other nodes are returned as they are."""
+    nd = nodes[p]
+    if nd.P is not None or nd.pk is None:
+        return nd
+    par = nodes[parent_of(p)]
+    d, _, _ = specular_direction(ctx, mats, p[-1], par.dir_in, par.normal, par.material, par.inside, par.valid)
+    return replace(nd, P=_packet3(ctx.m, nd.pk, ctx.n), rgb=_packet3(ctx.m, nd.ck, ctx.n), dir_in=d)
 
 
 def leaf_specular(ctx: Context, mats: MaterialArrays, dec: Decoded, window_deg: float) -> dict:
@@ -308,7 +347,7 @@ def leaf_specular(ctx: Context, mats: MaterialArrays, dec: Decoded, window_deg: 
     out = {}
     for p, refr in dec.leaf_refr.items():
         if p == "T" and n_refr[p] > 0.0:
-            nd = replace(nodes[p], valid=refr, material=dec.leaf_mat[p])
+            nd = replace(full_node(ctx, mats, nodes, p), valid=refr, material=dec.leaf_mat[p])
             nrm = reconstruct_normals(ctx, nd, used=refr, central=False, linear=False)  # (a child: as _normals)
             e, ok, _ = specular_direction(ctx, mats, "T", nd.dir_in, nrm, nd.material, nd.inside, refr)
             window = ok & nd.inside & (dr.dot(e, nodes["D"].dir_in) > math.cos(math.radians(window_deg)))

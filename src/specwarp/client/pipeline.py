@@ -26,6 +26,7 @@ from ..errors import WarpError
 from ..raytree import parent_of, preorder
 from .composite import fill_and_composite, keep_naive_where_rigid
 from .context import Context
+from .decode import full_node
 from .diffuse_flow import diffuse_flow, warp_diffuse_child, warp_root
 from .holes import push_pull
 from .kernels import CamParams, MaterialArrays, finite3, sum1
@@ -108,7 +109,8 @@ class Stages:
         mats = inp.materials(ctx)
         old = inp.nodes[p]
         parent, rootw, sibling = (unpack(m, n, x) for x in (parent, rootw, sibling))
-        if method != "ours":
+        if method != "ours":  # (reads the old node field by field: a leaf's fields formed again)
+            old = full_node(ctx, mats, inp.nodes, p)
             nw = pack(m, n, warp_diffuse_child(ctx, mats, p[-1], parent, old, rootw.loc))
             ctx.mark(f"warp_nodes.{p}", nw.valid, *_outputs(nw))
             return nw
