@@ -42,7 +42,7 @@ def main(argv=None) -> int:
     prep = w.prepare(tree)
     m = w.m
     inp = StageInputs(cam_new=CamParams.upload(m, cam), cam_old=prep.cam, nodes=prep.nodes, mats=prep.mats.as_dict(),
-                      old_composite=prep.old_composite, leaf_specular=prep.leaf_specular)
+                      old_composite_k=prep.old_composite_k, leaf_specular=prep.leaf_specular)
     paths = prep.paths
     ctx, opts, st = w.ctx, w.options, w.stages  # (no clock: each stage's outputs evaluated, untimed)
 

@@ -179,7 +179,7 @@ def test_specular_solutions_meet_eps_in_twin(scenes, name, solver):
     wp, sc_ = scenes
     sc, cam, tree, prep = sc_[name]
     inp = StageInputs(cam_new=CamParams.upload(wp.m, moved(cam, sc.scale)), cam_old=prep.cam, nodes=prep.nodes,
-                      mats=prep.mats.as_dict(), old_composite=prep.old_composite, leaf_specular=prep.leaf_specular)
+                      mats=prep.mats.as_dict(), old_composite_k=prep.old_composite_k, leaf_specular=prep.leaf_specular)
     _, nodes_new, _ = run(wp.ctx, wp.options, wp.stages, inp, "ours", solver)
     checked = 0
     for p in prep.paths[1:]:

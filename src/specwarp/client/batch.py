@@ -116,7 +116,7 @@ def _samples(ctx, opts, stages, prepared, cameras, method, solver, mean, per_sam
     m = ctx.m
     paths = preorder(prepared.nodes)
     inp0 = StageInputs(cam_new=prepared.cam, cam_old=prepared.cam, nodes=prepared.nodes, mats=prepared.mats.as_dict(),
-                       old_composite=prepared.old_composite, leaf_specular=prepared.leaf_specular,
+                       old_composite_k=prepared.old_composite_k, leaf_specular=prepared.leaf_specular,
                        entries=prepared.entries, kinds=MaterialArrays.table_kinds(prepared.materials))
     shape = tree_shape(opts, inp0)
 
@@ -246,16 +246,16 @@ def _accumulate(ctx: Context, opts: WarpOptions, mats: MaterialArrays, inp: Stag
     m = ctx.m
     rootw = nodes_new["D"]
     if method == "naive":
-        taps = Taps(ctx, inp.nodes["D"].key, rootw.loc.x, rootw.loc.y, TAU_DIFFUSE, rootw.valid)
+        taps = Taps(ctx, inp.nodes["D"].key, rootw.loc.x, rootw.loc.y, TAU_DIFFUSE, rootw.valid, pk=inp.old_composite_k)
         ok = rootw.valid & taps.valid
-        add = {"D": (dr.select(ok, taps.lerp(m.Array3f, inp.old_composite), 0.0), dr.select(ok, 1.0, 0.0))}
+        add = {"D": (dr.select(ok, taps.lerp_p(None), 0.0), dr.select(ok, 1.0, 0.0))}
     else:
         base = rootw.rgb
         # ``ours``: the naive warp's share where the subtree moves rigidly with the root (as a single
         # warp: ``composite.keep_naive_where_rigid``); the children's sums are weighted by the rest
         a = rigid_share(ctx, paths, nodes_new, opts.agree_mode) if method == "ours" else None
         if a is not None:
-            base = dr.select(a > 0.0, a * naive_read(ctx, rootw, inp.nodes["D"], inp.old_composite, a > 0.0)
+            base = dr.select(a > 0.0, a * naive_read(ctx, rootw, inp.nodes["D"], inp.old_composite_k, a > 0.0)
                              + (1.0 - a) * base, base)
         add = {"D": (dr.select(rootw.valid, base, 0.0), dr.select(rootw.valid, 1.0, 0.0))}
         kids = [p for p in paths if node_depth(p) == 1]

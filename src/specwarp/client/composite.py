@@ -100,17 +100,17 @@ def rigid_share(ctx: Context, paths, nodes: dict, agree_mode: str = AGREE_MODE):
     return dr.select(rootw.valid & anyk, dr.maximum(a, hole), 0.0)
 
 
-def naive_read(ctx: Context, rootw: NewNode, old_root: OldNode, old_composite, active):
+def naive_read(ctx: Context, rootw: NewNode, old_root: OldNode, old_composite_k, active):
     """The naive warp's value at the new pixels (the old composite read through the root's flow):
-    the root read's own (``NewNode.naive`` of ``diffuse_flow.warp_root``), else one more fetch."""
-    m = ctx.m
+    the root read's own (``NewNode.naive`` of ``diffuse_flow.warp_root``), else one more fetch
+    (of ``old_composite_k``: the composite and the root's key, one packet per tap)."""
     if rootw.naive is not None:
         return rootw.naive
-    taps = Taps(ctx, old_root.key, rootw.loc.x, rootw.loc.y, TAU_DIFFUSE, active)
-    return dr.select(active & taps.valid, taps.lerp(m.Array3f, old_composite), 0.0)
+    taps = Taps(ctx, old_root.key, rootw.loc.x, rootw.loc.y, TAU_DIFFUSE, active, pk=old_composite_k)
+    return dr.select(active & taps.valid, taps.lerp_p(None), 0.0)
 
 
-def keep_naive_where_rigid(ctx: Context, paths, nodes: dict, old_root: OldNode, old_composite, img,
+def keep_naive_where_rigid(ctx: Context, paths, nodes: dict, old_root: OldNode, old_composite_k, img,
                            agree_mode: str = AGREE_MODE):
     """Where the subtree moves rigidly with the root, keep the naive warp's value (never worse
     than naive by construction under a pure rotation, where the diffuse flow is exact for every
@@ -120,16 +120,16 @@ def keep_naive_where_rigid(ctx: Context, paths, nodes: dict, old_root: OldNode, 
     a = rigid_share(ctx, paths, nodes, agree_mode)
     if a is None:
         return img
-    return _blend_naive(ctx, nodes["D"], old_root, old_composite, ctx.m.Array3f(img), a)
+    return _blend_naive(ctx, nodes["D"], old_root, old_composite_k, ctx.m.Array3f(img), a)
 
 
 @dr.syntax
-def _blend_naive(ctx: Context, rootw: NewNode, old_root: OldNode, old_composite, img, a):
+def _blend_naive(ctx: Context, rootw: NewNode, old_root: OldNode, old_composite_k, img, a):
     """``a·naive + (1 − a)·img`` where ``a > 0`` (a symbolic ``if``: packets with no rigid pixel skip
     the naive read), ``img`` elsewhere."""
     use = a > 0.0
     if dr.hint(use, label="keep naive where rigid"):
-        img = a * naive_read(ctx, rootw, old_root, old_composite, use) + (1.0 - a) * img
+        img = a * naive_read(ctx, rootw, old_root, old_composite_k, use) + (1.0 - a) * img
     return img
 
 

@@ -106,15 +106,15 @@ class Decoded:
     """What :func:`decode_tree` returns.
 
     Attributes:
-        nodes: {path: OldNode} in pre-order. comp: the old composite (Array3f).
-        comp_k: (4N) Float, the old composite and the root's key interleaved (the naive warp's read).
+        nodes: {path: OldNode} in pre-order.
+        comp_k: (4N) Float, the old composite and the root's key interleaved (the naive warp's read;
+            the composite itself is no array of its own: :func:`composite_of`).
         leaf_refr: {leaf path: Bool}: where a child of the root that is a leaf hit a refractive
             surface (``leaf_flow`` not ``specular``). leaf_mat: {leaf path: UInt32} its materials.
         counts: {leaf path: Float (1)}: the pixel count of ``leaf_refr``.
     """
 
     nodes: dict[str, OldNode]
-    comp: Array3f
     comp_k: Float
     leaf_refr: dict[str, Bool] = field(default_factory=dict)
     leaf_mat: dict[str, UInt32] = field(default_factory=dict)
@@ -243,15 +243,16 @@ def decode_tree(ctx: Context, up: dict, cam: CamParams, mats: MaterialArrays, pa
     # (a reduction is a side effect, run by the next evaluation whatever it is: here the masks')
     counts = {p: sum1(m, 1.0, r) for p, r in leaf_refr.items()}
     ctx.mark("specular_positions", *leaf_refr.values(), *counts.values())
-    comp, comp_k = _interleave(ctx, mats, paths, nodes)
-    return Decoded(nodes=nodes, comp=comp, comp_k=comp_k, leaf_refr=leaf_refr, leaf_mat=leaf_mat, counts=counts)
+    comp_k = _interleave(ctx, mats, paths, nodes)
+    return Decoded(nodes=nodes, comp_k=comp_k, leaf_refr=leaf_refr, leaf_mat=leaf_mat, counts=counts)
 
 
 def _interleave(ctx: Context, mats: MaterialArrays, paths, nodes):
     """The old composite, and the interleaved copies for the fetches: a child's P with its key, the
     root's old composite with its key (its colour read carries the naive warp's value; its own
     colour is that minus ``spec_old``, read on non-diffuse pixels only) and its P with its normal
-    (one cache line per tap instead of several). Returns ``(comp, comp_k)``."""
+    (one cache line per tap instead of several). Returns ``comp_k``: the old composite is written
+    only there, by the kernel that forms it (the readers take it from its packets)."""
     m = ctx.m
     kids = paths[1:]
     for g in range(0, len(kids), 2):
@@ -278,10 +279,9 @@ def _interleave(ctx: Context, mats: MaterialArrays, paths, nodes):
         if nodes[p].material is not None:
             nodes[p].sub = subs[p]
             ctx.mark("specular_positions", nodes[p].sub)
-    ctx.mark("specular_positions", comp)
     comp_k = interleave(m, [comp.x, comp.y, comp.z, root.key])
     ctx.mark("specular_positions", comp_k)
-    root.pk, so = comp_k, comp - root.rgb
+    root.pk, so = comp_k, composite_of(m, comp_k, ctx.n) - root.rgb
     if root.normal is None:
         root.spec_old = so
         ctx.mark("specular_positions", so)
@@ -292,7 +292,7 @@ def _interleave(ctx: Context, mats: MaterialArrays, paths, nodes):
         root.pn = interleave(m, [root.P.x, root.P.y, root.P.z, so.x, root.normal.x, root.normal.y, root.normal.z, so.y,
                                  so.z, zero, zero, zero, zero, zero, zero, zero])
     ctx.mark("specular_positions", root.pn, *(nd.normal for nd in nodes.values() if nd.normal is not None))
-    return comp, comp_k
+    return comp_k
 
 
 def as_view(ctx: Context, nodes: dict, mats: MaterialArrays, p: str) -> NewNode:
@@ -316,6 +316,12 @@ def _packet3(m, buf, n: int):
     Array3f: one 16-byte load per pixel, the same bits."""
     v = dr.gather(m.Array4f, buf, dr.arange(m.UInt32, n))
     return m.Array3f(v.x, v.y, v.z)
+
+
+def composite_of(m, comp_k, n: int):
+    """The old composite (Array3f, lazy: one 16-byte load per pixel where it is evaluated) from
+    ``comp_k`` (``Prepared.old_composite_k``), the same bits as the kernel that formed it."""
+    return _packet3(m, comp_k, n)
 
 
 def full_node(ctx: Context, mats: MaterialArrays, nodes: dict, p: str) -> OldNode:

@@ -26,7 +26,7 @@ from ..errors import WarpError
 from ..raytree import parent_of, preorder
 from .composite import fill_and_composite, keep_naive_where_rigid
 from .context import Context
-from .decode import full_node
+from .decode import composite_of, full_node
 from .diffuse_flow import diffuse_flow, warp_diffuse_child, warp_root
 from .holes import push_pull
 from .kernels import CamParams, MaterialArrays, finite3, sum1
@@ -34,7 +34,7 @@ from .options import WarpOptions
 from .packets import gather as packed_at, pack, unpack
 from .specular_flow import specular_flow
 from .taps import TAU_DIFFUSE, Taps
-from .types import Array3f, Bool, Float, NewNode, OldNode
+from .types import Bool, Float, NewNode, OldNode
 
 
 @dataclass
@@ -45,9 +45,9 @@ class StageInputs:
         cam_new, cam_old: the target and the tree's camera, as data.
         nodes: {path: OldNode} of the prepared tree, in pre-order.
         mats: the material table's arrays (``MaterialArrays.as_dict()``; :meth:`materials` rebuilds it).
-        old_composite: the composite at the old view (``naive``, ``none`` and the rigid rule).
+        old_composite_k: (4N) the composite at the old view with the root's key interleaved
+            (``Prepared.old_composite_k``: ``naive``, ``none`` and the rigid rule read it).
         leaf_specular: {leaf path: Bool}, see ``Prepared.leaf_specular``.
-        old_composite_k: (4N) the old composite with the root's key interleaved (``naive``), or None.
         entries: the material table's entries (``Prepared.entries``), or None: with them the
             table is read by select chains (``kernels.take_chain``), not vector gathers; a
             recording's key holds their count (a list's length).
@@ -59,9 +59,8 @@ class StageInputs:
     cam_old: CamParams
     nodes: dict[str, OldNode]
     mats: dict
-    old_composite: Array3f
+    old_composite_k: Float
     leaf_specular: dict[str, Bool] = field(default_factory=dict)
-    old_composite_k: Float | None = None
     entries: dict | None = None
     kinds: tuple | None = None
 
@@ -134,7 +133,7 @@ class Stages:
         stats: dict = {}
         nodes_new = {p: unpack(m, ctx.n, nw) for p, nw in nodes_new.items()}
         if method == "none":
-            img = m.Array3f(inp.old_composite)
+            img = composite_of(m, inp.old_composite_k, ctx.n)
         elif method == "naive":
             img, ok = _naive_image(ctx, inp, nodes_new["D"], filled)
             stats["D.valid"] = sum1(m, 1.0, ok)
@@ -167,7 +166,7 @@ def _naive_image(ctx: Context, inp: StageInputs, rootw: NewNode, filled: dict | 
     """The old composite read through the root's diffuse flow, hole-filled (``naive``)."""
     taps = Taps(ctx, inp.nodes["D"].key, rootw.loc.x, rootw.loc.y, TAU_DIFFUSE, rootw.valid, pk=inp.old_composite_k)
     ok = rootw.valid & taps.valid
-    img = dr.select(ok, taps.lerp_p(inp.old_composite), 0.0)
+    img = dr.select(ok, taps.lerp_p(None), 0.0)
     ctx.mark("gather", img, ok)
     img = push_pull(ctx, img, ok)  # finest level fused below
     if filled is not None:
@@ -187,7 +186,7 @@ def _composite(ctx: Context, opts: WarpOptions, inp: StageInputs, nodes_new: dic
         filled.update(fl)
         filled["D"] = rootw.rgb
     if method == "ours":
-        img = keep_naive_where_rigid(ctx, paths, nodes_new, inp.nodes["D"], inp.old_composite, img, opts.agree_mode)
+        img = keep_naive_where_rigid(ctx, paths, nodes_new, inp.nodes["D"], inp.old_composite_k, img, opts.agree_mode)
     return push_pull(ctx, img, rootw.valid)  # its finest level stays lazy: fused below
 
 

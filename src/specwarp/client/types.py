@@ -140,14 +140,15 @@ class Prepared:
         nodes: {path: :class:`OldNode`}. materials: the tree's material table; mats: its arrays.
         cam: ``camera`` as data. width, height: the size. owner: ``id`` of the warper.
         old_composite: the composite at the old view from the reconstructed normals (the input of
-            the ``none`` and ``naive`` methods).
+            the ``none`` and ``naive`` methods): a lazy view of ``old_composite_k``'s first three
+            slots (the decode writes it only there; the warps read the packets).
         timings: {stage: ms} of the decode; cpu_timings: {stage: ms} of process CPU time (all threads).
         leaf_specular: {leaf path: Bool (N)}: valid old pixels of a depth-1 leaf (a child of the
             root) whose ray hit a refractive surface (dielectric or thin dielectric); only for
             leaves that came with a material index, and not where a T leaf looks through a window
             (see ``Warper``'s ``leaf_flow`` and ``options.WINDOW_DEG``).
-        old_composite_k: (4N) the old composite and the root's key interleaved per pixel (the
-            naive warp's read).
+        old_composite_k: (4N) the old composite and the root's key interleaved per pixel (what the
+            warps read: ``naive``, ``none``, the rigid rule).
         entries: the material table as opaque width-1 values (``MaterialArrays.table_entries``;
             None for a long table): the warp reads it by select chains, not gathers.
     """

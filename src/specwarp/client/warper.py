@@ -22,7 +22,7 @@ from ..errors import WarpError
 from ..raytree import RayTree
 from .batch import warp_many as _warp_many
 from .context import Clock, Context
-from .decode import decode_tree, leaf_specular
+from .decode import composite_of, decode_tree, leaf_specular
 from .holes import push_pull
 from .kernels import CamParams, MaterialArrays, concat, host_array
 from .options import (AGREE_MODE, AGREE_MODES, AGREE_PX, FALLBACK_DEG, LEAF_FLOWS, METHODS, SOLVERS, UNVERIFIED_SHARE,
@@ -198,7 +198,7 @@ class Warper:
         # one host read per tree: a leaf without refractive pixels warps as any other node
         leaf_spec = leaf_specular(ctx, mats, dec, WINDOW_DEG)
         return Prepared(camera=tree.camera, paths=paths, nodes=dec.nodes, materials=tree.materials, mats=mats, cam=cam,
-                        old_composite=dec.comp, old_composite_k=dec.comp_k, timings=clock.ms, cpu_timings=clock.cpu_ms,
+                        old_composite=composite_of(m, dec.comp_k, W * H), old_composite_k=dec.comp_k, timings=clock.ms, cpu_timings=clock.cpu_ms,
                         width=W, height=H, owner=id(self), leaf_specular=leaf_spec, entries=entries)
 
     def _check_tree(self, tree) -> None:
@@ -251,8 +251,8 @@ class Warper:
             timings.update({f"decode.{k}": v for k, v in prep.timings.items()})
         clock = Clock()
         inp = StageInputs(cam_new=CamParams.upload(m, camera), cam_old=prep.cam, nodes=prep.nodes,
-                          mats=prep.mats.as_dict(), old_composite=prep.old_composite, leaf_specular=prep.leaf_specular,
-                          old_composite_k=prep.old_composite_k if method == "naive" else None, entries=prep.entries,
+                          mats=prep.mats.as_dict(), leaf_specular=prep.leaf_specular,
+                          old_composite_k=prep.old_composite_k, entries=prep.entries,
                           kinds=MaterialArrays.table_kinds(prep.materials))
         frozen = self.frozen and not (return_nodes or return_flows)
         out, nodes_new, filled = run(self.ctx.timed(None if frozen else clock), self.options, self.stages, inp, method,
