@@ -95,16 +95,7 @@ def push_pull_many(ctx: Context, items, branch: bool = False):
         if cur is None:
             cur = [finest(c, v) for c, v in lv0]
         w1, h1 = levels[lv + 1][0], levels[lv + 1][1]
-        i = dr.arange(m.UInt32, w0 * h0)
-        y = i // w0
-        x = i - y * w0
-        # bilinear upsample of the coarse level (continuous coords: (x + 0.5) / 2)
-        cx = dr.clip((m.Float(x) + 0.5) * 0.5 - 0.5, 0.0, w1 - 1.0)
-        cy = dr.clip((m.Float(y) + 0.5) * 0.5 - 0.5, 0.0, h1 - 1.0)
-        x0, y0 = m.UInt32(dr.floor(cx)), m.UInt32(dr.floor(cy))
-        fx, fy = cx - m.Float(x0), cy - m.Float(y0)
-        x1 = dr.minimum(x0 + 1, w1 - 1)
-        y1 = dr.minimum(y0 + 1, h1 - 1)
+        x0, x1, y0, y1, fx, fy = _upsample_taps(m, w0, h0, w1, h1)
         new_ups = []
         for (c0, a0), c_up in zip(cur, ups):
             need = a0 < 1.0  # only pixels that are not fully valid read the coarser level
@@ -134,6 +125,20 @@ def push_pull_many(ctx: Context, items, branch: bool = False):
             dr.eval(new_ups)
         ups = new_ups
     return [dr.select(v, c, u) if isinstance(v, m.Bool) else dr.select(v < 1.0, u, c) for (c, v), u in zip(lv0, ups)]
+
+
+def _upsample_taps(m, w0: int, h0: int, w1: int, h1: int):
+    """The bilinear upsample of a ``w1 × h1`` level onto the ``w0 × h0`` one below it (continuous
+    coordinates ``(x + 0.5) / 2``): the four taps' columns ``x0, x1``, rows ``y0, y1`` and the
+    weights ``fx, fy`` of every finer pixel."""
+    i = dr.arange(m.UInt32, w0 * h0)
+    y = i // w0
+    x = i - y * w0
+    cx = dr.clip((m.Float(x) + 0.5) * 0.5 - 0.5, 0.0, w1 - 1.0)
+    cy = dr.clip((m.Float(y) + 0.5) * 0.5 - 0.5, 0.0, h1 - 1.0)
+    x0, y0 = m.UInt32(dr.floor(cx)), m.UInt32(dr.floor(cy))
+    fx, fy = cx - m.Float(x0), cy - m.Float(y0)
+    return x0, dr.minimum(x0 + 1, w1 - 1), y0, dr.minimum(y0 + 1, h1 - 1), fx, fy
 
 
 def _tap(m, c, idx, active):
