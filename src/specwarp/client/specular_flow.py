@@ -14,7 +14,7 @@ from .kernels import CamParams, MaterialArrays, angle_deg
 from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG
 from .parallax import normal_turn, parallax_deg, parallax_px, refracted_sub, unsure_at, warped_normal_turn
 from .specular_solve import (GN_TOL_DEG, _direction_at, _direction_from_taps, _direction_jacobian,
-                             _direction_jacobian_from_taps, solve_gd, solve_gn)
+                             _direction_jacobian_from_taps, _start_jacobian, solve_gd, solve_gn)
 from .taps import TAU_DIFFUSE, TAU_SPECULAR, Taps
 from .types import Array2f, Array3f, Bool, NewNode, OldNode, UInt32
 from .context import Context
@@ -27,8 +27,9 @@ def initial_guess(ctx: Context, cam_old: CamParams, old: OldNode, event: str, w,
     (reflection: mirror ``w + Z_s·ω`` about the tangent plane (w, n) and project it into the old
     camera; refraction: project ``w + Z_s·v`` as if η = 1), blended with
     ``λ = 1 − Δd/(Δd + Δs)``. Returns the best of {blend, p_d, p_s}: ``(p0, Δ0, d0, ok0)`` with the
-    direction ``d0`` found there; with ``jacobian``, also ``(jx0, jy0)``: the analytic derivatives
-    of the direction there (:func:`_direction_jacobian`), read from the same fetches."""
+    direction ``d0`` found there; with ``jacobian`` (and ``done_deg``), also ``(jx0, jy0)``: the
+    analytic derivatives of the direction there (:func:`_direction_jacobian`), read from the same
+    fetches, where the solver reads them (:func:`~specwarp.client.specular_solve._start_jacobian`)."""
     m = ctx.m
     taps = Taps(ctx, old.key, p_d.x, p_d.y, TAU_SPECULAR, active, pk=old.pk)
     zs = taps.z_best  # = nearest(Float, key), already fetched
@@ -53,13 +54,20 @@ def initial_guess(ctx: Context, cam_old: CamParams, old: OldNode, event: str, w,
     if jacobian:
         def fetch(q, a):
             return _direction_jacobian(ctx, old, w, q, a)
+
+        def fetch_s(q, a):  # (its Jacobian only where the solver needs it, below)
+            t = Taps(ctx, old.key, q.x, q.y, TAU_SPECULAR, a, pk=old.pk)
+            d_, _, _, ok_ = _direction_jacobian_from_taps(ctx, t, old, w, a)
+            return d_, t, None, ok_
     else:
+        fetch_s = None
+
         def fetch(q, a):
             d_, ok_ = _direction_at(ctx, old, w, q, a)
             return d_, None, None, ok_
     # the diffuse guess reads the same taps as Z_s (its Jacobian only where it wins, below)
     d_d, ok_d = _direction_from_taps(ctx, taps, old, w, active)
-    d_s, jxs, jys, ok_s = fetch(p_s, active & s_ok)
+    d_s, taps_s, _, ok_s = (fetch_s or fetch)(p_s, active & s_ok)
     big = 180.0
     e_d = dr.select(ok_d, angle_deg(d_d, omega), big)
     e_s = dr.select(ok_s, angle_deg(d_s, omega), big)
@@ -89,18 +97,8 @@ def initial_guess(ctx: Context, cam_old: CamParams, old: OldNode, event: str, w,
         wins.append(better)
     if not jacobian:
         return p0, e0, d0, ok0
-    jx0, jy0 = dr.select(wins[1], jxs, jxb), dr.select(wins[1], jys, jyb)
-
-    # the diffuse guess won on 0.03–0.7 % of the lanes (pool, chrome-sphere, coated-floor): its
-    # Jacobian is formed from its taps only there, as a symbolic ``if`` (bit-identical; measured at
-    # 720p, 2 threads: R −0.35 ms)
-    def jac_d(jx, jy):
-        _, jx_, jy_, _ = _direction_jacobian_from_taps(ctx, taps, old, w, active)
-        return jx_, jy_
-
-    jx0, jy0 = dr.if_stmt(args=(jx0, jy0), cond=wins[0] & ~wins[1], true_fn=jac_d, false_fn=lambda jx, jy: (jx, jy),
-                          label="initial guess: diffuse start's Jacobian")
-    return p0, e0, d0, ok0, jx0, jy0
+    return p0, e0, d0, ok0, *_start_jacobian(ctx, old, w, omega, taps, taps_s, active, s_ok, wins, d0, ok0,
+                                             jxb, jyb, done_deg)
 
 
 @dataclass
