@@ -20,6 +20,16 @@ LEAF_FLOWS = ("parent", "fallback", "specular")
 #: +0.35, head +0.37 -> +0.37; glass-panes 10% +1.95 -> +2.00, head +1.10 -> +1.10; showcase 10%
 #: +0.63 -> +0.66; room-xml head −0.28 -> −0.26; 0° (no window): glass-slab +0.02 at 10%
 WINDOW_DEG = 1.0
+#: a specular leaf's colour at its solved ``p*``, where the taps straddle a depth edge of the leaf's
+#: own image (the rim of a reflected object, the far floor in a convex mirror), is blended towards
+#: the read across the edge (``taps.TAU_ACROSS``) where the parallax the motion can cause between the surface
+#: point and the leaf's virtual image (``parallax.parallax_px``) is below this many pixels (blended
+#: out up to twice that; ``specular_flow._across_edges``): there the edge keeps its place on the
+#: surface, and the nearest side's value is a guess the blend beats. Measured (320×180, gain over
+#: naive on the specular pixels, 2×2-filtered, benchmarks/unseen_scenes.py, before -> after): the two
+#: spheres under a sky, 5 % forward, −0.12 -> −0.00 (unfiltered −0.01 -> +0.07), its 10 % sideways
+#: +0.94 -> +0.94 (the edge read is right there: with the blend everywhere +0.89); docs/client.md.
+LEAF_EDGE_PX = 2.0
 #: ``Warper.warp_many``'s hole filling of a batch (see :mod:`specwarp.client.batch`)
 FILLS = ("each", "once")
 #: a leaf's lane that did not reach Δ < ε still takes its best candidate (the smallest Δ the

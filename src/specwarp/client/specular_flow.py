@@ -11,11 +11,11 @@ import drjit as dr
 
 from .decode import specular_direction
 from .kernels import CamParams, MaterialArrays, angle_deg
-from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG
+from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG, LEAF_EDGE_PX
 from .parallax import normal_turn, parallax_deg, parallax_px, refracted_sub, unsure_at, warped_normal_turn
 from .specular_solve import (GN_TOL_DEG, _direction_at, _direction_from_taps, _direction_jacobian,
                              _direction_jacobian_from_taps, _start_jacobian, solve_gd, solve_gn)
-from .taps import TAU_DIFFUSE, TAU_SPECULAR, Taps
+from .taps import TAU_ACROSS, TAU_DIFFUSE, TAU_SPECULAR, Taps
 from .types import Array2f, Array3f, Bool, NewNode, OldNode, UInt32
 from .context import Context
 from .packets import gather as packed_at, put as put_packed
@@ -265,6 +265,17 @@ def _colour_at(m, taps: Taps, old: OldNode, leaf_ck: bool):
     return m.Array3f(c.x, c.y, c.z)
 
 
+def _across_edges(ctx: Context, old: OldNode, p, taps: Taps, leaf_ck: bool, cand, rgb, par):
+    """A leaf's colour at ``p*`` where its taps straddle a depth edge of its own image, blended towards
+    the read across it (:data:`TAU_ACROSS`) by ``clip(2 − par/LEAF_EDGE_PX, 0, 1)``, ``par`` the
+    parallax of :func:`~specwarp.client.parallax.parallax_px` (:data:`~.options.LEAF_EDGE_PX`)."""
+    share = dr.clip(2.0 - par * (1.0 / LEAF_EDGE_PX), 0.0, 1.0)
+    use = cand & ~taps.cont & (share > 0.0)
+    t_all = Taps(ctx, old.key, p.x, p.y, TAU_ACROSS, use, pk=old.ck if leaf_ck else old.pk)
+    across = _colour_at(ctx.m, t_all, old, leaf_ck)
+    return dr.select(use, rgb + share * (across - rgb), rgb)
+
+
 def _with_leaf_read(mode: str, use_par, rgb_l, p_d, cand, conv, rgb, p, delta, it_f, rigid):
     """The solve's outputs with the leaf read through the parent's flow where ``use_par`` (``mode
     "fallback"``: only where the solve did not converge): ``(valid, conv, rgb, loc, Δ, iterations,
@@ -350,6 +361,8 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     conv, cand, taps, leaf_ck = _candidates(ctx, mats, old, p, e, it, act, eps_deg, fallback_deg,
                                             [ig_out["zs"]] if agree_px > 0 and agree_mode == "parallax" else [])
     rgb = dr.select(cand, _colour_at(m, taps, old, leaf_ck), 0.0)
+    if old.material is None and cam_new is not None:
+        rgb = _across_edges(ctx, old, p, taps, leaf_ck, cand, rgb, parallax_px(cam_old, cam_new, ln.w, ig_out["zs"]))
     delta = dr.select(act, e, 1e9)
     it_f = m.Float(dr.select(act, it, 0))
     valid, loc = cand, p

@@ -10,6 +10,10 @@ from .context import Context
 #: relative depth spread beyond which four bilinear taps are treated as a discontinuity
 TAU_DIFFUSE = 0.10
 TAU_SPECULAR = 0.15
+#: a relative depth spread no finite taps exceed: they are read across their depth edges (a tap at
+#: +inf, the environment, still ends a finite surface's read); a specular leaf's colour where the
+#: motion's parallax is small (``specular_flow._across_edges``, ``options.LEAF_EDGE_PX``)
+TAU_ACROSS = 1e30
 
 
 def _nearest_tap(m, ok, w, zs, idx, valid_only: bool):
