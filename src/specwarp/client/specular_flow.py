@@ -265,15 +265,17 @@ def _colour_at(m, taps: Taps, old: OldNode, leaf_ck: bool):
     return m.Array3f(c.x, c.y, c.z)
 
 
+@dr.syntax
 def _across_edges(ctx: Context, old: OldNode, p, taps: Taps, leaf_ck: bool, cand, rgb, par):
     """A leaf's colour at ``p*`` where its taps straddle a depth edge of its own image, blended towards
     the read across it (:data:`TAU_ACROSS`) by ``clip(2 − par/LEAF_EDGE_PX, 0, 1)``, ``par`` the
     parallax of :func:`~specwarp.client.parallax.parallax_px` (:data:`~.options.LEAF_EDGE_PX`)."""
     share = dr.clip(2.0 - par * (1.0 / LEAF_EDGE_PX), 0.0, 1.0)
     use = cand & ~taps.cont & (share > 0.0)
-    t_all = Taps(ctx, old.key, p.x, p.y, TAU_ACROSS, use, pk=old.ck if leaf_ck else old.pk)
-    across = _colour_at(ctx.m, t_all, old, leaf_ck)
-    return dr.select(use, rgb + share * (across - rgb), rgb)
+    if dr.hint(use, label="leaf across edges"):  # (a symbolic ``if``: most packets have no edge)
+        t_all = Taps(ctx, old.key, p.x, p.y, TAU_ACROSS, use, pk=old.ck if leaf_ck else old.pk)
+        rgb = rgb + share * (_colour_at(ctx.m, t_all, old, leaf_ck) - rgb)
+    return rgb
 
 
 def _with_leaf_read(mode: str, use_par, rgb_l, p_d, cand, conv, rgb, p, delta, it_f, rigid):
