@@ -31,10 +31,12 @@ import numpy as np  # noqa: E402
 import specwarp  # noqa: E402,F401
 
 CORE = ["pool", "coated-floor", "chrome-sphere", "glass-slab", "glass-sphere", "showcase"]
-CURVED = ["chrome-sphere", "glass-sphere", "curved-mirrors", "gold-torus", "glass-torus", "glass-panes", "room-xml"]
+CURVED = ["chrome-sphere", "glass-sphere", "curved-mirrors", "gold-torus", "glass-torus", "glass-panes", "room-xml",
+          # the other built-ins, so that the issue-12 tables hold every built-in scene at depth 1 and 2
+          "pool", "coated-floor", "glass-slab", "showcase"]
 CURVED_MOTIONS = [("turn", 3.0), ("sideways", 0.03), ("sideways", 0.1), ("head", 1.0)]
 CURVED_METHODS = ["naive", "diffuse", "ours-gn"]
-FIGURE_CASES = {(s, 1, "sideways", 0.1) for s in CURVED} | {(s, 2, "sideways", 0.1) for s in ("glass-sphere", "glass-torus", "gold-torus")}
+FIGURE_CASES = {(s, 1, "sideways", 0.1) for s in CURVED[:7]} | {(s, 2, "sideways", 0.1) for s in ("glass-sphere", "glass-torus", "gold-torus")}
 
 
 def _f(v, nd=2):
