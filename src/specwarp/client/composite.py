@@ -190,22 +190,17 @@ def unread_refracted(node: NewNode):
 def fill_weight(node: NewNode, share: float):
     """The weight of a node's pixels in its hole filling: 1 where it was found (Δ < ε), ``share``
     where it was read at an unverified candidate (``valid`` but not ``converged``: the rest of its
-    value is push–pull's estimate from its neighbours, ``options.UNVERIFIED_SHARE``), 0 at a hole;
-    ``valid`` itself where every pixel counts fully."""
-    if share >= 1.0 or node.converged is None:
-        return node.valid
-    return dr.select(node.converged, 1.0, dr.select(node.valid, share, 0.0))
-
-
-def _fill_weight(node: NewNode, share: float):
-    """:func:`fill_weight`, and ``share`` (at most 1) where :func:`unread_refracted` holds."""
-    w = fill_weight(node, share)
+    value is push–pull's estimate from its neighbours, ``options.UNVERIFIED_SHARE``) and, at most
+    1, where :func:`unread_refracted` holds; 0 at a hole; ``valid`` itself where every pixel counts
+    fully."""
     hole = unread_refracted(node)
-    if hole is None:
-        return w
-    if isinstance(w, type(hole)):  # (a Bool: every pixel counts fully)
-        w = dr.select(w, 1.0, 0.0)
-    return dr.select(hole, min(share, 1.0), w)
+    if share >= 1.0 or node.converged is None:
+        if hole is None:
+            return node.valid
+        w = dr.select(node.valid, 1.0, 0.0)
+    else:
+        w = dr.select(node.converged, 1.0, dr.select(node.valid, share, 0.0))
+    return w if hole is None else dr.select(hole, min(share, 1.0), w)
 
 
 def fill_and_composite(ctx: Context, mats: MaterialArrays, paths: list[str], nodes: dict, mark=None,
@@ -226,7 +221,7 @@ def fill_and_composite(ctx: Context, mats: MaterialArrays, paths: list[str], nod
         rad = [unverified_subtree(p, nodes, local_radiance(ctx, mats, p, nodes, filled, branch=False))[0]
                for p in level]
         # (a leaf's radiance is its colour: pulled straight from its packet, not written out first)
-        outs = push_pull_many(ctx, [(r, _fill_weight(nodes[p], unverified_share), reader(ctx.m, nodes[p], "rgb", r))
+        outs = push_pull_many(ctx, [(r, fill_weight(nodes[p], unverified_share), reader(ctx.m, nodes[p], "rgb", r))
                                     for r, p in zip(rad, level)])
         filled.update(zip(level, outs))
         if mark is not None:

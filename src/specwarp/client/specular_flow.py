@@ -54,20 +54,18 @@ def initial_guess(ctx: Context, cam_old: CamParams, old: OldNode, event: str, w,
     if jacobian:
         def fetch(q, a):
             return _direction_jacobian(ctx, old, w, q, a)
-
-        def fetch_s(q, a):  # (its Jacobian only where the solver needs it, below)
-            t = Taps(ctx, old.key, q.x, q.y, TAU_SPECULAR, a, pk=old.pk)
-            d_, _, _, ok_ = _direction_jacobian_from_taps(ctx, t, old, w, a)
-            return d_, t, None, ok_
     else:
-        fetch_s = None
-
         def fetch(q, a):
             d_, ok_ = _direction_at(ctx, old, w, q, a)
             return d_, None, None, ok_
-    # the diffuse guess reads the same taps as Z_s (its Jacobian only where it wins, below)
+    # the diffuse guess reads the same taps as Z_s, the specular guess its own; their Jacobians are
+    # formed from those taps only where the solver needs them (below)
     d_d, ok_d = _direction_from_taps(ctx, taps, old, w, active)
-    d_s, taps_s, _, ok_s = (fetch_s or fetch)(p_s, active & s_ok)
+    taps_s = Taps(ctx, old.key, p_s.x, p_s.y, TAU_SPECULAR, active & s_ok, pk=old.pk)
+    if jacobian:  # (the direction as the Gauss–Newton loop forms it)
+        d_s, _, _, ok_s = _direction_jacobian_from_taps(ctx, taps_s, old, w, active & s_ok)
+    else:
+        d_s, ok_s = _direction_from_taps(ctx, taps_s, old, w, active & s_ok)
     big = 180.0
     e_d = dr.select(ok_d, angle_deg(d_d, omega), big)
     e_s = dr.select(ok_s, angle_deg(d_s, omega), big)
