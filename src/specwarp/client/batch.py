@@ -117,7 +117,7 @@ def _samples(ctx, opts, stages, prepared, cameras, method, solver, mean, per_sam
     paths = preorder(prepared.nodes)
     inp0 = StageInputs(cam_new=prepared.cam, cam_old=prepared.cam, nodes=prepared.nodes, mats=prepared.mats.as_dict(),
                        old_composite_k=prepared.old_composite_k, leaf_specular=prepared.leaf_specular,
-                       entries=prepared.entries, kinds=MaterialArrays.table_kinds(prepared.materials))
+                       entries=prepared.entries, kinds=prepared.kinds)
     shape = tree_shape(opts, inp0)
 
     def call(key, fn, *args):

@@ -151,6 +151,8 @@ class Prepared:
             warps read: ``naive``, ``none``, the rigid rule).
         entries: the material table as opaque width-1 values (``MaterialArrays.table_entries``;
             None for a long table): the warp reads it by select chains, not gathers.
+        kinds: the material kinds in the table (``MaterialArrays.table_kinds``; None: any), which
+            the warp's Fresnel weights and its recordings' key take.
     """
 
     camera: Camera
@@ -168,6 +170,7 @@ class Prepared:
     old_composite_k: Float | None = None
     cpu_timings: dict[str, float] = field(default_factory=dict)
     entries: dict | None = None
+    kinds: tuple | None = None
 
 
 @dataclass

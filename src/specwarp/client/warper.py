@@ -179,10 +179,9 @@ class Warper:
             # non-finite colours become 0 on the device, in the kernel that splits the interleaved
             # upload into channels and masks them by the node's validity (``decode.upload_rgb``;
             # NumPy's nan_to_num took 8.5 ms per node)
-            up = {p: (rgb, z, valid, mat) for p, (rgb, z, valid, mat) in host.items()}
             # (the table's reads: select chains among its entries, ``kernels.take_chain``)
             mats_k = MaterialArrays(m, arrays=mats_d, entries=entries, kinds=kinds)
-            return decode_tree(ctx, up, cam, mats_k, paths, internal, leaf_flow, normals=nup)
+            return decode_tree(ctx, host, cam, mats_k, paths, internal, leaf_flow, normals=nup)
 
         if self.frozen:
             # one ``dr.freeze`` recording per tree shape (which nodes, which carry materials or
@@ -199,7 +198,8 @@ class Warper:
         leaf_spec = leaf_specular(ctx, mats, dec, WINDOW_DEG)
         return Prepared(camera=tree.camera, paths=paths, nodes=dec.nodes, materials=tree.materials, mats=mats, cam=cam,
                         old_composite=composite_of(m, dec.comp_k, W * H), old_composite_k=dec.comp_k, timings=clock.ms, cpu_timings=clock.cpu_ms,
-                        width=W, height=H, owner=id(self), leaf_specular=leaf_spec, entries=entries)
+                        width=W, height=H, owner=id(self), leaf_specular=leaf_spec, entries=entries,
+                        kinds=kinds)
 
     def _check_tree(self, tree) -> None:
         W, H = self.width, self.height
@@ -253,7 +253,7 @@ class Warper:
         inp = StageInputs(cam_new=CamParams.upload(m, camera), cam_old=prep.cam, nodes=prep.nodes,
                           mats=prep.mats.as_dict(), leaf_specular=prep.leaf_specular,
                           old_composite_k=prep.old_composite_k, entries=prep.entries,
-                          kinds=MaterialArrays.table_kinds(prep.materials))
+                          kinds=prep.kinds)
         frozen = self.frozen and not (return_nodes or return_flows)
         out, nodes_new, filled = run(self.ctx.timed(None if frozen else clock), self.options, self.stages, inp, method,
                                      solver, frozen=frozen, parent_delta=bool(return_flows))
