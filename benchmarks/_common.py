@@ -1,5 +1,6 @@
 """What the benchmark scripts share: the source path, output files, the machine's CPU, a ray tree to
-time, Dr.Jit kernel work, and the streaming benchmarks' server process and protocol client.
+time, Dr.Jit kernel work, another git revision's client imported into this process, and the
+streaming benchmarks' server process and protocol client.
 
 The scripts run as ``python benchmarks/NAME.py``, so this folder is on ``sys.path`` and
 ``import _common`` finds this module; importing it puts ``src/`` first on ``sys.path``.
@@ -7,12 +8,17 @@ The scripts run as ``python benchmarks/NAME.py``, so this folder is on ``sys.pat
 from __future__ import annotations
 
 import asyncio
+import atexit
+import importlib.util
 import json
 import os
 import platform
+import shutil
 import signal
 import subprocess
 import sys
+import tarfile
+import tempfile
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -180,3 +186,29 @@ async def frames(ws, stop: asyncio.Event):
             continue
         if isinstance(m, bytes):
             yield m
+
+
+# ---- another revision of the client, in this process -------------------------------------------
+
+def import_client(rev: str):
+    """The ``specwarp.client`` package of git revision ``rev``, imported as ``specwarp._client_<rev>``
+    (its relative imports resolve in this tree's ``specwarp``: only the client differs)."""
+    import specwarp
+
+    root = subprocess.check_output(["git", "rev-parse", "--show-toplevel"], text=True,
+                                   cwd=os.path.dirname(os.path.abspath(__file__))).strip()
+    tmp = tempfile.mkdtemp(prefix="specwarp_client_")
+    atexit.register(shutil.rmtree, tmp, True)  # (its modules stay importable until the process ends)
+    tar = os.path.join(tmp, "client.tar")
+    subprocess.check_call(["git", "archive", "-o", tar, rev, "src/specwarp/client"], cwd=root)
+    with tarfile.open(tar) as t:
+        t.extractall(tmp, filter="data")
+    name = "specwarp._client_" + "".join(c if c.isalnum() else "_" for c in rev)
+    path = os.path.join(tmp, "src", "specwarp", "client")
+    spec = importlib.util.spec_from_file_location(name, os.path.join(path, "__init__.py"),
+                                                  submodule_search_locations=[path])
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    assert specwarp is not None
+    return mod

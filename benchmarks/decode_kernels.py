@@ -12,43 +12,13 @@ compared bit for bit first. On a shared machine prefer the minima.
 from __future__ import annotations
 
 import argparse
-import atexit
 import dataclasses
-import importlib.util
 import os
-import shutil
 import statistics
-import subprocess
 import sys
-import tarfile
-import tempfile
 import time
 
 import _common
-
-
-def import_client(rev: str):
-    """The ``specwarp.client`` package of git revision ``rev``, imported as ``specwarp._client_<rev>``
-    (its relative imports resolve in this tree's ``specwarp``: only the client differs)."""
-    import specwarp
-
-    root = subprocess.check_output(["git", "rev-parse", "--show-toplevel"], text=True,
-                                   cwd=os.path.dirname(os.path.abspath(__file__))).strip()
-    tmp = tempfile.mkdtemp(prefix="decode_kernels_")
-    atexit.register(shutil.rmtree, tmp, True)  # (its modules stay importable until the process ends)
-    tar = os.path.join(tmp, "client.tar")
-    subprocess.check_call(["git", "archive", "-o", tar, rev, "src/specwarp/client"], cwd=root)
-    with tarfile.open(tar) as t:
-        t.extractall(tmp, filter="data")
-    name = "specwarp._client_" + "".join(c if c.isalnum() else "_" for c in rev)
-    path = os.path.join(tmp, "src", "specwarp", "client")
-    spec = importlib.util.spec_from_file_location(name, os.path.join(path, "__init__.py"),
-                                                  submodule_search_locations=[path])
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
-    assert specwarp is not None
-    return mod
 
 
 def same_fields(a, b, full=(None, None)) -> list[str]:
@@ -139,7 +109,7 @@ def main() -> int:
     w, h = tree.camera.width, tree.camera.height
     warpers = {}
     if args.against:
-        warpers[args.against] = import_client(args.against).Warper(w, h)
+        warpers[args.against] = _common.import_client(args.against).Warper(w, h)
     warpers["this tree"] = Warper(w, h)
     if args.against:
         a, b = (x.prepare(tree) for x in warpers.values())

@@ -9,7 +9,7 @@ The pose is the old camera moved sideways by 3 % of the scene's scale. Kernels b
 (median) are left out of the table, not of the sums. On a shared machine prefer the minima, and
 compare two versions by running them alternately (the load changes from minute to minute):
 ``--against REV`` imports the client package of git revision REV into the same process
-(``decode_kernels.import_client``), checks that both warp to the same image bits, and alternates
+(``_common.import_client``), checks that both warp to the same image bits, and alternates
 their warps run by run; each version's table also gives the process CPU time per warp (less
 sensitive than the wall to other processes' load).
 """
@@ -90,9 +90,7 @@ def main() -> int:
         dr.set_thread_count(args.threads)
     versions = {}
     if args.against:
-        from decode_kernels import import_client
-
-        versions[args.against] = import_client(args.against).Warper(cam.width, cam.height)
+        versions[args.against] = _common.import_client(args.against).Warper(cam.width, cam.height)
     versions["this tree"] = Warper(cam.width, cam.height)
     versions = {k: (w, w.prepare(tree)) for k, w in versions.items()}
     out = {"cpu": _common.cpu_name(), "size": [cam.width, cam.height], "scene": args.scene, "runs": args.runs,
