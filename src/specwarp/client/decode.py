@@ -280,18 +280,20 @@ def _interleave(ctx: Context, mats: MaterialArrays, paths, nodes):
             nodes[p].sub = subs[p]
             ctx.mark("specular_positions", nodes[p].sub)
     comp_k = interleave(m, [comp.x, comp.y, comp.z, root.key])
-    ctx.mark("specular_positions", comp_k)
-    root.pk, so = comp_k, composite_of(m, comp_k, ctx.n) - root.rgb
+    root.pk, so = comp_k, comp - root.rgb
     if root.normal is None:
         root.spec_old = so
-        ctx.mark("specular_positions", so)
+        ctx.mark("specular_positions", comp_k, so)
     else:  # (spec_old in the free slots: the root read's taps load 3 packets; formed in that kernel)
         # 16 floats per pixel (the 4th packet unused): a power-of-two interleave is one packet store
-        # per lane, 12 channels were 12 strided stores (720p: 8.5 against 4.5 ms); one cache line
+        # per lane, 12 channels were 12 strided stores (720p: 8.5 against 4.5 ms); one cache line.
+        # Formed by the composite's kernel, from its values (the same bits as read back from
+        # comp_k): the geometry and colours are read once for both packets
         zero = m.Float(0.0) * root.key
         root.pn = interleave(m, [root.P.x, root.P.y, root.P.z, so.x, root.normal.x, root.normal.y, root.normal.z, so.y,
                                  so.z, zero, zero, zero, zero, zero, zero, zero])
-    ctx.mark("specular_positions", root.pn, *(nd.normal for nd in nodes.values() if nd.normal is not None))
+        ctx.mark("specular_positions", comp_k, root.pn)
+    ctx.mark("specular_positions", *(nd.normal for nd in nodes.values() if nd.normal is not None))
     return comp_k
 
 
