@@ -29,23 +29,39 @@ MOTIONS = [("turn", 3.0), ("sideways", 0.03), ("sideways", 0.1), ("head", 1.0), 
            ("forward", 0.05)]
 
 
-def scenes(tmp: str) -> dict:
+def _room(objs: dict) -> dict:
+    """The checker room of both sets (the error budget's ``au-torus`` room) holding ``objs``."""
+    from specwarp.server.scenes import blocks as B
+
+    d = {"type": "scene", "env": B.envmap(0.8)}
+    d["floor"] = B.plane([0, 0, 0], "+y", [6, 6], B.diffuse(B.checker([0.8, 0.8, 0.75], [0.2, 0.25, 0.35], 24)))
+    d["back"] = B.plane([0, 2, -3], "+z", [6, 2], B.diffuse(B.checker([0.85, 0.3, 0.2], [0.9, 0.9, 0.8], 16, 6)))
+    d.update(B.lights([2.0, 4.5, 3.0], [20.0, 19.0, 17.0], sun_dir=[-0.4, -1.0, -0.3], sun_irr=[1.2, 1.15, 1.0]))
+    d.update(objs)
+    return d
+
+
+def scenes(tmp: str, which: str = "1") -> dict:
+    """name -> Scene of set ``which`` ("1", "2" or "all")."""
     from specwarp import backend
+
+    backend.init()
+    out = scenes1(tmp) if which in ("1", "all") else {}
+    if which in ("2", "all"):
+        import _unseen_set2
+
+        out.update(_unseen_set2.scenes(tmp, _room))
+    return out
+
+
+def scenes1(tmp: str) -> dict:
     from specwarp.evaluation.custom_scenes import custom_scene, torus_obj
     from specwarp.server import scene_from_dict
     from specwarp.server.scenes import blocks as B
 
-    backend.init()
     T = B.transform()
     glass = {"type": "dielectric", "int_ior": 1.5, "ext_ior": 1.0}
-
-    def room(objs: dict) -> dict:
-        d = {"type": "scene", "env": B.envmap(0.8)}
-        d["floor"] = B.plane([0, 0, 0], "+y", [6, 6], B.diffuse(B.checker([0.8, 0.8, 0.75], [0.2, 0.25, 0.35], 24)))
-        d["back"] = B.plane([0, 2, -3], "+z", [6, 2], B.diffuse(B.checker([0.85, 0.3, 0.2], [0.9, 0.9, 0.8], 16, 6)))
-        d.update(B.lights([2.0, 4.5, 3.0], [20.0, 19.0, 17.0], sun_dir=[-0.4, -1.0, -0.3], sun_irr=[1.2, 1.15, 1.0]))
-        d.update(objs)
-        return d
+    room = _room
 
     def torus(fn, to_world):
         return {"type": "obj", "filename": torus_obj(os.path.join(tmp, fn)), "face_normals": False,
@@ -109,7 +125,7 @@ def _silver_torus(tmp: str):
     return load_scene(path, environment="ambient")
 
 
-def run(width: int, height: int) -> list[dict]:
+def run(width: int, height: int, which: str = "1") -> list[dict]:
     from specwarp import metrics as M
     from specwarp.client import Warper
     from specwarp.poses import motions as MO
@@ -117,7 +133,7 @@ def run(width: int, height: int) -> list[dict]:
 
     rows = []
     with tempfile.TemporaryDirectory(prefix="specwarp_unseen_") as tmp:
-        for name, sc in scenes(tmp).items():
+        for name, sc in scenes(tmp, which).items():
             cam = sc.default_camera(width, height)
             for depth in (1, 2):
                 old = render(sc, cam, depth=depth)
@@ -142,10 +158,11 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--size", default="320x180")
     ap.add_argument("--json")
+    ap.add_argument("--set", default="1", choices=["1", "2", "all"], help="which scenes: the first set, the second (_unseen_set2.py) or both")
     a = ap.parse_args()
     w, h = map(int, a.size.split("x"))
     print("| scene | depth | motion | gain spec | gain whole | gain spec 2×2 | gain whole 2×2 |\n|---|---:|---|---:|---:|---:|---:|")
-    C.write_json(a.json, run(w, h))
+    C.write_json(a.json, run(w, h, a.set))
     return 0
 
 
