@@ -289,8 +289,7 @@ def _with_leaf_read(mode: str, use_par, rgb_l, p_d, cand, conv, rgb, p, delta, i
             dr.select(use_par, 1e9, delta), dr.select(use_par, 0.0, it_f), rigid)
 
 
-def _candidates(ctx: Context, mats: MaterialArrays, old: OldNode, p, e, it, act, eps_deg: float, fallback_deg: float,
-                also_eval: list):
+def _candidates(ctx: Context, mats: MaterialArrays, old: OldNode, p, e, act, eps_deg: float, fallback_deg: float):
     """Where the solve's ``p*`` is read: ``(conv, cand, taps, leaf_ck)``: ``conv`` Δ < ε, ``cand``
     the lanes read (``conv``, or the best candidate, see below), the taps at ``p*``, and whether they
     loaded the leaf's colour packets (:func:`_colour_at`); both masks on the node's own pixels."""
@@ -303,9 +302,8 @@ def _candidates(ctx: Context, mats: MaterialArrays, old: OldNode, p, e, it, act,
     # warped geometry, which a wrong candidate would carry on
     best = act & (e < fallback_deg) if fallback_deg > eps_deg else conv
     cand = best if old.material is None else conv
-    # (``also_eval``: with the solve's kernel also Z_s at the parent's flow, which the parallax rule
-    # reads: the read below would otherwise fetch it again)
-    dr.eval(p, e, it, conv, best, *also_eval)
+    # (nothing is evaluated here: the read at p* runs in the solve's kernel, which holds Z_s at the
+    # parent's flow, p*, Δ and the iterations in registers; measured, see docs/client.md "Speed")
     leaf_ck = old.material is None and old.ck is not None  # (see _colour_at)
     taps = Taps(ctx, old.key, p.x, p.y, TAU_SPECULAR, best, pk=old.ck if leaf_ck else old.pk)
     if old.material is not None and best is not conv:
@@ -358,8 +356,7 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     act = act & ok
     ig_out = {}  # receives the Δ of the parent flow's candidate and the child's Z_s there
     p, e, it = _solve(ctx, cam_old, old, event, ln, omega, act, solver, max_iter, px_tol, ig_out)
-    conv, cand, taps, leaf_ck = _candidates(ctx, mats, old, p, e, it, act, eps_deg, fallback_deg,
-                                            [ig_out["zs"]] if agree_px > 0 and agree_mode == "parallax" else [])
+    conv, cand, taps, leaf_ck = _candidates(ctx, mats, old, p, e, act, eps_deg, fallback_deg)
     rgb = dr.select(cand, _colour_at(m, taps, old, leaf_ck), 0.0)
     if old.material is None and cam_new is not None:
         rgb = _across_edges(ctx, old, p, taps, leaf_ck, cand, rgb, parallax_px(cam_old, cam_new, ln.w, ig_out["zs"]))
