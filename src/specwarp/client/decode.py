@@ -74,7 +74,7 @@ def upload_rgb(m, flat, n: int, valid=None, z=None, planes: bool = True):
     pixels as three packets (and their 8 ``valid`` as one) and writes each channel as one packet
     (instead of three stride-3 gathers per pixel); bit-identical. With ``z`` (block layout only)
     also the colour and the key ``select(valid, z, -1)`` interleaved per pixel: ``(rgb, ck)``;
-    ``planes=False``: ``(key, ck)``, the colour only inside ``ck`` and the key as a plane."""
+    ``planes=False``: ``ck`` alone (the colour and the key only inside it)."""
     if n % BLOCK:
         rgb = finite3(m, dr.unravel(m.Array3f, flat))
         return rgb if valid is None else dr.select(valid, rgb, 0.0)
@@ -97,7 +97,7 @@ def upload_rgb(m, flat, n: int, valid=None, z=None, planes: bool = True):
     zz = dr.gather(m.ArrayXf, z, lane, shape=(BLOCK, L))
     key = [dr.select(ok[i], zz[i], -1.0) for i in range(BLOCK)]
     ck = dr.ravel(m.ArrayXf(*[x for i in range(BLOCK) for x in (ch[0][i], ch[1][i], ch[2][i], key[i])]))
-    return (rgb if planes else dr.ravel(m.ArrayXf(*key))), ck
+    return (rgb, ck) if planes else ck
 
 
 # =================================================================================== the whole tree
@@ -149,21 +149,20 @@ def _colour(ctx: Context, flat, valid, z=None, planes: bool = True):
 
 def _child_node(ctx: Context, mats: MaterialArrays, event: str, parent: OldNode, up, leaf: bool = False) -> OldNode:
     """Stage 3 on an uploaded child ``(rgb, z, valid, material)`` of the decoded ``parent``.
-    ``leaf`` (and N a multiple of 8): its position, colour and direction only inside its packets
-    ``pk`` and ``ck`` (no consumer of the prepared tree reads them field by field;
-    :func:`full_node` forms them again where one does)."""
+    ``leaf`` (and N a multiple of 8): its position, colour and key only inside its packets ``pk``
+    and ``ck``, and no direction or ``inside`` (no consumer of the prepared tree reads them field by
+    field; :func:`full_node` forms them again where one does)."""
     rgb, z, valid, mat = up
     valid = valid & (z > 0.0) & ~dr.isnan(z)
     P, d, inf, inside, ok = specular_positions(ctx, mats, event, parent, z, valid)
     valid = ok  # (``ok`` includes ``valid``; the same variable as ``inf``'s and ``P``'s, evaluated once)
     if leaf and ctx.n % BLOCK == 0:
-        # one kernel: the direction, the masks and (P, key) interleaved; the key then as a plane
-        # with the colour's packets (no P, dir_in or rgb planes: 36 bytes per pixel less)
+        # one kernel: the direction, the masks and (P, key) interleaved; then the colour's packets
+        # (no P, dir_in, rgb, key or inside planes: 41 bytes per pixel less)
         pk = interleave(ctx.m, [P.x, P.y, P.z, dr.select(valid, z, -1.0)])
-        ctx.mark("specular_positions", valid, inf, inside, pk)
-        key, ck = _colour(ctx, rgb, valid, z, planes=False)
-        return OldNode(valid=valid, key=key, z=z, inf=inf, P=None, dir_in=None, rgb=None, material=mat,
-                       inside=inside, pk=pk, ck=ck)
+        ctx.mark("specular_positions", valid, inf, pk)
+        ck = _colour(ctx, rgb, valid, z, planes=False)
+        return OldNode(valid=valid, key=None, z=z, inf=inf, P=None, dir_in=None, rgb=None, material=mat, pk=pk, ck=ck)
     ctx.mark("specular_positions", d, valid)  # (the colour's upload reads the mask)
     if ctx.n % BLOCK == 0:
         rgb, ck = _colour(ctx, rgb, valid, z)
@@ -327,16 +326,20 @@ def composite_of(m, comp_k, n: int):
 
 
 def full_node(ctx: Context, mats: MaterialArrays, nodes: dict, p: str) -> OldNode:
-    """Node ``p`` of a decoded tree with every field: a leaf child keeps its ``P`` and ``rgb`` only
-    in its packets ``pk`` and ``ck`` and no ``dir_in`` (:func:`_child_node`); here they are lazy
-    reads of the packets and the direction formed again from the parent's fields, as the decode
-    formed it (the same bits). Other nodes are returned as they are."""
+    """Node ``p`` of a decoded tree with every field: a leaf child keeps its ``P``, ``rgb`` and
+    ``key`` only in its packets ``pk`` and ``ck`` and no ``dir_in`` or ``inside``
+    (:func:`_child_node`); here they are lazy reads of the packets and the direction and side formed
+    again from the parent's fields, as the decode formed them (the same bits). Other nodes are
+    returned as they are."""
     nd = nodes[p]
     if nd.P is not None or nd.pk is None:
         return nd
+    m, n = ctx.m, ctx.n
     par = nodes[parent_of(p)]
-    d, _, _ = specular_direction(ctx, mats, p[-1], par.dir_in, par.normal, par.material, par.inside, par.valid)
-    return replace(nd, P=_packet3(ctx.m, nd.pk, ctx.n), rgb=_packet3(ctx.m, nd.ck, ctx.n), dir_in=d)
+    d, _, inside = specular_direction(ctx, mats, p[-1], par.dir_in, par.normal, par.material, par.inside, par.valid)
+    key = dr.gather(m.Float, nd.ck, dr.arange(m.UInt32, n) * 4 + 3)
+    return replace(nd, P=_packet3(m, nd.pk, n), rgb=_packet3(m, nd.ck, n), dir_in=d, key=key,
+                   inside=inside)
 
 
 def leaf_specular(ctx: Context, mats: MaterialArrays, dec: Decoded, window_deg: float) -> dict:

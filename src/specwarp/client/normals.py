@@ -327,7 +327,7 @@ def _block_normals(m, width, height, P, valid, inf, material, dir_in, used, radi
     taps = gaussian_kernel(radius, sigma)
     good = valid & ~inf
     matg = dr.select(good, material if material is not None else m.UInt32(0), NO_MAT)
-    dr.eval(matg)
+    dr.eval(matg, used)  # (one kernel: both read the node's validity and material)
     act_v = act_h = None
     if used is not None:
         # the column pass reads rows ± radius; a used pixel's taps read the 3×3 around it

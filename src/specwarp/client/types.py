@@ -30,10 +30,10 @@ class OldNode:
         z: ray length from the parent hit (+inf = environment).
         inf: ``z == +inf``. P: world position of the hit, or the unit ray direction where ``inf``.
         dir_in: unit direction of the ray that hit it. rgb: radiance.
-            A leaf child (N a multiple of 8) has ``P``, ``dir_in`` and ``rgb`` None: its position
-            and colour lie only in ``pk`` and ``ck``, which the warps read (36 bytes per pixel
-            fewer written); :func:`specwarp.client.decode.full_node` forms all three (the same
-            bits) where a reader wants them field by field (the ``diffuse`` baseline).
+            A leaf child (N a multiple of 8) has ``P``, ``dir_in``, ``rgb``, ``key`` and ``inside``
+            None: its position, colour and key lie only in ``pk`` and ``ck``, which the warps read
+            (41 bytes per pixel fewer written); :func:`specwarp.client.decode.full_node` forms all
+            five (the same bits) where a reader wants them field by field (the ``diffuse`` baseline).
         material: material index (internal nodes, else None).
         normal: unit normal facing against ``dir_in`` (internal nodes, else None).
         inside: the node's ray travels inside a dielectric (odd number of refractions).
