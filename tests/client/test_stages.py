@@ -264,3 +264,72 @@ def test_frozen_replay_equals_instrumented(mirror, method):
             assert ra.converged == pytest.approx(rb.converged) and ra.iterations == pytest.approx(rb.iterations)
     rec = b.ctx.recordings
     assert all(f.n_recordings <= 2 for f in rec.values()), {k: f.n_recordings for k, f in rec.items()}
+
+
+
+def _refraction_point_np(eye, w, n, q, eta):
+    """The reference of ``specular_solve.refraction_point`` in float64: bisection of Snell's law in
+    the plane of incidence (60 halvings)."""
+    H = np.einsum("ij,ij->i", eye - w, n)
+    D = np.einsum("ij,ij->i", w - q, n)
+    fe = eye - H[:, None] * n
+    a = q + D[:, None] * n - fe
+    L = np.linalg.norm(a, axis=1)
+    lo, hi = np.zeros_like(L), L.copy()
+    for _ in range(60):
+        s = 0.5 * (lo + hi)
+        f = eta * s / np.hypot(s, H) - (L - s) / np.hypot(L - s, D)
+        lo, hi = np.where(f < 0, s, lo), np.where(f < 0, hi, s)
+    return fe + (0.5 * (lo + hi) / L)[:, None] * a
+
+
+def test_refraction_point_obeys_snell(backend_name):
+    """The T solve's specular start (``specular_solve.refraction_point``) against its float64
+    reference and Snell's law: random planes, eyes above, points below, into water and out of glass
+    and through a thin dielectric (η 1). Started, as the warp does, from the point where a nearby
+    eye (2 % of the distance away: the new view) sees the same point, the default 3 Newton steps
+    land within 5e-5 of the distance (all but one of 4000 within 1e-6); from anywhere on the
+    plane, 40 steps (the bisection's bracket) land within 1e-6. The eye's ray through it refracts (``kernels.refract``) towards the point."""
+    from specwarp import backend
+    from specwarp.client.kernels import refract
+    from specwarp.client.specular_solve import refraction_point
+
+    m = backend.dr_module()
+    rng = np.random.default_rng(3)
+    k = 4000
+    n = rng.normal(size=(k, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    t1 = np.cross(n, rng.normal(size=(k, 3)))
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(n, t1)
+    c = rng.uniform(-2, 2, size=(k, 3))
+
+    def at(a, b, h):  # a point a·t1 + b·t2 at height h over the plane (c, n)
+        return c + a[:, None] * t1 + b[:, None] * t2 + h[:, None] * n
+
+    eye = at(rng.uniform(-4, 4, k), rng.uniform(-4, 4, k), rng.uniform(0.5, 6, k))
+    q = at(rng.uniform(-3, 3, k), rng.uniform(-3, 3, k), -rng.uniform(0.05, 3, k))
+    eta = np.where(rng.uniform(size=k) < 0.5, 1 / 1.33, 1.5)
+    eta[::7] = 1.0
+    dist = np.linalg.norm(q - eye, axis=1, keepdims=True)
+    eye_new = eye + 0.02 * dist * rng.normal(size=(k, 3)) / np.sqrt(3)
+    eye_new += np.maximum(0.1 - np.einsum("ij,ij->i", eye_new - c, n), 0)[:, None] * n  # (above the plane)
+    ref = _refraction_point_np(eye, c, n, q, eta)
+    A = lambda a: m.Array3f(*(m.Float(a[:, j].astype(np.float32)) for j in range(3)))  # noqa: E731
+    E = m.Float(eta.astype(np.float32))
+    back = lambda x: np.stack([np.asarray(x[j].numpy()) for j in range(3)], 1).astype(np.float64)  # noqa: E731
+    far = at(rng.uniform(-5, 5, k), rng.uniform(-5, 5, k), 0 * eta)
+    for start, steps in ((_refraction_point_np(eye_new, c, n, q, eta), 3), (far, 40)):
+        x, ok = refraction_point(A(eye), A(start), A(n), A(q), E, steps)
+        xs = back(x)
+        assert np.asarray(ok.numpy()).all()
+        tol = 5e-5 if steps == 3 else 1e-6  # (of the distance eye-point: 0.003 deg at most)
+        assert (np.linalg.norm(xs - ref, axis=1) / dist[:, 0]).max() < tol, steps
+    v = (xs - eye) / np.linalg.norm(xs - eye, axis=1, keepdims=True)
+    t, no_tir = refract(A(v), A(n), E)
+    to_q = (q - xs) / np.linalg.norm(q - xs, axis=1, keepdims=True)
+    assert np.asarray(no_tir.numpy()).all()
+    assert np.linalg.norm(back(t) - to_q, axis=1).max() < 1e-4
+    # a point above the plane: no such point
+    _, bad = refraction_point(A(eye), A(c), A(n), A(2 * c - q), E)
+    assert not np.asarray(bad.numpy()).any()

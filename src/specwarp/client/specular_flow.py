@@ -14,7 +14,8 @@ from .kernels import CamParams, MaterialArrays, angle_deg
 from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG, LEAF_EDGE_PX
 from .parallax import normal_turn, parallax_deg, parallax_px, refracted_sub, unsure_at, warped_normal_turn
 from .specular_solve import (GN_TOL_DEG, _direction_at, _direction_from_taps, _direction_jacobian,
-                             _direction_jacobian_from_taps, _start_jacobian, solve_gd, solve_gn)
+                             _direction_jacobian_from_taps, _start_jacobian, flat_parent, refracted_start, refraction_eta,
+                             solve_gd, solve_gn)
 from .taps import TAU_ACROSS, TAU_DIFFUSE, TAU_SPECULAR, Taps
 from .types import Array2f, Array3f, Bool, NewNode, OldNode, UInt32
 from .context import Context
@@ -22,10 +23,11 @@ from .packets import gather as packed_at, put as put_packed
 
 
 def initial_guess(ctx: Context, cam_old: CamParams, old: OldNode, event: str, w, n, v, omega, p_d, active,
-                  jacobian: bool = False, done_deg: float | None = None, out: dict | None = None):
+                  jacobian: bool = False, done_deg: float | None = None, out: dict | None = None, refr=None):
     """The blended initial guess of docs/conventions.md §4: the diffuse guess ``p_d`` and a specular guess
     (reflection: mirror ``w + Z_s·ω`` about the tangent plane (w, n) and project it into the old
-    camera; refraction: project ``w + Z_s·v`` as if η = 1), blended with
+    camera; refraction: :func:`~specwarp.client.specular_solve.refracted_start` with ``refr``, its
+    ``(eta_rel, flat)``), blended with
     ``λ = 1 − Δd/(Δd + Δs)``. Returns the best of {blend, p_d, p_s}: ``(p0, Δ0, d0, ok0)`` with the
     direction ``d0`` found there; with ``jacobian`` (and ``done_deg``), also ``(jx0, jy0)``: the
     analytic derivatives of the direction there (:func:`_direction_jacobian`), read from the same
@@ -43,8 +45,7 @@ def initial_guess(ctx: Context, cam_old: CamParams, old: OldNode, event: str, w,
         q = q - 2.0 * dr.dot(q - w, n) * n
         dq = omega - 2.0 * dr.dot(omega, n) * n
     else:
-        q = w + zs * v
-        dq = v
+        q, dq = refracted_start(cam_old.eye, w, n, v, omega, zs, *(refr or (None, None))), v
     xs, ys, _, front = cam_old.project(q)
     xd, yd, front_d = cam_old.project_dir(dq)
     p_s = m.Array2f(dr.select(zs_inf, xd, xs), dr.select(zs_inf, yd, ys))
@@ -146,18 +147,19 @@ def compact_lanes(m, n_pix: int, mats: MaterialArrays, event: str, parent: NewNo
                  inside=at("inside", m.Bool), p_d=at("loc", m.Array2f), sibling_needed=sib_needed)
 
 
-def _solve(ctx: Context, cam_old, old, event, ln: Lanes, omega, act, solver, max_iter, px_tol, ig_out):
+def _solve(ctx: Context, cam_old, old, event, ln: Lanes, omega, act, solver, max_iter, px_tol, ig_out, refr=None):
     """The initial guess and the solver on the active lanes: ``(p, Δ, iterations)``."""
     if solver == "gd":
         p0, e0, d0, ok0 = initial_guess(ctx, cam_old, old, event, ln.w, ln.n, ln.v, omega, ln.p_d, act,
-                                        out=ig_out)
+                                        out=ig_out, refr=refr)
         dr.eval(p0, e0, omega, ln.w, act)
         return solve_gd(ctx, old, ln.w, omega, p0, e0, act, max_iter)
     if solver == "gn":
         # the best of the three starts; the solver's first fetch re-reads it with its Jacobian
         # (measured: a lighter start — the blend alone, one fetch less — cost 0.4 dB on glass-slab)
         p0, e0, d0, ok0, jx0, jy0 = initial_guess(ctx, cam_old, old, event, ln.w, ln.n, ln.v, omega,
-                                                  ln.p_d, act, jacobian=True, done_deg=GN_TOL_DEG, out=ig_out)
+                                                  ln.p_d, act, jacobian=True, done_deg=GN_TOL_DEG, out=ig_out,
+                                                  refr=refr)
         return solve_gn(ctx, old, ln.w, omega, p0, e0, act, max_iter, GN_TOL_DEG, px_tol=px_tol,
                         start=(d0, jx0, jy0, ok0))
     raise ValueError(solver)  # validated at the boundary
@@ -355,7 +357,9 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
             act = act & ~use_par  # (not ``&=``: that would change ``ln.act`` in place)
     act = act & ok
     ig_out = {}  # receives the Δ of the parent flow's candidate and the child's Z_s there
-    p, e, it = _solve(ctx, cam_old, old, event, ln, omega, act, solver, max_iter, px_tol, ig_out)
+    refr = None if event != "T" else (refraction_eta(mats, ln.mat, ln.inside, act),
+                                      flat_parent(ctx, parent, ln.idx, ln.n, act))
+    p, e, it = _solve(ctx, cam_old, old, event, ln, omega, act, solver, max_iter, px_tol, ig_out, refr)
     conv, cand, taps, leaf_ck = _candidates(ctx, mats, old, p, e, act, eps_deg, fallback_deg)
     rgb = dr.select(cand, _colour_at(m, taps, old, leaf_ck), 0.0)
     if old.material is None and cam_new is not None:

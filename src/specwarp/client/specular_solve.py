@@ -9,7 +9,8 @@ import math
 
 import drjit as dr
 
-from .kernels import angle_deg
+from .kernels import KIND_THIN, angle_deg
+from .packets import gather as packed_at
 from .taps import TAU_SPECULAR, Taps
 from .types import OldNode
 from .context import Context
@@ -32,6 +33,87 @@ GN_MAX_ITER = 6
 
 #: ``gn`` stops a lane below this Δ (degrees)
 GN_TOL_DEG = 0.01
+
+
+#: Newton steps of :func:`refraction_point` (from the new view's own point: on pool at 3 % sideways
+#: its error after 3 steps is below float32's resolution)
+REFRACT_NEWTON = 3
+
+
+def refraction_point(eye, w, n, q, eta_rel, steps: int = REFRACT_NEWTON):
+    """The point ``x`` of the tangent plane ``(w, n)`` (``n`` facing ``eye``) where a ray from
+    ``eye`` refracts (relative IOR ``eta_rel = n1/n2``) towards ``q`` below it: ``(x, ok)``, ``ok``
+    where ``eye`` lies above the plane and ``q`` below. Snell's law in the plane of incidence,
+    ``η·s/√(s² + H²) = (L − s)/√((L − s)² + D²)`` (``H``, ``D`` the heights of ``eye`` and ``q``
+    over the plane, ``L`` the distance between their feet, ``s`` the distance of ``x`` from the
+    eye's): its left minus right side rises monotonically in ``s`` over ``[0, L]``, so Newton's
+    method from ``w`` (the new view's own point) keeps a bracket of the root and bisects where a
+    step would leave it."""
+    H = dr.dot(eye - w, n)
+    D = dr.dot(w - q, n)
+    fe = eye - H * n
+    a = (q + D * n) - fe
+    L = dr.norm(a)
+    u = a * dr.rcp(dr.maximum(L, 1e-30))
+    s = dr.clip(dr.dot(w - fe, u), 0.0, L)
+    lo, hi = dr.zeros(type(L), dr.width(L)), L
+    h2, d2 = H * H, D * D
+    for _ in range(steps):
+        r1 = dr.rsqrt(dr.maximum(s * s + h2, 1e-30))
+        t = L - s
+        r2 = dr.rsqrt(dr.maximum(t * t + d2, 1e-30))
+        f = eta_rel * s * r1 - t * r2
+        fp = eta_rel * h2 * r1 * r1 * r1 + d2 * r2 * r2 * r2
+        lo, hi = dr.select(f < 0.0, s, lo), dr.select(f < 0.0, hi, s)
+        sn = s - f * dr.rcp(dr.maximum(fp, 1e-30))
+        s = dr.select((sn >= lo) & (sn <= hi), sn, 0.5 * (lo + hi))
+    return fe + s * u, (H > 0.0) & (D > 0.0)
+
+
+#: the most a refracting parent's warped normal may turn towards its right and lower neighbours
+#: (degrees per new pixel) for the T solve's start to take its tangent plane for the interface
+#: (:func:`refracted_start`); elsewhere (a small ball, a rim) the paper's start, as if η = 1.
+#: Measured (benchmarks/unseen_scenes.py, 320×180): without the gate one pixel of small-glass's
+#: eight solved T lanes at 3 % sideways moved 4.5 px, its 2×2 specular gain −0.05 -> −0.12
+REFRACT_FLAT_DEG = 0.5
+
+
+def flat_parent(ctx: Context, parent, idx, n, active, max_deg: float = REFRACT_FLAT_DEG):
+    """Where the warped ``parent``'s normal at the lanes' pixels ``idx`` (``n``) turns by less than
+    ``max_deg`` towards the normals of the right and the lower neighbour (left, upper in the last
+    column, row): one packet load each (:func:`specwarp.client.packets.gather`)."""
+    m, width, height = ctx.m, ctx.width, ctx.height
+    right = dr.select(idx % width + 1 < width, idx + 1, idx - 1)
+    down = dr.select(idx // width + 1 < height, idx + width, idx - width)
+    cos_max = math.cos(math.radians(max_deg))
+    flat = m.Bool(active)
+    for j in (right, down):
+        flat &= dr.dot(n, packed_at(m, parent, "normal", m.Array3f, j, active)) >= cos_max
+    return flat
+
+
+def refracted_start(eye, w, n, v, omega, zs, eta_rel=None, flat=None):
+    """The T solve's specular start, to be projected into the old camera: on the lanes ``flat``
+    (:func:`flat_parent`), the point of the tangent plane ``(w, n)`` where the old eye's ray
+    refracts towards ``w + Z_s·ω`` (:func:`refraction_point`, ``eta_rel`` from
+    :func:`refraction_eta`), exact on a planar interface; elsewhere, without ``eta_rel``, or where
+    the old eye is not above the plane, ``w + Z_s·v`` (the paper's, as if η = 1). (A point at
+    infinity projects the direction ``v``: on a plane the old ray of that direction refracts into
+    ``ω``.) Measured on pool, 320×180, 3 % sideways: the T solve's mean iterations 1.39 -> 0.62; at
+    1280×720 the blend's fetch runs in 30 % of the SIMD packets instead of all."""
+    q = w + zs * v
+    if eta_rel is None:
+        return q
+    x, ok = refraction_point(eye, w, n, w + zs * omega, eta_rel)
+    return dr.select(ok & flat, x, q)
+
+
+def refraction_eta(mats, mat, inside, active):
+    """The relative IOR ``n1/n2`` of a refraction at material ``mat`` (as
+    :func:`specwarp.client.decode.specular_direction`: ``η`` inside the medium, else ``1/η``; 1 for
+    a thin dielectric, which transmits undeviated)."""
+    eta = mats.eta_of(mat, active)
+    return dr.select(mats.kind_of(mat, active) == KIND_THIN, 1.0, dr.select(inside, eta, dr.rcp(eta)))
 
 
 def _direction_at(ctx: Context, old: OldNode, w, p, active):
