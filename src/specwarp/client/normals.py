@@ -4,25 +4,35 @@
 
 The same arithmetic as :func:`raw_normals` and
 :func:`blur_normals`, in the same order, so the normals are bit-identical
-(tested); only the memory access changes. Two kernels per node:
+(tested); only the memory access changes. Three kernels per node:
 
-1. **raw + horizontal** (:func:`_raw_and_row_blur`): the raw cross products of the pixels a
-   block's 7-tap row window needs (from the packets of the block and its two row neighbours on
-   the rows above, at and below), then the row pass of the blur. Writes the row-blurred normal,
-   the raw normal and ``matok`` (the material index where the raw normal exists, else
-   ``NO_MAT``: the validity and the same-material test in one UInt32).
-2. **vertical** (:func:`_column_blur`): the column pass from the 7 row-aligned packets above and
+1. **raw** (:func:`_raw_pass`): the raw cross products of the block's 8 pixels (from the packets
+   of the block and its two row neighbours on the rows above, at and below). Writes the raw
+   normal and ``matok`` (the material index where the raw normal exists, else ``NO_MAT``: the
+   validity and the same-material test in one UInt32).
+2. **horizontal** (:func:`_row_blur`): the row pass of the blur from the raw normals and
+   ``matok`` of the block and its two row neighbours. Until 2026-12-18 one kernel formed the raw
+   normals and the row pass together, each block forming the 10 raw normals per half its 7-tap
+   window reads (2.5 per pixel); formed once per pixel and read back: 720p pool, one thread,
+   6.66 -> 3.59 + 2.06 ms (minima, load 6.7).
+3. **vertical** (:func:`_column_blur`): the column pass from the 7 row-aligned packets above and
    below, then the normalisation and the orientation against ``dir_in``.
 
-Both passes run on the block's two halves of 4 pixels one after the other (16-byte packets):
+Each pass runs on the block's two halves of 4 pixels one after the other (16-byte packets):
 a lane's live values for 8 pixels (positions, normals, masks of 3 or 7 rows) are far more than
 AVX2's 16 registers, and the halves spill less (720p pool, one thread: 6.7 + 9.0 -> 6.5 + 8.2 ms).
+Tried (720p pool, minima, load 6.7): lanes of 4 pixels (twice the lanes, so twice Dr.Jit's work
+items of 16 384 lanes, whose few with the non-diffuse pixels one thread may take alone: 8 % more
+operations, no gain resolved); the block rows permuted in chunks of 8 so that every work item holds
+a share of the image (the column pass 8.0 -> 11.0 ms with one thread: its 7-row windows no longer
+in the cache).
 
 ``used`` (optional Bool image): the pixels whose normal something reads at that very pixel (the
 specular positions and Fresnel weights: the non-diffuse pixels). A fetch reads the bilinear taps
 around a location whose nearest tap is used, so the normals are formed on the 3×3 dilation of
-``used`` (block-wise: whole blocks within one row and one block of a used pixel), and the row pass
-on the blocks the column pass reads; every other block skips both passes (a symbolic ``if``: SIMD
+``used`` (block-wise: whole blocks within one row and one block of a used pixel), the row pass
+on the blocks the column pass reads and the raw normals on those and their row neighbours; every
+other block skips the passes (a symbolic ``if``: SIMD
 packets of such blocks branch around the loads and the arithmetic) and gets ``-dir_in``. So every
 normal a warp can read is the same as without ``used``.
 
@@ -129,6 +139,15 @@ class _Blocks:
         xt = m.ArrayXu if isinstance(vals[0], m.UInt32) else m.ArrayXf
         return dr.ravel(xt(*vals))
 
+    def beside(self, act):
+        """The block mask ``act`` (evaluated) or that of a row neighbour (lazy: formed in the kernel
+        that reads it; gathers at clamped indices, unmasked)."""
+        out = act
+        for db in (-1, 1):
+            xx = dr.clip(self.bx + db, 0, self.Wb - 1)
+            out = out | (dr.gather(self.m.Bool, act, self.m.UInt32(self.by * self.Wb + xx)) & self.inb(0, db))
+        return out
+
 
 def _and(a, b):
     if a is True:
@@ -173,53 +192,69 @@ def _blur_tap(acc, use, wk, n_j, dp, n_c, k, linear):
     return ll_add(acc, use, wk, k, n_j, linear)
 
 
-def _raw_and_row_blur(m, B: _Blocks, P, matg, dir_in, taps, active, central, linear):
-    """Kernel 1: returns flat images ``(hb Array3f, rn Array3f, matok UInt32)``."""
-    R = (len(taps) - 1) // 2
+def _raw_pass(m, B: _Blocks, P, matg, dir_in, active, central):
+    """Kernel 1: the raw normals of the block's 8 pixels (from the packets of the block and its two
+    row neighbours on the rows above, at and below): flat images ``(rn Array3f, matok UInt32)``."""
 
     def half(h):
-        # the block's 4 pixels of half ``h`` (columns 8 + 4·h ..), from 16-byte packets: the raw
-        # normals of the 10 columns their row window needs (some formed by both halves), fewer
-        # values live at a time than for all 8 pixels (fewer spilled registers)
+        # the block's 4 pixels of half ``h`` (columns 8 + 4·h ..), from 16-byte packets (fewer
+        # values live at a time than for all 8 pixels: fewer spilled registers)
         g0, gu, gd = (B.row_part(m.UInt32, matg, dy, h) for dy in (0, -1, 1))
         P0, Pu, Pd = (B.row_part3(P, dy, h) for dy in (0, -1, 1))
-        d0 = B.row_part3(dir_in, 0, h)
         lo = BLOCK + 4 * h
-        raw = {}
-        for r in range(lo - R, lo + 4 + R):
-            raw[r] = _raw_at(m, B, r, g0, gu, gd, P0, Pu, Pd, d0, central)
-        matok = {r: dr.select(raw[r][1], g0[r], NO_MAT) for r in raw}
-        hb = []
-        for r in range(lo, lo + 4):
-            n_c, ok_p = raw[r]
-            acc = ll_zero(m, B.L)
-            for k, wk in zip(range(-R, R + 1), taps):
-                j = r + k
-                use = _and(B.col_in(j), ok_p & (matok[j] == matok[r]))
-                acc = _blur_tap(acc, use, wk, raw[j][0], P0[j] - P0[r], n_c, k, linear)
-            hb.append(local_linear(acc, linear))
-        return hb, [raw[r][0] for r in range(lo, lo + 4)], [matok[r] for r in range(lo, lo + 4)]
+        d0 = dict(zip(range(lo, lo + 4), B.load3(dir_in, 0, part=h)))
+        raw = [_raw_at(m, B, r, g0, gu, gd, P0, Pu, Pd, d0, central) for r in range(lo, lo + 4)]
+        return [n for n, _ in raw], [dr.select(ok, g0[r], NO_MAT) for r, (_, ok) in zip(range(lo, lo + 4), raw)]
 
     def compute():
-        if R > 4 or PARTS != 2:  # (the halves' windows hold radius 4 at most)
-            raise ValueError("block normals: radius > 4")
-        (hb0, rn0, mo0), (hb1, rn1, mo1) = half(0), half(1)
-        hb, rn, mo = hb0 + hb1, rn0 + rn1, mo0 + mo1
-        outs = [hb[i][c] for c in range(3) for i in range(BLOCK)]
-        outs += [rn[i][c] for c in range(3) for i in range(BLOCK)]
-        outs += mo
-        return tuple(outs)
+        (rn0, mo0), (rn1, mo1) = half(0), half(1)
+        rn, mo = rn0 + rn1, mo0 + mo1
+        return tuple([rn[i][c] for c in range(3) for i in range(BLOCK)] + mo)
 
     if active is None:
         outs = compute()
     else:
         def skip():
             z = dr.zeros(m.Float, B.L)
-            return tuple([z] * (6 * BLOCK)) + tuple([dr.full(m.UInt32, NO_MAT, B.L)] * BLOCK)
+            return tuple([z] * (3 * BLOCK)) + tuple([dr.full(m.UInt32, NO_MAT, B.L)] * BLOCK)
 
-        outs = dr.if_stmt(args=(), cond=active, true_fn=compute, false_fn=skip, label="normals: raw + rows")
-    st = [B.store(list(outs[i * BLOCK:(i + 1) * BLOCK])) for i in range(7)]
-    return m.Array3f(st[0], st[1], st[2]), m.Array3f(st[3], st[4], st[5]), st[6]
+        outs = dr.if_stmt(args=(), cond=active, true_fn=compute, false_fn=skip, label="normals: raw")
+    st = [B.store(list(outs[i * BLOCK:(i + 1) * BLOCK])) for i in range(4)]
+    return m.Array3f(st[0], st[1], st[2]), st[3]
+
+
+def _row_blur(m, B: _Blocks, P, rn, matok, taps, active, linear):
+    """Kernel 2: the row pass of the blur from the raw normals of the block and its two row
+    neighbours (formed on every block the window reaches): the flat image ``hb`` (Array3f)."""
+    R = (len(taps) - 1) // 2
+
+    def half(h):
+        rk = B.row_part3(rn, 0, h)
+        mk = B.row_part(m.UInt32, matok, 0, h)
+        P0 = B.row_part3(P, 0, h)
+        hb = []
+        for r in range(BLOCK + 4 * h, BLOCK + 4 * h + 4):
+            ok_p = mk[r] != NO_MAT  # (``matok`` holds the material exactly where the raw normal exists)
+            acc = ll_zero(m, B.L)
+            for k, wk in zip(range(-R, R + 1), taps):
+                j = r + k
+                use = _and(B.col_in(j), ok_p & (mk[j] == mk[r]))
+                acc = _blur_tap(acc, use, wk, rk[j], P0[j] - P0[r], rk[r], k, linear)
+            hb.append(local_linear(acc, linear))
+        return hb
+
+    def compute():
+        if R > 4 or PARTS != 2:  # (the halves' windows hold radius 4 at most)
+            raise ValueError("block normals: radius > 4")
+        hb = half(0) + half(1)
+        return tuple(hb[i][c] for c in range(3) for i in range(BLOCK))
+
+    if active is None:
+        outs = compute()
+    else:
+        outs = dr.if_stmt(args=(), cond=active, true_fn=compute,
+                          false_fn=lambda: tuple([dr.zeros(m.Float, B.L)] * (3 * BLOCK)), label="normals: rows")
+    return m.Array3f(*(B.store(list(outs[c * BLOCK:(c + 1) * BLOCK])) for c in range(3)))
 
 
 def _column_blur(m, B: _Blocks, P, hb, rn, matok, dir_in, taps, active, linear):
@@ -328,12 +363,16 @@ def _block_normals(m, width, height, P, valid, inf, material, dir_in, used, radi
     good = valid & ~inf
     matg = dr.select(good, material if material is not None else m.UInt32(0), NO_MAT)
     dr.eval(matg, used)  # (one kernel: both read the node's validity and material)
-    act_v = act_h = None
+    act_v = act_h = act_r = None
     if used is not None:
-        # the column pass reads rows ± radius; a used pixel's taps read the 3×3 around it
+        # the column pass reads rows ± radius; a used pixel's taps read the 3×3 around it; the row
+        # pass reads the raw normals of the blocks beside it
         act_v, act_h = _block_masks(m, B, used, 1, 1 + radius)
-    hb, rn, matok = _raw_and_row_blur(m, B, P, matg, dir_in, taps, act_h, central, linear)
-    dr.eval(hb, rn, matok)
+        act_r = B.beside(act_h)
+    rn, matok = _raw_pass(m, B, P, matg, dir_in, act_r, central)
+    dr.eval(rn, matok)
+    hb = _row_blur(m, B, P, rn, matok, taps, act_h, linear)
+    dr.eval(hb)
     return _column_blur(m, B, P, hb, rn, matok, dir_in, taps, act_v, linear)
 
 
