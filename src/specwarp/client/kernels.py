@@ -131,6 +131,16 @@ def sum1(m, x, active=True):
     return buf
 
 
+def lane_sums(m, need, got, iters=None) -> dict:
+    """A node's named statistics over its lanes or pixels (1-entry Floats, :func:`sum1`): ``need``
+    (where it is needed), ``got`` (found there) and, with ``iters``, ``it_sum`` (its solver
+    iterations summed where needed); integer sums, exact in float32 below 2^24 in any order."""
+    out = {"need": sum1(m, 1.0, need), "got": sum1(m, 1.0, got)}
+    if iters is not None:
+        out["it_sum"] = sum1(m, iters, need)
+    return out
+
+
 def finite3(m, rgb):
     """``rgb`` (Array3f) with its non-finite channel values set to 0 (the NaN guard of an upload
     and of a warp's output image)."""

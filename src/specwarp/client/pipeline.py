@@ -29,7 +29,7 @@ from .context import Context
 from .decode import composite_of, full_node
 from .diffuse_flow import diffuse_flow, warp_diffuse_child, warp_root
 from .holes import push_pull
-from .kernels import CamParams, MaterialArrays, finite3, sum1
+from .kernels import CamParams, MaterialArrays, finite3, lane_sums, sum1
 from .options import WarpOptions
 from .packets import gather as packed_at, pack, unpack
 from .specular_flow import specular_flow
@@ -120,7 +120,9 @@ class Stages:
                            px_tol=opts.px_tol, leaf=leaf, share=share, sibling=sibling, parent_delta=parent_delta,
                            cam_new=inp.cam_new, fallback_deg=opts.fallback_deg, agree_px=opts.agree_px,
                            agree_mode=opts.agree_mode)
-        ctx.mark(f"specular_flow.{p}", nw.valid, nw.converged, *_outputs(nw))
+        if nw.stats is not None:  # (no dr.compress in this stage: the R sibling's statistics join T's kernel)
+            nw.stats.update({"sibling." + k: v for k, v in _lane_stats(m, method, sibling, sibling.lanes).items()})
+        ctx.mark(f"specular_flow.{p}", nw.valid, nw.converged, *_outputs(nw), *(nw.stats or {}).values())
         return nw
 
     def finish(self, ctx: Context, opts: WarpOptions, inp: StageInputs, nodes_new: dict, filled: dict | None,
@@ -190,6 +192,13 @@ def _composite(ctx: Context, opts: WarpOptions, inp: StageInputs, nodes_new: dic
     return push_pull(ctx, img, rootw.valid)  # its finest level stays lazy: fused below
 
 
+def _lane_stats(m, method: str, nw, lanes) -> dict:
+    """:func:`~specwarp.client.kernels.lane_sums` of a warped child from its outputs at its lanes."""
+    need = dr.gather(m.Bool, nw.needed, lanes)
+    got = need & dr.gather(m.Bool, nw.found(), lanes)
+    return lane_sums(m, need, got, packed_at(m, nw, "iters", m.Float, lanes) if method == "ours" else None)
+
+
 def node_stats(m, method: str, paths, nodes_new) -> dict:
     """The named statistics of one warp of ``ours``/``diffuse`` ({name: 1-entry Float}): ``D.valid``
     (pixels with a root), and per child ``need`` (pixels where it is needed), ``got`` (of those,
@@ -197,20 +206,22 @@ def node_stats(m, method: str, paths, nodes_new) -> dict:
 
     A child solved on compacted lanes (``NewNode.lanes``: every pixel where it is needed is one
     lane) is summed over its lanes: the same integer sums (exact in float32 below 2^24), with a
-    quarter of the atomic adds at 720p (pool; each sum over all pixels cost 0.5 ms there)."""
+    quarter of the atomic adds at 720p (pool; each sum over all pixels cost 0.5 ms there). A T
+    node that reused its R sibling's lanes summed both in its own stage (``NewNode.stats``: no
+    216966-lane kernel of their own at 720p)."""
     out = {"D.valid": sum1(m, 1.0, nodes_new["D"].valid)}
     for p in paths[1:]:
         nw = nodes_new[p]
-        if nw.lanes is not None:
-            need = dr.gather(m.Bool, nw.needed, nw.lanes)
-            got = need & dr.gather(m.Bool, nw.found(), nw.lanes)
-            iters = packed_at(m, nw, "iters", m.Float, nw.lanes) if method == "ours" else None
+        t = nodes_new.get(p[:-1] + "T") if p.endswith("R") else None
+        if nw.stats is not None:
+            st = nw.stats
+        elif t is not None and t.stats is not None and "sibling.need" in t.stats:
+            st = {k[len("sibling."):]: v for k, v in t.stats.items() if k.startswith("sibling.")}
+        elif nw.lanes is not None:
+            st = _lane_stats(m, method, nw, nw.lanes)
         else:
-            need, got, iters = nw.needed, nw.found() & nw.needed, nw.iters
-        out[f"{p}.need"] = sum1(m, 1.0, need)
-        out[f"{p}.got"] = sum1(m, 1.0, got)
-        if method == "ours":
-            out[f"{p}.it_sum"] = sum1(m, iters, need)
+            st = lane_sums(m, nw.needed, nw.found() & nw.needed, nw.iters if method == "ours" else None)
+        out.update({f"{p}.{k}": v for k, v in st.items() if k in ("need", "got", "it_sum")})
     return out
 
 

@@ -10,12 +10,11 @@ from dataclasses import dataclass
 import drjit as dr
 
 from .decode import specular_direction
-from .kernels import CamParams, MaterialArrays, angle_deg
+from .kernels import CamParams, MaterialArrays, angle_deg, lane_sums
 from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG, LEAF_EDGE_PX
 from .parallax import normal_turn, parallax_deg, parallax_px, refracted_sub, unsure_at, warped_normal_turn
-from .specular_solve import (GN_TOL_DEG, _direction_at, _direction_from_taps, _direction_jacobian,
-                             _direction_jacobian_from_taps, _start_jacobian, flat_parent, refracted_start, refraction_eta,
-                             solve_gd, solve_gn)
+from .specular_solve import (GN_TOL_DEG, _direction_at, _direction_from_taps, _direction_jacobian, flat_parent,
+                             _direction_jacobian_from_taps, _start_jacobian, refracted_start, refraction_eta, solve_gd, solve_gn)
 from .taps import TAU_ACROSS, TAU_DIFFUSE, TAU_SPECULAR, Taps
 from .types import Array2f, Array3f, Bool, NewNode, OldNode, UInt32
 from .context import Context
@@ -379,7 +378,8 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     fields = dict(rgb=rgb, iters=it_f, loc=loc, rigid=rigid, hole_naive=hole_naive)
     if parent_delta:  # (Δ only for the flows: a leaf's two packets have no slot left)
         fields.update(delta=delta, delta_parent=dr.select(act, ig_out["e_d"], 1e9))
-    res.lanes = ln.idx  # (the statistics sum over the lanes)
+    res.lanes = ln.idx  # (the statistics sum over the lanes; in this kernel where it holds no dr.compress)
+    res.stats = lane_sums(m, ln.act, ln.act & conv, it_f) if sibling is not None else None
     if share is not None and sibling is None:
         res.sibling_needed = ln.sibling_needed
     if old.material is not None:  # an internal node: its children need its warped geometry

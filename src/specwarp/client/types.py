@@ -124,6 +124,9 @@ class NewNode:
     #: the packed fields (:mod:`specwarp.client.packets`): {"name,name,…": (4N) Float}; those
     #: fields are then None until :func:`~specwarp.client.packets.unpack`
     packets: dict | None = None
+    #: a specular child's statistics summed in its own stage ({name: 1-entry Float},
+    #: ``kernels.lane_sums``; with ``sibling.`` the R sibling's): ``pipeline.node_stats`` takes them
+    stats: dict | None = None
 
     def found(self) -> Bool:
         """Where the node counts as found (``converged``, else ``valid``)."""
