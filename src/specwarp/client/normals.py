@@ -304,8 +304,11 @@ def _column_blur(m, B: _Blocks, P, hb, rn, matok, dir_in, taps, active, linear):
 def _block_masks(m, B: _Blocks, used, reach_v: int, reach_h: int):
     """Per block: whether a used pixel lies within ``reach_v`` rows and one block column of it
     (the column pass), and within ``reach_h`` rows (the row pass). Separable (a block row's
-    dilation by one block, then the rows'), with gathers at clamped indices that need no mask: on
-    AMD's AVX2 CPUs a masked gather is a branch per lane (720p: 3.2 → 0.4 ms)."""
+    dilation by one block, then the rows', ``reach_h``'s as shifted copies of ``reach_v``'s), with
+    gathers at clamped indices that need no mask: on AMD's AVX2 CPUs a masked gather is a branch per
+    lane (720p: 3.2 → 0.4 ms), and a gather of a Bool costs ~0.1 ms per 115 200 lanes with one
+    thread (720p, one thread: the rows' dilations in one kernel of 8 gathers 1.04 ms, as two
+    kernels of 2 each 0.29 + 0.29)."""
     any_ = None
     for v in B.load(m.Bool, used, 0):
         any_ = v if any_ is None else any_ | v
@@ -321,16 +324,17 @@ def _block_masks(m, B: _Blocks, used, reach_v: int, reach_h: int):
 
     row = at(any_, 0, -1) | any_ | at(any_, 0, 1)
     dr.eval(row)
-
-    def near(rows):
-        out = row
-        for dy in range(1, rows + 1):
-            out = out | at(row, -dy, 0) | at(row, dy, 0)
-        return out
-
-    nv = near(reach_v)
-    nh = near(reach_h)
-    dr.eval(nv, nh)
+    nv = row
+    for dy in range(1, reach_v + 1):
+        nv = nv | at(row, -dy, 0) | at(row, dy, 0)
+    dr.eval(nv)
+    # the rows' dilation by ``reach_h`` as shifted copies of ``nv`` (each covers 2·reach_v + 1 rows)
+    span = reach_h - reach_v
+    nh = nv
+    for dy in sorted(set(range(-span, span + 1, 2 * reach_v + 1)) | {span}) if span > 0 else ():
+        if dy:
+            nh = nh | at(nv, dy, 0)
+    dr.eval(nh)
     return nv, nh
 
 
