@@ -34,13 +34,19 @@ CASES = "gold-torus:sideways:0.1,gold-torus:sideways:0.03,silver-torus:sideways:
 
 
 def _scene(name: str, tmp: str):
-    if name == "silver-torus":
-        import unseen_scenes
-
-        return unseen_scenes._silver_torus(tmp)
+    """A built-in or shipped scene by name, else one of ``unseen_scenes.py``'s (either set)."""
+    from specwarp.errors import SceneError
     from specwarp.server import load_scene
 
-    return load_scene(name)
+    try:
+        return load_scene(name)
+    except SceneError:
+        import unseen_scenes
+
+        sets = unseen_scenes.scenes(tmp, "all")
+        if name not in sets:
+            raise
+        return sets[name]
 
 
 def _capture():

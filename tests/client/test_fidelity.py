@@ -270,3 +270,52 @@ def test_forward_move_not_worse_than_naive(curved, name):
         for mask in (spec, None):
             o, n = f(ref, img["ours"], mask), f(ref, img["naive"], mask)
             assert o >= n - 0.1, (f.__name__, mask is None, o, n)
+
+
+def _gold_cube_hall():
+    """A gold cube (flat faces, sharp edges) far down a checker hall under a uniform sky: every
+    reflected ray ends on a diffuse surface or the sky, so a depth-2 tree has no node below R."""
+    from specwarp.server import scene_from_dict
+    from specwarp.server.scenes import blocks as B
+
+    T = B.transform()
+    d = {"type": "scene", "sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.6, 0.7, 0.9]}},
+         "floor": B.plane([0, 0, -6], "+y", [4, 12], B.diffuse(B.checker([0.8, 0.8, 0.75], [0.2, 0.25, 0.35], 16, 48))),
+         "back": B.plane([0, 2, -16], "+z", [4, 2], B.diffuse(B.checker([0.85, 0.3, 0.2], [0.9, 0.9, 0.8], 8, 4))),
+         "left": B.plane([-4, 2, -6], "+x", [12, 2], B.diffuse(B.checker([0.2, 0.5, 0.8], [0.9, 0.9, 0.95], 24, 4))),
+         "cube": {"type": "cube", "to_world": T.translate([-0.5, 0.5, -10.0]) @ T.rotate([0, 1, 0], 30.0) @ T.scale(0.5),
+                  "bsdf": {"type": "conductor", "material": "Au"}}}
+    d.update(B.lights([1.0, 4.0, -6.0], [40.0, 38.0, 34.0]))
+    return scene_from_dict(d, name="gold-cube-hall", camera={"eye": [0.0, 1.3, 0.0], "target": [0.0, 0.4, -10.0], "fov_y_deg": 40.0},
+                           scale=10.0, ambient=(0.2, 0.21, 0.25))
+
+
+@pytest.mark.parametrize("motion,mag", [("head", 1.0), ("sideways", 0.03)])
+def test_childless_reflected_node_at_depth_2_reads_as_the_depth_1_leaf(backend_name, motion, mag):
+    """A reflected internal node whose hit spawns no child is a leaf there, and is read as the
+    depth-1 leaf is, the leaf edge rule included (``specular_flow._across_edges``: across its own
+    depth edges where the parallax is below ``options.LEAF_EDGE_PX``). On a tree without nodes below
+    R the depth-2 warp is the depth-1 warp (to 1e-4), and ours is within 0.1 dB of naive or above
+    it on the specular pixels against the renderer's image (2×2 box filter). Measured (160×90): the
+    head motion, before the rule held for internal nodes, depth 2 differed from depth 1 by up to
+    0.18 (linear RGB) and gained +0.14 dB over naive (specular, unfiltered) against depth 1's
+    +0.42; the unseen scenes' ``far-mirrors`` at depth 2 (320×180) −0.26 -> +0.00."""
+    from specwarp.client import Warper
+    from specwarp.poses.motions import make
+    from specwarp.server import render
+
+    sc = _gold_cube_hall()
+    cam = sc.default_camera(W, H)
+    cam2 = make(motion, sc, mag, width=W, height=H)[-1]
+    warper = Warper(W, H)
+    img = {}
+    for depth in (1, 2):
+        prep = warper.prepare(render(sc, cam, depth=depth).tree)
+        img[depth] = warper.warp(prep, cam2).image
+    assert np.isfinite(img[2]).all()
+    assert float(np.abs(img[2] - img[1]).max()) <= 1e-4
+    new = render(sc, cam2, depth=2)
+    spec = new.tree.root_specular_mask()
+    assert spec.sum() > 150, int(spec.sum())
+    naive = warper.warp(prep, cam2, method="naive").image
+    assert psnr_box2(new.composite, img[2], spec) >= psnr_box2(new.composite, naive, spec) - 0.1

@@ -186,14 +186,8 @@ def _hole_naive(cam_old, cam_new, ln: Lanes, conv, eps_deg: float):
     Δ < ε (unverified: a best candidate with a larger Δ, or a hole that push–pull would fill from
     its neighbours, across silhouettes): 1 where the most parallax the naive value can have against
     any virtual image behind the parent's hit (:func:`~specwarp.client.parallax.parallax_deg`; ``|t|/d`` for a sideways move)
-    is below ``eps_deg``, blended out linearly up to twice that; None without a new camera. Part of the parallax rule (``agree_mode="parallax"``, ``agree_px > 0``).
-
-    Measured (320×180, specular PSNR gain over naive, without -> with this rule): depth 2
-    glass-torus 3% sideways −0.49 -> +0.21, head −1.07 -> −0.23; room-xml 3% −0.74 -> −0.15, head
-    −0.91 -> −0.12; glass-sphere head +0.25 -> +0.65; chrome-sphere head +1.67 -> +1.71; depth 1
-    room-xml 3% −0.08 -> +0.04, head −0.26 -> −0.03; every other row of docs/evaluation_results.md
-    (10% sideways, pure turn, pool, coated floor, showcase) within 0.01 dB. (Applied to holes
-    only, no candidate at all: about a quarter of that.)"""
+    is below ``eps_deg``, blended out linearly up to twice that; None without a new camera. Part of
+    the parallax rule (``agree_mode="parallax"``, ``agree_px > 0``; measured: docs/client.md)."""
     if cam_new is None:
         return None
     ang = parallax_deg(cam_old, cam_new, ln.w)
@@ -264,16 +258,22 @@ def _colour_at(m, taps: Taps, old: OldNode, leaf_ck: bool):
     return m.Array3f(c.x, c.y, c.z)
 
 
+def _across_read(ctx: Context, old: OldNode, p, use, leaf_ck: bool):
+    """The read at ``p`` across every finite depth (:data:`TAU_ACROSS`): a leaf's colour, else ``old.sub``."""
+    t_all = Taps(ctx, old.key, p.x, p.y, TAU_ACROSS, use, pk=old.ck if leaf_ck else old.pk)
+    return _colour_at(ctx.m, t_all, old, leaf_ck) if old.material is None else t_all.lerp(ctx.m.Array3f, old.sub)
+
+
 @dr.syntax
 def _across_edges(ctx: Context, old: OldNode, p, taps: Taps, leaf_ck: bool, cand, rgb, par):
     """A leaf's colour at ``p*`` where its taps straddle a depth edge of its own image, blended towards
-    the read across it (:data:`TAU_ACROSS`) by ``clip(2 − par/LEAF_EDGE_PX, 0, 1)``, ``par`` the
-    parallax of :func:`~specwarp.client.parallax.parallax_px` (:data:`~.options.LEAF_EDGE_PX`)."""
+    the read across it (:func:`_across_read`) by ``clip(2 − par/LEAF_EDGE_PX, 0, 1)``, ``par`` the
+    parallax of :func:`~specwarp.client.parallax.parallax_px` (:data:`~.options.LEAF_EDGE_PX`); so is
+    an internal node where its hit spawns no child (``cand``: those lanes), across its old subtree."""
     share = dr.clip(2.0 - par * (1.0 / LEAF_EDGE_PX), 0.0, 1.0)
     use = cand & ~taps.cont & (share > 0.0)
     if dr.hint(use, label="leaf across edges"):  # (a symbolic ``if``: most packets have no edge)
-        t_all = Taps(ctx, old.key, p.x, p.y, TAU_ACROSS, use, pk=old.ck if leaf_ck else old.pk)
-        rgb = rgb + share * (_colour_at(ctx.m, t_all, old, leaf_ck) - rgb)
+        rgb = rgb + share * (_across_read(ctx, old, p, use, leaf_ck) - rgb)
     return rgb
 
 
@@ -361,8 +361,9 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     p, e, it = _solve(ctx, cam_old, old, event, ln, omega, act, solver, max_iter, px_tol, ig_out, refr)
     conv, cand, taps, leaf_ck = _candidates(ctx, mats, old, p, e, act, eps_deg, fallback_deg)
     rgb = dr.select(cand, _colour_at(m, taps, old, leaf_ck), 0.0)
-    if old.material is None and cam_new is not None:
-        rgb = _across_edges(ctx, old, p, taps, leaf_ck, cand, rgb, parallax_px(cam_old, cam_new, ln.w, ig_out["zs"]))
+    if cam_new is not None and (old.material is None or old.sub is not None):
+        edge = cand if old.material is None else cand & ~mats.has_child(taps.nearest(m.UInt32, old.material), "R", cand)
+        rgb = _across_edges(ctx, old, p, taps, leaf_ck, edge, rgb, parallax_px(cam_old, cam_new, ln.w, ig_out["zs"]))
     delta = dr.select(act, e, 1e9)
     it_f = m.Float(dr.select(act, it, 0))
     valid, loc = cand, p
