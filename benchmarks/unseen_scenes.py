@@ -10,11 +10,15 @@ that no rule of the client was measured or tuned on, at tree depth 1 and 2.
   tilted and turned) of silver (``Ag``) in a checker room with two point lights and a constant
   ambient (loaded with ``environment="ambient"``).
 
+``--set 2``: six more (``_unseen_set2.py``: a concave mirror bowl, mirror boxes, a glass blob mesh, a
+thin tilted plate and a thick glass block, a Mitsuba XML copper mesh with dents under an EXR
+envmap as a close-up, small mirrors far away); ``--set all``: both.
+
 Motions: a pure 3° turn, 3 % and 10 % sideways, the head motion, 3 % + 2°, 5 % forward. Gains on
 the specular pixels and the whole image, unfiltered and after the 2×2 box filter (display values,
 :mod:`specwarp.metrics`); a row is flagged when any gain is below −0.1 dB.
 
-    PYTHONPATH=src python benchmarks/unseen_scenes.py [--size 320x180] [--json out.json]
+    PYTHONPATH=src python benchmarks/unseen_scenes.py [--size 320x180] [--json out.json] [--set 1|2|all]
 """
 from __future__ import annotations
 
