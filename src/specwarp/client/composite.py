@@ -11,7 +11,7 @@ from ..raytree import child_path, node_depth
 from .holes import push_pull_many
 from .kernels import KIND_DIFFUSE, MaterialArrays
 from .options import AGREE_MODE
-from .packets import reader
+from .packets import reader, reread
 from .taps import TAU_DIFFUSE, Taps
 from .types import NewNode, OldNode
 from .context import Context
@@ -19,7 +19,7 @@ from .context import Context
 
 def _radiance(ctx: Context, mats: MaterialArrays, p: str, nodes: dict, filled: dict, out: dict | None = None):
     kids = {cp: _radiance(ctx, mats, cp, nodes, filled, out) for cp in (child_path(p, e) for e in "RT") if cp in nodes}
-    rad = local_radiance(ctx, mats, p, nodes, kids, base=filled[p])
+    rad = local_radiance(ctx, mats, p, nodes, kids, base=formed(filled[p]))
     if out is not None:
         out[p] = rad
     return rad
@@ -66,26 +66,42 @@ def fresnel_weights(mats: MaterialArrays, node: NewNode, branch: bool = True):
 def _add_children(mats: MaterialArrays, node: NewNode, nodes: dict, kids, filled_children: dict, c, branch=True):
     """``c + Σ_c w_c·F(c)`` on the node's non-diffuse pixels (a symbolic ``if``), ``c`` elsewhere."""
     if dr.hint(node.valid & (mats.kind_of(node.material, node.valid) != KIND_DIFFUSE), label="composite children"):
-        w_r, w_t = fresnel_weights(mats, node, branch)
+        # (the geometry read from its packets here: SIMD packets of diffuse surfaces load none of it)
+        w_r, w_t = fresnel_weights(mats, reread(mats.m, dr.width(node.valid), node, ("dir_in", "normal")), branch)
         for e, cp in kids:
             # (``NewNode.weight``: given weights, the error budget's Fresnel oracle)
             wgt = nodes[cp].weight if nodes[cp].weight is not None else (w_r if e == "R" else w_t)
-            c = c + dr.select(nodes[cp].needed, wgt * filled_children[cp], 0.0)
+            c = c + dr.select(nodes[cp].needed, wgt * formed(filled_children[cp]), 0.0)
     return c
 
 
-def rigid_share(ctx: Context, paths, nodes: dict, agree_mode: str = AGREE_MODE):
+def formed(f):
+    """A hole-filled radiance of :func:`fill_and_composite`'s ``filled``: formed here if it is a
+    function (the finest push–pull level of ``holes.push_pull_many(lazy=True)``, formed inside
+    the reader's symbolic ``if``), else as it is."""
+    return f() if callable(f) else f
+
+
+def rigid_share(ctx: Context, paths, nodes: dict, agree_mode: str = AGREE_MODE, reread: bool = False):
     """The share ``a`` in [0, 1] of the naive warp's value at each new pixel (see
     :func:`keep_naive_where_rigid`): the smallest ``NewNode.rigid`` of the needed child nodes
     (:func:`specwarp.client.specular_flow.specular_flow`, ``agree_mode`` as there:
     ``clip(2 − parallax/agree_px, 0, 1)``), or the largest ``NewNode.hole_naive`` of a needed node
     that was not found, if larger; 0 where the root was not found or no child is needed.
-    None where the rule is off (``agree_px`` 0: no ``rigid``) or the tree has no children."""
+    None where the rule is off (``agree_px`` 0: no ``rigid``) or the tree has no children.
+    ``reread``: the share formed in a symbolic ``if`` on the pixels where a child is needed, its
+    children's ``rigid`` and ``hole_naive`` read from their packets there (the same values:
+    SIMD packets where no child is needed load none of them)."""
     m = ctx.m
     rootw = nodes["D"]
     kids = [p for p in paths if p != "D"]
     if not kids or any(nodes[p].rigid is None for p in kids):
         return None
+    if reread:
+        anyk = dr.zeros(m.Bool, ctx.n)
+        for p in kids:
+            anyk |= nodes[p].needed
+        return _rigid_where(ctx, kids, nodes, agree_mode, rootw.valid & anyk)
     a = m.Float(1.0)
     hole = m.Float(0.0)
     anyk = dr.zeros(m.Bool, ctx.n)
@@ -98,6 +114,17 @@ def rigid_share(ctx: Context, paths, nodes: dict, agree_mode: str = AGREE_MODE):
             hole = dr.maximum(hole, dr.select(nw.needed, nw.hole_naive, 0.0))
         anyk |= nw.needed
     return dr.select(rootw.valid & anyk, dr.maximum(a, hole), 0.0)
+
+
+@dr.syntax
+def _rigid_where(ctx: Context, kids, nodes: dict, agree_mode: str, cond):
+    """:func:`rigid_share` where ``cond`` (a symbolic ``if``; its reads formed inside), 0 elsewhere."""
+    m = ctx.m
+    share = m.Float(0.0)
+    if dr.hint(cond, label="rigid share"):
+        share = rigid_share(ctx, ["D", *kids], {"D": nodes["D"], **{p: reread(m, ctx.n, nodes[p], ("rigid", "hole_naive"))
+                                                              for p in kids}}, agree_mode)
+    return share
 
 
 def naive_read(ctx: Context, rootw: NewNode, old_root: OldNode, old_composite_k, active):
@@ -117,7 +144,7 @@ def keep_naive_where_rigid(ctx: Context, paths, nodes: dict, old_root: OldNode, 
     node: recomposing the nodes would only add their separate resampling and Fresnel weights
     recomputed from interpolated normals): ``a·naive + (1 − a)·img`` with ``a`` of
     :func:`rigid_share`, ``naive`` of :func:`naive_read` (a symbolic ``if`` on ``a > 0``)."""
-    a = rigid_share(ctx, paths, nodes, agree_mode)
+    a = rigid_share(ctx, paths, nodes, agree_mode, reread=True)
     if a is None:
         return img
     return _blend_naive(ctx, nodes["D"], old_root, old_composite_k, ctx.m.Array3f(img), a)
@@ -129,7 +156,9 @@ def _blend_naive(ctx: Context, rootw: NewNode, old_root: OldNode, old_composite_
     the naive read), ``img`` elsewhere."""
     use = a > 0.0
     if dr.hint(use, label="keep naive where rigid"):
-        img = a * naive_read(ctx, rootw, old_root, old_composite_k, use) + (1.0 - a) * img
+        # (the naive value read from the root's packets here, see ``reread``)
+        img = a * naive_read(ctx, reread(ctx.m, ctx.n, rootw, ("naive",)), old_root, old_composite_k, use) \
+            + (1.0 - a) * img
     return img
 
 
@@ -212,7 +241,8 @@ def fill_and_composite(ctx: Context, mats: MaterialArrays, paths: list[str], nod
     internal node's children where the node itself did not converge (a glass face whose own colour
     is 0). A pixel read at an unverified candidate keeps ``unverified_share`` of its value and takes
     the rest from the fill (:func:`fill_weight`). Returns ``(composite at valid root pixels, {path:
-    F(path)})``; the root's holes are left to the caller. ``before_composite``: called just before
+    F(path)})`` (each ``F`` a function that forms it, see :func:`formed`); the root's holes are
+    left to the caller. ``before_composite``: called just before
     the composite is evaluated."""
     filled: dict = {}
     depth = max((node_depth(p) for p in paths), default=0)
@@ -221,8 +251,11 @@ def fill_and_composite(ctx: Context, mats: MaterialArrays, paths: list[str], nod
         rad = [unverified_subtree(p, nodes, local_radiance(ctx, mats, p, nodes, filled, branch=False))[0]
                for p in level]
         # (a leaf's radiance is its colour: pulled straight from its packet, not written out first)
+        # (lazy: each finest level is formed where its parent's composite reads it, inside that
+        # symbolic ``if`` on the parent's non-diffuse pixels: SIMD packets of diffuse surfaces
+        # load none of it)
         outs = push_pull_many(ctx, [(r, fill_weight(nodes[p], unverified_share), reader(ctx.m, nodes[p], "rgb", r))
-                                    for r, p in zip(rad, level)])
+                                    for r, p in zip(rad, level)], lazy=True)
         filled.update(zip(level, outs))
         if mark is not None:
             # the coarse levels are evaluated; the finest stays lazy, fused into its reader (the

@@ -5,17 +5,19 @@ from __future__ import annotations
 
 import drjit as dr
 from .context import Context
+from .kernels import sum1
 
 
-def push_pull(ctx: Context, rgb, valid):
+def push_pull(ctx: Context, rgb, valid, count: list | None = None):
     """Stage 6: hierarchical push–pull hole filling (Gortler et al. 1996). Pull: 2×2 weighted means
     of the valid pixels, weights clamped to 1; push: each level's holes take the bilinear upsampling
     of the coarser level, ``c = w·c_fine + (1 − w)·c_coarse``. Valid pixels are kept as they are;
-    an image without valid pixels comes back black. Returns Array3f (N)."""
-    return push_pull_many(ctx, [(rgb, valid)], branch=True)[0]
+    an image without valid pixels comes back black. Returns Array3f (N). ``count``: receives the
+    number of valid pixels (a 1-entry Float, see :func:`push_pull_many`)."""
+    return push_pull_many(ctx, [(rgb, valid)], branch=True, counts=count)[0]
 
 
-def _pull(m, w0: int, h0: int, lv0, reads, prev):
+def _pull(m, w0: int, h0: int, lv0, reads, prev, sums: list | None = None):
     """One pull level of :func:`push_pull_many`: [(colour, weight)] of the ``w0 × h0`` level's
     2×2 weighted means (``prev``: that level, None for the inputs ``lv0``)."""
     w1, h1 = (w0 + 1) // 2, (h0 + 1) // 2
@@ -48,11 +50,13 @@ def _pull(m, w0: int, h0: int, lv0, reads, prev):
                 a = dr.gather(m.Float, a0, j, inb)
                 cs += a * dr.gather(m.Array3f, c0, j, inb & (a > 0.0))
             ws += a
+        if sums is not None:  # (the summed weights, before the clamp)
+            sums.append(ws)
         nxt.append((dr.select(ws > 0.0, cs / dr.maximum(ws, 1e-20), 0.0), dr.minimum(ws, 1.0)))
     return nxt
 
 
-def push_pull_many(ctx: Context, items, branch: bool = False):
+def push_pull_many(ctx: Context, items, branch: bool = False, lazy: bool = False, counts: list | None = None):
     """:func:`push_pull` of several images ``[(rgb, valid), …]`` in lockstep: one kernel per
     pyramid level for all of them (shared index arithmetic, half the launches for R and T).
 
@@ -70,7 +74,12 @@ def push_pull_many(ctx: Context, items, branch: bool = False):
     (the warped image: SIMD packets without a hole skip the coarser level's gathers; measured at
     720p pool, 2 threads, the warp's finish kernel 10.4 -> 3.0 ms, the naive warp's 10.0 -> 2.0);
     not for the children's images, whose holes are in most packets (the composite's kernel took
-    1.7x as long)."""
+    1.7x as long).
+
+    ``lazy``: each item's finest level as a function that forms it (:func:`_lazy_finest`).
+    ``counts``: receives per item the sum of its finest weights (a 1-entry Float; with a Bool
+    ``valid``, the number of valid pixels), summed over the first pull level's lanes in its kernel
+    (a quarter of the atomic adds of a sum over the pixels; the same integers)."""
     m, width, height = ctx.m, ctx.width, ctx.height
     lv0 = [(it[0], it[1] if isinstance(it[1], m.Bool) else dr.clip(it[1], 0.0, 1.0)) for it in items]
     reads = [it[2] if len(it) > 2 and it[2] is not None else None for it in items]
@@ -78,19 +87,16 @@ def push_pull_many(ctx: Context, items, branch: bool = False):
     # one channel at a time (the whole composite three times over inside a frozen recording)
     dr.eval([v for _, v in lv0], [c for (c, _), r in zip(lv0, reads) if r is None])
 
-    levels = [(width, height, None)]
-    while levels[-1][0] > 1 or levels[-1][1] > 1:
-        w0, h0, prev = levels[-1]
-        w1, h1 = (w0 + 1) // 2, (h0 + 1) // 2
-        nxt = _pull(m, w0, h0, lv0, reads, prev)
-        dr.eval(nxt)
-        levels.append((w1, h1, nxt))
+    levels = _pull_levels(m, width, height, lv0, reads, counts)
     # push
     def finest(c, v):  # (colour, weight) of the finest level
         return (dr.select(v, c, 0.0), dr.select(v, 1.0, 0.0)) if isinstance(v, m.Bool) else (c, v)
 
     ups = [c for c, _ in levels[-1][2]] if levels[-1][2] is not None else [finest(c, v)[0] for c, v in lv0]
     for lv in range(len(levels) - 2, -1, -1):
+        if lv == 0 and lazy and len(levels) > 1:
+            return [_lazy_finest(m, width, height, levels[1][0], levels[1][1], c, v, r, u)
+                    for (c, v), r, u in zip(lv0, reads, ups)]
         w0, h0, cur = levels[lv]
         if cur is None:
             cur = [finest(c, v) for c, v in lv0]
@@ -125,6 +131,46 @@ def push_pull_many(ctx: Context, items, branch: bool = False):
             dr.eval(new_ups)
         ups = new_ups
     return [dr.select(v, c, u) if isinstance(v, m.Bool) else dr.select(v < 1.0, u, c) for (c, v), u in zip(lv0, ups)]
+
+
+def _pull_levels(m, width: int, height: int, lv0, reads, counts):
+    """The pull pyramid of :func:`push_pull_many`: ``[(w, h, [(colour, weight)] or None for the
+    inputs)]`` from the finest level up, each level evaluated (``counts``: see there)."""
+    levels = [(width, height, None)]
+    while levels[-1][0] > 1 or levels[-1][1] > 1:
+        w0, h0, prev = levels[-1]
+        sums = [] if counts is not None and prev is None else None
+        nxt = _pull(m, w0, h0, lv0, reads, prev, sums)
+        if sums is not None:  # (scheduled before the level's evaluation: summed in its kernel)
+            counts.extend(sum1(m, ws) for ws in sums)
+        dr.eval(nxt)
+        levels.append(((w0 + 1) // 2, (h0 + 1) // 2, nxt))
+    if counts is not None and len(levels) == 1:  # (a 1×1 image: no pull level)
+        counts.extend(sum1(m, dr.select(v, 1.0, 0.0) if isinstance(v, m.Bool) else v) for _, v in lv0)
+    return levels
+
+
+def _lazy_finest(m, w0: int, h0: int, w1: int, h1: int, c, v, read, c_up):
+    """The finest level of one item of :func:`push_pull_many` (``lazy``) as a function of no
+    arguments that forms it, its reads included (the colour by ``read``, the coarser level's taps
+    by gathers; the same operations as the eager path), so that a reader inside a symbolic ``if``
+    forms it there and SIMD packets outside the branch load none of it (Dr.Jit places a read
+    formed outside a branch before it)."""
+    def form():
+        idx = dr.arange(m.UInt32, w0 * h0)
+        c0 = read(idx, True) if read is not None else c
+        a = dr.gather(type(v), v, idx)  # (evaluated by push_pull_many: a gather, not a load in place)
+        a0 = dr.select(a, 1.0, 0.0) if isinstance(v, m.Bool) else a
+        cf = dr.select(a, c0, 0.0) if isinstance(v, m.Bool) else c0
+        x0, x1, y0, y1, fx, fy = _upsample_taps(m, w0, h0, w1, h1)
+        need = a0 < 1.0
+        up = ((1 - fx) * (1 - fy)) * _tap(m, c_up, y0 * w1 + x0, need) \
+            + (fx * (1 - fy)) * _tap(m, c_up, y0 * w1 + x1, need) \
+            + ((1 - fx) * fy) * _tap(m, c_up, y1 * w1 + x0, need) \
+            + (fx * fy) * _tap(m, c_up, y1 * w1 + x1, need)
+        u = a0 * cf + (1.0 - a0) * up
+        return dr.select(a, c0, u) if isinstance(v, m.Bool) else dr.select(a < 1.0, u, c0)
+    return form
 
 
 def _upsample_taps(m, w0: int, h0: int, w1: int, h1: int):

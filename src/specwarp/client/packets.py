@@ -188,6 +188,18 @@ def unpack(m, n: int, node):
     return replace(node, **_read(m, {k: dr.gather(m.Array4f, buf, idx) for k, buf in node.packets.items()}))
 
 
+def reread(m, n: int, node, names):
+    """``node`` with its fields ``names`` read again from its packets (lazy reads formed here, so
+    that a reader inside a symbolic ``if`` loads them only there: a read formed outside the branch
+    is placed before it); a field that is not packed is kept as it is."""
+    if node is None or node.packets is None:
+        return node
+    idx = dr.arange(m.UInt32, n)
+    tps = {f: (m.Array3f if FIELDS[f] == 3 else m.Float) for f in names if FIELDS.get(f) in (1, 3)}
+    return replace(node, **{f: gather(m, node, f, tp, idx) for f, tp in tps.items()
+                            if any(f in _fields_of(k) for k in node.packets)})
+
+
 def gather(m, node, name: str, tp, idx, active=True):
     """Field ``name`` of ``node`` at the pixels ``idx`` (0 where not ``active``): one packet load
     per packet that holds it, if packed (else a gather of the field)."""

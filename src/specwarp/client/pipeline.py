@@ -24,7 +24,7 @@ import numpy as np
 from ..camera import Camera
 from ..errors import WarpError
 from ..raytree import parent_of, preorder
-from .composite import fill_and_composite, keep_naive_where_rigid
+from .composite import fill_and_composite, formed, keep_naive_where_rigid
 from .context import Context
 from .decode import composite_of, full_node
 from .diffuse_flow import diffuse_flow, warp_diffuse_child, warp_root
@@ -137,8 +137,7 @@ class Stages:
         if method == "none":
             img = composite_of(m, inp.old_composite_k, ctx.n)
         elif method == "naive":
-            img, ok = _naive_image(ctx, inp, nodes_new["D"], filled)
-            stats["D.valid"] = sum1(m, 1.0, ok)
+            img, stats["D.valid"] = _naive_image(ctx, inp, nodes_new["D"], filled)
         else:
             img = _composite(ctx, opts, inp, nodes_new, filled, method, paths, stats)
         img = finite3(m, img)
@@ -165,15 +164,17 @@ def _outputs(nw: NewNode) -> list:
 
 
 def _naive_image(ctx: Context, inp: StageInputs, rootw: NewNode, filled: dict | None):
-    """The old composite read through the root's diffuse flow, hole-filled (``naive``)."""
+    """The old composite read through the root's diffuse flow, hole-filled (``naive``), and the
+    number of its valid pixels (summed in push–pull's first pull level)."""
     taps = Taps(ctx, inp.nodes["D"].key, rootw.loc.x, rootw.loc.y, TAU_DIFFUSE, rootw.valid, pk=inp.old_composite_k)
     ok = rootw.valid & taps.valid
     img = dr.select(ok, taps.lerp_p(None), 0.0)
     ctx.mark("gather", img, ok)
-    img = push_pull(ctx, img, ok)  # finest level fused below
+    count = []
+    img = push_pull(ctx, img, ok, count)  # finest level fused below
     if filled is not None:
         filled["D"] = img
-    return img, ok
+    return img, count[0]
 
 
 def _composite(ctx: Context, opts: WarpOptions, inp: StageInputs, nodes_new: dict, filled: dict | None, method: str,
@@ -183,13 +184,16 @@ def _composite(ctx: Context, opts: WarpOptions, inp: StageInputs, nodes_new: dic
     m = ctx.m
     rootw = nodes_new["D"]
     img, fl = fill_and_composite(ctx, inp.materials(ctx), paths, nodes_new, unverified_share=opts.unverified_share,
-                                 before_composite=lambda: stats.update(node_stats(m, method, paths, nodes_new)))
+                                 before_composite=lambda: stats.update(node_stats(m, method, paths, nodes_new, False)))
     if filled is not None:
-        filled.update(fl)
+        filled.update({p: formed(f) for p, f in fl.items()})
         filled["D"] = rootw.rgb
     if method == "ours":
         img = keep_naive_where_rigid(ctx, paths, nodes_new, inp.nodes["D"], inp.old_composite_k, img, opts.agree_mode)
-    return push_pull(ctx, img, rootw.valid)  # its finest level stays lazy: fused below
+    count = []  # (``D.valid``: summed in the image's first pull level, not over every pixel)
+    img = push_pull(ctx, img, rootw.valid, count)  # its finest level stays lazy: fused below
+    stats["D.valid"] = count[0]
+    return img
 
 
 def _lane_stats(m, method: str, nw, lanes) -> dict:
@@ -199,9 +203,10 @@ def _lane_stats(m, method: str, nw, lanes) -> dict:
     return lane_sums(m, need, got, packed_at(m, nw, "iters", m.Float, lanes) if method == "ours" else None)
 
 
-def node_stats(m, method: str, paths, nodes_new) -> dict:
+def node_stats(m, method: str, paths, nodes_new, with_root: bool = True) -> dict:
     """The named statistics of one warp of ``ours``/``diffuse`` ({name: 1-entry Float}): ``D.valid``
-    (pixels with a root), and per child ``need`` (pixels where it is needed), ``got`` (of those,
+    (pixels with a root; not with ``with_root=False``: the warp sums it in the image's push–pull,
+    ``holes.push_pull(count=…)``), and per child ``need`` (pixels where it is needed), ``got`` (of those,
     where it was found) and, for ``ours``, ``it_sum`` (solver iterations summed there).
 
     A child solved on compacted lanes (``NewNode.lanes``: every pixel where it is needed is one
@@ -209,7 +214,7 @@ def node_stats(m, method: str, paths, nodes_new) -> dict:
     quarter of the atomic adds at 720p (pool; each sum over all pixels cost 0.5 ms there). A T
     node that reused its R sibling's lanes summed both in its own stage (``NewNode.stats``: no
     216966-lane kernel of their own at 720p)."""
-    out = {"D.valid": sum1(m, 1.0, nodes_new["D"].valid)}
+    out = {"D.valid": sum1(m, 1.0, nodes_new["D"].valid)} if with_root else {}
     for p in paths[1:]:
         nw = nodes_new[p]
         t = nodes_new.get(p[:-1] + "T") if p.endswith("R") else None
