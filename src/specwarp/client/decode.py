@@ -14,8 +14,8 @@ import drjit as dr
 from ..raytree import parent_of
 from .composite import node_radiance
 from .context import Context
-from .kernels import (KIND_DIELECTRIC, KIND_DIFFUSE, KIND_THIN, CamParams, MaterialArrays, concat, finite3,
-                      interleave, pixel_grid, reflect, refract, sum1, total)
+from .kernels import (KIND_DIELECTRIC, KIND_DIFFUSE, KIND_THIN, CamParams, MaterialArrays, finite3,
+                      interleave, pixel_grid, reflect, refract, total)
 from .normals import BLOCK, reconstruct_normals
 from .types import Array3f, Bool, Float, NewNode, OldNode, UInt32
 
@@ -111,14 +111,15 @@ class Decoded:
             the composite itself is no array of its own: :func:`composite_of`).
         leaf_refr: {leaf path: Bool}: where a child of the root that is a leaf hit a refractive
             surface (``leaf_flow`` not ``specular``). leaf_mat: {leaf path: UInt32} its materials.
-        counts: {leaf path: Float (1)}: the pixel count of ``leaf_refr``.
+        counts: (len(leaf_refr)) Float: the pixel counts of ``leaf_refr``, in its order (one
+            buffer: one host read, no kernel that gathers them).
     """
 
     nodes: dict[str, OldNode]
     comp_k: Float
     leaf_refr: dict[str, Bool] = field(default_factory=dict)
     leaf_mat: dict[str, UInt32] = field(default_factory=dict)
-    counts: dict[str, Float] = field(default_factory=dict)
+    counts: Float | None = None
 
 
 def _root_node(ctx: Context, cam: CamParams, up) -> OldNode:
@@ -240,8 +241,12 @@ def decode_tree(ctx: Context, up: dict, cam: CamParams, mats: MaterialArrays, pa
     for nd in nodes.values():
         _mark_node(ctx, nd)
     # (a reduction is a side effect, run by the next evaluation whatever it is: here the masks')
-    counts = {p: sum1(m, 1.0, r) for p, r in leaf_refr.items()}
-    ctx.mark("specular_positions", *leaf_refr.values(), *counts.values())
+    counts = None
+    if leaf_refr:
+        counts = dr.zeros(m.Float, len(leaf_refr))
+        for i, r in enumerate(leaf_refr.values()):
+            dr.scatter_reduce(dr.ReduceOp.Add, counts, m.Float(1.0), m.UInt32(i), r)
+    ctx.mark("specular_positions", *leaf_refr.values(), counts)
     comp_k = _interleave(ctx, mats, paths, nodes)
     return Decoded(nodes=nodes, comp_k=comp_k, leaf_refr=leaf_refr, leaf_mat=leaf_mat, counts=counts)
 
@@ -351,10 +356,10 @@ def leaf_specular(ctx: Context, mats: MaterialArrays, dec: Decoded, window_deg: 
     and keep the specular flow; otherwise (a ball: a lens imaging the room near its front, or total
     internal reflection) the root's diffuse flow."""
     m = ctx.m
-    if not dec.counts:
+    if not dec.leaf_refr:
         return {}
     nodes = dec.nodes
-    n_refr = dict(zip(dec.counts, concat(m, list(dec.counts.values())).numpy().tolist()))
+    n_refr = dict(zip(dec.leaf_refr, dec.counts.numpy().tolist()))
     out = {}
     for p, refr in dec.leaf_refr.items():
         if p == "T" and n_refr[p] > 0.0:
