@@ -6,13 +6,21 @@ over the pixels of non-diffuse material, binned by the Chebyshev distance (px) t
 that is not of the same material (1: touching the silhouette or a depth edge between objects):
 
 * ``client``: the decode's normals (``Warper.prepare``; central differences on the root, the
-  paper's estimator on children);
+  paper's estimator on children; on a root pixel that places a refracted internal child, the quadric
+  fit of ``normals_fit``);
+* ``blur``: the root's central differences and Gaussian alone (``reconstruct_normals()``, the
+  decode's before the quadric fit);
 * ``paper``: the paper's estimator on the same root (one-sided differences, Gaussian mean;
   ``reconstruct_normals(central=False, linear=False)``; a child's ``client`` estimate is that one);
 * ``linear fit``: the root's central differences with the Gaussian as a local-linear fit per axis
   (``reconstruct_normals(linear=True)``: measured, not the decode's);
 * ``exact parent``: the node's normals when its parent's normals are the renderer's (the T node's
-  positions then are exact: what its own reconstruction costs).
+  positions then are exact: what its own reconstruction costs);
+* ``blurred parent``: the node's normals when its parent's are the ``blur`` ones (the decode's
+  before the quadric fit).
+
+Scenes: those of ``unseen_scenes.py`` or ``specwarp.evaluation.custom_scenes.custom_scene`` (its
+two, or a built-in).
 
     PYTHONPATH=src python benchmarks/normals_error.py [--size 320x180] [--scenes small-glass,glass-sphere]
 """
@@ -69,6 +77,8 @@ def run(names, width, height):
             wp = Warper(width, height)
             prep = wp.prepare(old.tree)
             given = wp.prepare(old.tree, normals={"D": old.normals["D"]})
+            blur = _host3(reconstruct_normals(wp.ctx, prep.nodes["D"], central=True, linear=False), height, width)
+            blurred = wp.prepare(old.tree, normals={"D": blur.astype(np.float32)})
             for p in ("D", "T"):
                 if p not in prep.nodes or not old.tree.children(p) or p not in old.tree.material:
                     continue
@@ -85,10 +95,12 @@ def run(names, width, height):
                     continue
                 est = {"client": _host3(nd.normal, height, width)}
                 if p == "D":  # (a child's client estimate is the paper's)
+                    est["blur"] = blur
                     est["paper"] = _host3(reconstruct_normals(wp.ctx, nd, central=False, linear=False), height, width)
                     est["linear fit"] = _host3(reconstruct_normals(wp.ctx, nd, central=True, linear=True), height, width)
                 else:
                     est["exact parent"] = _host3(given.nodes[p].normal, height, width)
+                    est["blurred parent"] = _host3(blurred.nodes[p].normal, height, width)
                 for k, n in est.items():
                     a = _angles(n, old.normals[p], din)
                     row = {"scene": name, "node": p, "estimate": k, "pixels": int(spec.sum()), "mean": float(a[spec].mean()),
@@ -102,7 +114,8 @@ def run(names, width, height):
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--size", default="320x180")
-    ap.add_argument("--scenes", default="small-glass,glass-sphere,spheres-sky,au-torus,silver-torus")
+    ap.add_argument("--scenes", default="small-glass,glass-sphere,glass-torus-room,mixed,glass-torus,spheres-sky,au-torus,"
+                                        "silver-torus")
     ap.add_argument("--json")
     a = ap.parse_args()
     w, h = map(int, a.size.split("x"))

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import specwarp  # noqa: F401
+from specwarp.raytree import child_path
 
 W, H = 160, 96  # a multiple of the 8-pixel block
 
@@ -80,6 +81,15 @@ def test_block_normals_bit_identical(trees, name, node, est):
     assert np.array_equal(_bits(ref[near]), _bits(part[near]))
     if est == ("root" if node == "D" else "child"):  # the prepared tree's own normals are the restricted ones
         got = _img3(dr, nd.normal, H, W)
+        if child_path(node, "T") in prep.paths and res.tree.children(child_path(node, "T")):
+            # (a refracted internal child: refined by the quadric fit on the dielectric pixels)
+            from specwarp.client.kernels import KIND_DIELECTRIC
+            from specwarp.client.normals_fit import fit_normals
+
+            gate = used & (prep.mats.kind_of(nd.material, nd.valid) == KIND_DIELECTRIC)
+            n0 = NB.reconstruct_normals(w.ctx, nd, used=used, central=fit[0], linear=fit[1])
+            ref = _img3(dr, fit_normals(w.ctx, nd.P, nd.valid & ~nd.inf, nd.material, n0, gate), H, W)
+            assert np.asarray(gate.numpy()).any()
         assert np.array_equal(_bits(ref[near]), _bits(got[near]))
 
 

@@ -83,11 +83,12 @@ def test_root_normals_of_small_balls_match_the_renderer(small_balls):
 @pytest.mark.parametrize("motion,mag", [("sideways", 0.1)])
 def test_small_balls_at_depth_2_not_worse_than_naive(backend_name, motion, mag):
     """The same two balls at tree depth 2 (the glass ball's T node refracts twice), 10 % sideways:
-    ours ≥ naive − 0.1 dB on the specular pixels after the 2×2 filter (measured +0.52; −1.60 before
-    the root's central differences and the refracted-node hole rule). The root's normals place the
-    T node, whose normals refract its children; where the T solve finds nothing, its old subtree
-    through the root's flow shares the pixel with the fill (docs/client.md). Not yet met on this
-    scene: 3 % sideways −0.16 (before −0.26) and the head motion −0.25 (before +0.09)."""
+    ours ≥ naive − 0.1 dB on the specular pixels after the 2×2 filter (measured +0.59 with the root's
+    quadric fit, +0.52 before it; −1.60 before the root's central differences and the refracted-node
+    hole rule). The root's normals place the T node, whose normals refract its children; where the
+    T solve finds nothing, its old subtree through the root's flow shares the pixel with the fill
+    (docs/client.md). Not yet met on this scene, with the fit:
+    3 % sideways −0.12 (before it −0.16), 3 % + 2° −0.10, the head motion −0.29 (before −0.25)."""
     from specwarp import metrics as M
     from specwarp.client import Warper
     from specwarp.poses import motions as MO
@@ -102,3 +103,51 @@ def test_small_balls_at_depth_2_not_worse_than_naive(backend_name, motion, mag):
     ref, spec = new.composite, new.tree.root_specular_mask()
     gain = M.psnr_box2(ref, wp.warp(prep, cam2).image, spec) - M.psnr_box2(ref, wp.warp(prep, cam2, method="naive").image, spec)
     assert gain >= -0.1, (motion, gain)
+
+
+def test_refracted_node_normals_of_a_small_glass_ball_match_the_renderer(backend_name):
+    """Depth 2: the root's normals on the glass ball (about 22 px across), refined by the quadric
+    fit (``normals_fit``: on the pixels that place a refracted internal child), and its T node's
+    normals, formed from the T positions those normals place, against the renderer's exact shading
+    normals. Root: mean ≤ 0.3° (measured 0.08°; 2.4° blurred, without the fit), on the pixels
+    touching the silhouette ≤ 1° (0.20°; 9.3°); T node: mean ≤ 5° (measured 2.7°). The T node
+    placed by the blurred root normals (given to ``prepare``) is measured too, so that the test can
+    fail: ≥ 3× the fit's (measured 23.4°)."""
+    from specwarp.client import Warper
+    from specwarp.client.normals import reconstruct_normals
+    from specwarp.server import render
+
+    sc = _scene()
+    res = render(sc, sc.default_camera(W, H), depth=2)
+    wp = Warper(W, H)
+    prep = wp.prepare(res.tree)
+    kinds = [m.kind for m in res.tree.materials]
+    glass = [i for i, k in enumerate(kinds) if k == "dielectric"]
+    assert len(glass) == 1
+    ex = {}
+    for p in ("D", "T"):
+        din = _host3(prep.nodes[p].dir_in)
+        ex[p] = res.normals[p] * np.where(np.sum(res.normals[p] * din, -1, keepdims=True) > 0, -1.0, 1.0)
+    nd = res.tree.nodes["D"]
+    ball = nd.valid & np.isfinite(nd.z) & (res.tree.material["D"] == glass[0])
+    assert ball.sum() > 300
+    same = np.pad(ball, 1)
+    inner = np.ones_like(ball)
+    for dy in range(3):
+        for dx in range(3):
+            inner &= same[dy:dy + H, dx:dx + W]
+    rim = ball & ~inner
+    t = res.tree.nodes["T"]
+    tv = t.valid & np.isfinite(t.z) & (res.tree.material["T"] == glass[0])
+    assert tv.sum() > 300
+    root = _angles(_host3(prep.nodes["D"].normal), ex["D"])
+    tn = _angles(_host3(prep.nodes["T"].normal), ex["T"])
+    blurred = _host3(reconstruct_normals(wp.ctx, prep.nodes["D"], central=True)).astype(np.float32)
+    prep0 = Warper(W, H).prepare(res.tree, normals={"D": blurred})
+    root0 = _angles(blurred, ex["D"])
+    tn0 = _angles(_host3(prep0.nodes["T"].normal), ex["T"])
+    assert np.isfinite(root[ball]).all() and np.isfinite(tn[tv]).all()
+    assert root[ball].mean() <= 0.3 and root[rim].mean() <= 1.0, (root[ball].mean(), root[rim].mean())
+    assert root0[ball].mean() >= 3.0 * root[ball].mean()
+    assert tn[tv].mean() <= 5.0, tn[tv].mean()
+    assert tn0[tv].mean() >= 3.0 * tn[tv].mean(), (tn0[tv].mean(), tn[tv].mean())

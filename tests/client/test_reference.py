@@ -97,6 +97,30 @@ def test_normals_match_twin(scenes, name, node, fit):
 
 
 @pytest.mark.parametrize("name", ["pool", "glass-slab", "showcase"])
+def test_quadric_fit_normals_match_twin(scenes, name):
+    """Stage 2's quadric fit (``normals_fit.fit_normals``, on the root's dielectric pixels, from the
+    Dr.Jit blurred normals): within 0.1° of the float64 twin's on 99.9 % of those pixels (float32
+    normal equations; measured 0.02° at most on the glass spheres of the showcase)."""
+    from specwarp.client.kernels import KIND_DIELECTRIC
+    from specwarp.client.normals import reconstruct_normals
+    from specwarp.client.normals_fit import fit_normals
+    from specwarp.client.reference import normals as R
+
+    wp, sc_ = scenes
+    tree, prep = sc_[name][2], sc_[name][3]
+    nd = prep.nodes["D"]
+    n0 = reconstruct_normals(wp.ctx, nd, central=True)
+    good = nd.valid & ~nd.inf
+    gate = good & (prep.mats.kind_of(nd.material, nd.valid) == KIND_DIELECTRIC)
+    got = h3(fit_normals(wp.ctx, nd.P, good, nd.material, n0, gate))
+    g = h1(gate).astype(bool)
+    want = R.fit_normals(h3(nd.P), h1(good).astype(bool), h1(nd.material), h3(n0), g)
+    err = angle(got, want)[g]
+    assert g.sum() > 50 and np.isfinite(got).all()
+    assert np.mean(err < 0.1) > 0.999, (np.mean(err < 0.1), err.max())
+
+
+@pytest.mark.parametrize("name", ["pool", "glass-slab", "showcase"])
 def test_old_composite_matches_twin(scenes, name):
     """Stage 7 at the old view (Fresnel weights of materials.child_weights): within 1e-5 of the twin."""
     from specwarp.client.reference.composite import radiance

@@ -11,12 +11,13 @@ from dataclasses import dataclass, field, replace
 
 import drjit as dr
 
-from ..raytree import parent_of
+from ..raytree import child_path, parent_of
 from .composite import node_radiance
 from .context import Context
 from .kernels import (KIND_DIELECTRIC, KIND_DIFFUSE, KIND_THIN, CamParams, MaterialArrays, finite3,
                       interleave, pixel_grid, reflect, refract, total)
 from .normals import BLOCK, reconstruct_normals
+from .normals_fit import fit_normals
 from .types import Array3f, Bool, Float, NewNode, OldNode, UInt32
 
 
@@ -173,15 +174,20 @@ def _child_node(ctx: Context, mats: MaterialArrays, event: str, parent: OldNode,
                    rgb=rgb, material=mat, inside=inside, ck=ck)
 
 
-def _normals(ctx: Context, nd: OldNode, used, given=None, root: bool = False):
+def _normals(ctx: Context, nd: OldNode, used, given=None, root: bool = False, fit=None):
     """Stage 2 of an internal node where it is read (``used``: the non-diffuse pixels, for their
     specular children and Fresnel weights; the bilinear taps around them are exact too); ``given``
     (Array3f): the renderer's normals, used where they are non-zero. ``root``: the root's
     positions are the camera's rays at the decoded depth, and its normals take central
     differences (``normals.reconstruct_normals``); a child's positions are placed along
     directions formed from its parent's estimated normals, and it keeps the paper's one-sided
-    differences, which measured better there (docs/evaluation.md, "Reconstructed normals")."""
+    differences, which measured better there (docs/evaluation.md, "Reconstructed normals").
+    ``fit`` (Bool): the pixels whose normals place a refracted internal child; there the estimate is
+    refined by a local quadric fit to the positions (:func:`~specwarp.client.normals_fit.fit_normals`)."""
     rec = reconstruct_normals(ctx, nd, used=used, central=root, linear=False)
+    if fit is not None:
+        dr.eval(rec)
+        rec = fit_normals(ctx, nd.P, nd.valid & ~nd.inf, nd.material, rec, fit)
     return rec if given is None else _with_given(nd, rec, given)
 
 
@@ -229,7 +235,12 @@ def decode_tree(ctx: Context, up: dict, cam: CamParams, mats: MaterialArrays, pa
             used = nd.valid & (mats.kind_of(nd.material, nd.valid) != KIND_DIFFUSE)
             if p != "D":
                 _mark_node(ctx, nd, used)
-            nd.normal = _normals(ctx, nd, used, (normals or {}).get(p), root=p == "D")
+            fit = None
+            if child_path(p, "T") in internal:
+                # a refracted internal child: its positions and then its normals are formed from
+                # these normals' change from pixel to pixel (``normals_fit``)
+                fit = used & (mats.kind_of(nd.material, nd.valid) == KIND_DIELECTRIC)
+            nd.normal = _normals(ctx, nd, used, (normals or {}).get(p), root=p == "D", fit=fit)
             ctx.mark("normals", nd.normal)
         elif nd.material is not None:
             # a leaf: its material spawns nothing in this tree, but says where its hit is specular

@@ -104,3 +104,42 @@ def normals(P, valid, inf, material, dir_in, radius: int = 3, sigma: float = 1.5
     ``central=linear=False``: a child's)."""
     n, ok = raw_normals(P, valid, inf, material, dir_in, central)
     return blur_normals(n, ok, P, material, dir_in, radius, sigma, linear=linear)
+
+
+def fit_normals(P, good, material, n0, gate, radius: int = 3, sigma: float = 2.0, plane_tol: float = 0.7,
+                min_taps: int = 6, ridge: float = 1e-4):
+    """Twin of :func:`specwarp.client.normals_fit.fit_normals`: on the ``gate`` pixels, the height
+    ``h = b·u + c·v + d·u² + e·u·v + f·v²`` of the same-surface neighbours (``good``, the same
+    material, within ``plane_tol`` (sine) of ``n0``'s tangent plane) in the frame ``(t1, t2, n0)``,
+    Gaussian-weighted least squares (the normal equations Jacobi-scaled, ``ridge`` on the scaled
+    diagonal); the normal ``n0 − b·t1 − c·t2``, normalised; ``n0`` where fewer than ``min_taps``
+    neighbours count and off the gate."""
+    mat = np.zeros(good.shape, np.int64) if material is None else material.astype(np.int64)
+    a = np.where((np.abs(n0[..., 0]) < 0.9)[..., None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    t1 = np.cross(n0, a)
+    t1 /= np.maximum(np.linalg.norm(t1, axis=-1, keepdims=True), 1e-30)
+    t2 = np.cross(n0, t1)
+    A = np.zeros(good.shape + (5, 5))
+    b = np.zeros(good.shape + (5,))
+    cnt = np.zeros(good.shape, int)
+    for dy in range(-radius, radius + 1):
+        for dx in range(-radius, radius + 1):
+            if dx == 0 and dy == 0:
+                continue
+            d = _shift(P, dy, dx, 0.0) - P
+            u, v, h = np.sum(d * t1, -1), np.sum(d * t2, -1), np.sum(d * n0, -1)
+            ok = gate & good & _shift(good, dy, dx, False) & (_shift(mat, dy, dx, -1) == mat)
+            ok &= h * h <= plane_tol * plane_tol * np.sum(d * d, -1)
+            w = np.where(ok, np.exp(-0.5 * (dx * dx + dy * dy) / sigma ** 2), 0.0)
+            f = np.stack([u, v, u * u, u * v, v * v], -1)
+            A += w[..., None, None] * f[..., :, None] * f[..., None, :]
+            b += (w * h)[..., None] * f
+            cnt += ok
+    out = n0.copy()
+    g = gate & (cnt >= min_taps)
+    s = 1.0 / np.sqrt(np.maximum(np.diagonal(A[g], axis1=-2, axis2=-1), 1e-30))
+    As = A[g] * s[:, :, None] * s[:, None, :] + ridge * np.eye(5)
+    x = np.linalg.solve(As, (b[g] * s)[..., None])[..., 0] * s
+    nn = n0[g] - x[:, 0:1] * t1[g] - x[:, 1:2] * t2[g]
+    out[g] = nn / np.linalg.norm(nn, axis=-1, keepdims=True)
+    return out
