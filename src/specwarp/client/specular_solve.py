@@ -81,14 +81,18 @@ REFRACT_FLAT_DEG = 0.5
 def flat_parent(ctx: Context, parent, idx, n, active, max_deg: float = REFRACT_FLAT_DEG):
     """Where the warped ``parent``'s normal at the lanes' pixels ``idx`` (``n``) turns by less than
     ``max_deg`` towards the normals of the right and the lower neighbour (left, upper in the last
-    column, row): one packet load each (:func:`specwarp.client.packets.gather`)."""
+    column, row): one packet load each (:func:`specwarp.client.packets.gather`). A specular
+    ``parent`` (``lanes`` set) holds its normal only where it is ``needed`` (its packets are
+    uninitialised elsewhere, :class:`~specwarp.client.types.NewNode`): a neighbour where it is not
+    needed is not flat (the root's normal is defined at every pixel)."""
     m, width, height = ctx.m, ctx.width, ctx.height
     right = dr.select(idx % width + 1 < width, idx + 1, idx - 1)
     down = dr.select(idx // width + 1 < height, idx + width, idx - width)
     cos_max = math.cos(math.radians(max_deg))
     flat = m.Bool(active)
     for j in (right, down):
-        flat &= dr.dot(n, packed_at(m, parent, "normal", m.Array3f, j, active)) >= cos_max
+        ok = active if parent.lanes is None else active & dr.gather(m.Bool, parent.needed, j, active)
+        flat &= ok & (dr.dot(n, packed_at(m, parent, "normal", m.Array3f, j, ok)) >= cos_max)
     return flat
 
 
