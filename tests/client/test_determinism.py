@@ -13,8 +13,13 @@ fix of ``specular_solve.flat_parent`` (a TT solve read its T parent's normal at 
 neighbours without checking that the parent was needed there) the pattern 1e30 changed 87
 (glass-sphere) and 98 (glass-panes) of the 5184 pixels against zeros, and the TT iterations (the
 allocation cache itself, filled with -1.0 before a warp, changed as many, by up to 7e-4 and
-0.073)."""
+0.073). And the hole-filled node images that ``return_nodes`` gives held NaN at every pixel where
+the node is not needed with the pattern NaN (``holes.push_pull_many`` formed ``a·c + (1 − a)·up``
+with a hole's own ``c``; on glass-sphere at depth 2, 64x36, 1763 of 2304 pixels of R and T);
+the composite reads them only where needed, so the images kept their bits."""
 from __future__ import annotations
+
+import gc
 
 import numpy as np
 import pytest
@@ -52,13 +57,15 @@ def case(request):
 
 
 def test_warp_bits_do_not_depend_on_unwritten_memory(case, backend_name, monkeypatch):
-    """Fresh frozen warpers, one per pattern, a replay of the last one's recording, and an
-    instrumented warp (``return_nodes``): the same image bits and the same statistics."""
+    """Fresh frozen warpers, one per pattern, a replay of the last one's recording, and
+    instrumented warps (``return_nodes``): the same image bits and the same statistics, and the
+    same hole-filled nodes."""
     import drjit as dr
 
     from specwarp.client import Warper
 
     name, tree, cam = case
+    gc.collect()  # (an earlier failure's frames, Dr.Jit arrays among them, freed here, not inside a recording)
     runs = []
     for value in PATTERNS:
         w = Warper(W, H, frozen=True)
@@ -69,9 +76,15 @@ def test_warp_bits_do_not_depend_on_unwritten_memory(case, backend_name, monkeyp
     runs.append(("frozen replay", w.warp(prep, cam, solver="gn")))  # (the same warper: its recording)
     wi = Warper(W, H, frozen=False)
     prep_i = wi.prepare(tree)
-    with monkeypatch.context() as mp:
-        mp.setattr(dr, "empty", _filled(1e30))
-        runs.append(("instrumented", wi.warp(prep_i, cam, solver="gn", return_nodes=True)))
+    inst = []
+    for value in (0.0, float("nan")):  # (the hole-filled nodes too: a hole's own value weighs 0)
+        with monkeypatch.context() as mp:
+            mp.setattr(dr, "empty", _filled(value))
+            inst.append(wi.warp(prep_i, cam, solver="gn", return_nodes=True))
+        runs.append((f"instrumented, pattern {value}", inst[-1]))
+    for p, (rgb, found) in inst[0].nodes.items():
+        assert np.isfinite(rgb).all(), p
+        assert np.array_equal(rgb, inst[1].nodes[p][0]) and np.array_equal(found, inst[1].nodes[p][1]), p
     ref_tag, ref = runs[0]
     assert np.isfinite(ref.image).all()
     assert ref.iterations.get("TT", 0) > 0  # (the depth-2 refracted nodes are solved)

@@ -89,8 +89,8 @@ def push_pull_many(ctx: Context, items, branch: bool = False, lazy: bool = False
 
     levels = _pull_levels(m, width, height, lv0, reads, counts)
     # push
-    def finest(c, v):  # (colour, weight) of the finest level
-        return (dr.select(v, c, 0.0), dr.select(v, 1.0, 0.0)) if isinstance(v, m.Bool) else (c, v)
+    def finest(c, v):  # (colour, weight) of the finest level (the colour read only where it weighs)
+        return (dr.select(v, c, 0.0), dr.select(v, 1.0, 0.0)) if isinstance(v, m.Bool) else (_weighed(c, v), v)
 
     ups = [c for c, _ in levels[-1][2]] if levels[-1][2] is not None else [finest(c, v)[0] for c, v in lv0]
     for lv in range(len(levels) - 2, -1, -1):
@@ -161,7 +161,7 @@ def _lazy_finest(m, w0: int, h0: int, w1: int, h1: int, c, v, read, c_up):
         c0 = read(idx, True) if read is not None else c
         a = dr.gather(type(v), v, idx)  # (evaluated by push_pull_many: a gather, not a load in place)
         a0 = dr.select(a, 1.0, 0.0) if isinstance(v, m.Bool) else a
-        cf = dr.select(a, c0, 0.0) if isinstance(v, m.Bool) else c0
+        cf = dr.select(a, c0, 0.0) if isinstance(v, m.Bool) else _weighed(c0, a)
         x0, x1, y0, y1, fx, fy = _upsample_taps(m, w0, h0, w1, h1)
         need = a0 < 1.0
         up = ((1 - fx) * (1 - fy)) * _tap(m, c_up, y0 * w1 + x0, need) \
@@ -171,6 +171,13 @@ def _lazy_finest(m, w0: int, h0: int, w1: int, h1: int, c, v, read, c_up):
         u = a0 * cf + (1.0 - a0) * up
         return dr.select(a, c0, u) if isinstance(v, m.Bool) else dr.select(a < 1.0, u, c0)
     return form
+
+
+def _weighed(c, a):
+    """The colour ``c`` where its weight ``a`` is positive, 0 elsewhere: a hole's own value, which
+    may be undefined (a specular node's packets where it is not needed, ``NewNode``), never enters
+    ``a·c + (1 − a)·up`` (0·NaN is NaN; the same bits for every finite ``c ≥ 0``)."""
+    return dr.select(a > 0.0, c, 0.0)
 
 
 def _upsample_taps(m, w0: int, h0: int, w1: int, h1: int):
