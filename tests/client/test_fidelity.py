@@ -101,15 +101,12 @@ def test_chosen_delta_never_above_parent_flow_delta(curved, name):
 #: Measured: au-torus 10 % +0.24, 3 % + 2° +0.12; spheres-sky 10 % +1.81, 3 % + 2° −0.01; before
 #: a reflected internal node's candidate on a surface without children was read as a leaf's and
 #: unverified candidates shared their pixel with the fill: −1.49, −1.04, +1.28, −1.50
-#: The two spheres at 3 % + 2° fall to −0.14 with the root's quadric-fit normals (ours 25.97 -> 27.54,
-#: naive 26.03 -> 27.67): the glass sphere gains (+0.31 -> +0.54 on its pixels), and the gold
-#: sphere's loss, the same before the fit (−0.65 on its pixels: where it reflects the glass ball, 92
-#: pixels whose R node is internal, block SSE 4.40 against naive's 1.21, at depth 1 1.04), now
-#: weighs more in the mean: a known weakness of reflected internal nodes (docs/client.md), not met.
+#: The two spheres at 3 % + 2° fell to −0.16 with the root's quadric-fit normals: the gold sphere's
+#: reflection of the glass ball (an internal R node: 44 of those 92 pixels holes, block SSE 3.56
+#: against naive's 0.75); with a reflected node's old subtree where not found and its old hit spawns
+#: children (docs/client.md): +0.34 (SSE 0.88); au-torus 10 % +0.27 -> +0.68, 3 % + 2° +0.13 -> +0.45.
 UNVERIFIED_CASES = [("au-torus", "side10"), ("au-torus", "side3turn2"), ("spheres-sky", "side10"),
-                    pytest.param("spheres-sky", "side3turn2", marks=pytest.mark.xfail(
-                        reason="the gold sphere's reflection of the glass ball at depth 2 (an internal R node): "
-                               "-0.65 dB on the gold sphere, before and after the quadric fit", strict=False))]
+                    ("spheres-sky", "side3turn2")]
 
 
 @pytest.fixture(scope="module")

@@ -203,7 +203,8 @@ def unread_refracted(node: NewNode):
     """Where a refracted internal node (one with ``NewNode.unsure``: the refracted-node rule,
     :func:`specwarp.client.parallax.unsure_at`) is needed but was not found and its old subtree
     radiance was read through the parent's flow (``NewNode.sub`` ≥ 0,
-    :func:`specwarp.client.parallax.refracted_sub`); None for other nodes. There the old view's
+    :func:`specwarp.client.parallax.refracted_sub`); so is a reflected internal node (``unsure``
+    0), where the old hit at the parent's flow spawns a child; None for other nodes. There the old view's
     recomposition of that subtree stands in for the hole and counts in the fill as a value read
     at an unverified candidate does (:func:`fill_weight`): two estimates of a value the solve did
     not find, instead of push–pull's smear of the neighbours alone. (A ball refracts a minified,

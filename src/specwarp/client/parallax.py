@@ -10,7 +10,7 @@ from __future__ import annotations
 import drjit as dr
 
 from .context import Context
-from .kernels import angle_deg
+from .kernels import MaterialArrays, angle_deg
 from .options import UNSURE_TURN
 from .packets import gather as packed_at
 from .taps import TAU_DIFFUSE, Taps
@@ -85,12 +85,33 @@ def unsure_at(cam_old, cam_new, ln, eps_deg: float):
     return UNSURE_TURN * dr.maximum(parallax_deg(cam_old, cam_new, ln.w), eps_deg)
 
 
-def refracted_sub(ctx: Context, old, ln, taps: Taps, cand):
+def node_unsure(m, unsure, taps: Taps, tn, cand):
+    """An internal node's ``NewNode.unsure`` on the lanes of its solve. A refracted node (``unsure``
+    = ``(at, the parent's turn)``: :func:`unsure_at`, :func:`warped_normal_turn`): ``min(turn / at,
+    1)``, ``turn`` the larger of the parent's normal turn per new pixel and half the node's own
+    across the taps at ``p*`` (:func:`normal_turn` of their normals ``tn``). A reflected node
+    (``unsure`` the material arrays): 0, its ``sub`` also where it was not found and the old hit at
+    the parent's flow spawns a child (:func:`refracted_sub`; ``composite.unread_refracted``)."""
+    if isinstance(unsure, MaterialArrays):  # (a lane array: the select has the lanes' width)
+        return dr.select(cand, m.Float(0.0), m.Float(0.0))
+    at, par_turn = unsure
+    turn = dr.maximum(par_turn, 0.5 * normal_turn(taps, tn))
+    return dr.select(cand, dr.minimum(turn / at, 1.0), 0.0)
+
+
+def refracted_sub(ctx: Context, old, ln, taps: Taps, cand, mats=None):
     """A refracted internal node's ``NewNode.sub`` on the lanes ``ln`` of its solve: its old subtree
     radiance read through the parent's flow, on every needed lane (not only where it was found:
     :func:`specwarp.client.composite.unread_refracted`), at ``p*`` where it was found and the
-    parent's flow has no tap, and −1 (no radiance is negative) where neither."""
+    parent's flow has no tap, and −1 (no radiance is negative) where neither. With ``mats`` (a
+    reflected node), the read through the parent's flow only where its nearest tap's hit spawns a
+    child (there the old subtree is the old view's recomposition; elsewhere the node is a leaf, and
+    an unfound lane keeps the depth-1 leaf's hole)."""
     m = ctx.m
     nt = Taps(ctx, old.key, ln.p_d.x, ln.p_d.y, TAU_DIFFUSE, ln.act, pk=old.pk)
     at_pd = nt.lerp(m.Array3f, old.sub)
-    return dr.select(nt.valid, at_pd, dr.select(cand, taps.lerp(m.Array3f, old.sub), -1.0))
+    hole = dr.select(cand, taps.lerp(m.Array3f, old.sub), -1.0)
+    if mats is None:
+        return dr.select(nt.valid, at_pd, hole)
+    spawns = mats.has_child(nt.nearest(m.UInt32, old.material), "R", nt.valid & ~cand)
+    return dr.select(cand, dr.select(nt.valid, at_pd, hole), dr.select(spawns, at_pd, -1.0))

@@ -12,7 +12,7 @@ import drjit as dr
 from .decode import specular_direction
 from .kernels import CamParams, MaterialArrays, angle_deg, lane_sums
 from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG, LEAF_EDGE_PX
-from .parallax import normal_turn, parallax_deg, parallax_px, refracted_sub, unsure_at, warped_normal_turn
+from .parallax import node_unsure, parallax_deg, parallax_px, refracted_sub, unsure_at, warped_normal_turn
 from .specular_solve import (GN_TOL_DEG, _direction_at, _direction_from_taps, _direction_jacobian, flat_parent,
                              _direction_jacobian_from_taps, _start_jacobian, refracted_start, refraction_eta, solve_gd, solve_gn)
 from .taps import TAU_ACROSS, TAU_DIFFUSE, TAU_SPECULAR, Taps
@@ -213,7 +213,7 @@ def _warped_geometry(ctx: Context, ln: Lanes, old: OldNode, taps: Taps, omega, c
     turn)`` per lane: :mod:`specwarp.client.parallax`'s ``unsure_at``, ``warped_normal_turn``),
     also ``unsure``: the share of ``sub`` in the node's subtree radiance, ``min(turn / at, 1)`` with
     ``turn`` the larger of the parent's normal turn and half the node's own across the taps at
-    ``p*`` (``parallax.normal_turn``)."""
+    ``p*`` (``parallax.normal_turn``); ``unsure`` the material arrays: a reflected node (``parallax.node_unsure``)."""
     m, n_pix = ctx.m, ctx.n
     # (the four taps' normals, read once: the interpolated normal and, for ``unsure``, its turn)
     tn = taps.values(m.Array3f, old.normal)
@@ -224,16 +224,13 @@ def _warped_geometry(ctx: Context, ln: Lanes, old: OldNode, taps: Taps, omega, c
                material=dr.select(cand, taps.nearest(m.UInt32, old.material), 0), normal=nn,
                inside=child_inside & cand)
     if unsure is not None:
-        # (the parent's normal turn per new pixel, or half the node's own at p*; docs/client.md)
-        at, par_turn = unsure
-        turn = dr.maximum(par_turn, 0.5 * normal_turn(taps, tn))
-        out["unsure"] = dr.select(cand, dr.minimum(turn / at, 1.0), 0.0)
+        out["unsure"] = node_unsure(m, unsure, taps, tn, cand)
     if old.sub is not None:
         if unsure is None:
             nt = Taps(ctx, old.key, ln.p_d.x, ln.p_d.y, TAU_DIFFUSE, cand, pk=old.pk)
             out["sub"] = dr.select(cand & nt.valid, nt.lerp(m.Array3f, old.sub), taps.lerp(m.Array3f, old.sub))
-        else:  # a refracted node: also where it was not found (−1 where the parent's flow has no tap)
-            out["sub"] = refracted_sub(ctx, old, ln, taps, cand)
+        else:  # also where it was not found (−1 where the parent's flow has no tap)
+            out["sub"] = refracted_sub(ctx, old, ln, taps, cand, unsure if isinstance(unsure, MaterialArrays) else None)
     return out
 
 
@@ -384,7 +381,7 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     if share is not None and sibling is None:
         res.sibling_needed = ln.sibling_needed
     if old.material is not None:  # an internal node: its children need its warped geometry
-        unsure = None
+        unsure = None if hole_naive is None else mats  # (a reflected node: ``parallax.node_unsure``)
         if event == "T" and hole_naive is not None:
             unsure = (unsure_at(cam_old, cam_new, ln, eps_deg), warped_normal_turn(ctx, parent, ln))
         fields.update(_warped_geometry(ctx, ln, old, taps, omega, cand, child_inside, unsure))

@@ -119,7 +119,8 @@ class NewNode:
     #: where ``valid``; the composite's fallback where a needed child was not found
     sub: Array3f | None = None
     #: a refracted internal node: the share in [0, 1] of ``sub`` in its subtree radiance, from how
-    #: fast the normals that place it and refract its children turn (``parallax.unsure_at``)
+    #: fast the normals that place it and refract its children turn (``parallax.unsure_at``); a
+    #: reflected internal node: 0 (its ``sub`` also where not found: ``composite.unread_refracted``)
     unsure: Float | None = None
     #: the packed fields (:mod:`specwarp.client.packets`): {"name,name,…": (4N) Float}; those
     #: fields are then None until :func:`~specwarp.client.packets.unpack`
