@@ -101,17 +101,13 @@ def push_pull_many(ctx: Context, items, branch: bool = False, lazy: bool = False
         if cur is None:
             cur = [finest(c, v) for c, v in lv0]
         w1, h1 = levels[lv + 1][0], levels[lv + 1][1]
-        x0, x1, y0, y1, fx, fy = _upsample_taps(m, w0, h0, w1, h1)
+        taps = _upsample_taps(m, w0, h0, w1, h1)
         new_ups = []
         for (c0, a0), c_up in zip(cur, ups):
             need = a0 < 1.0  # only pixels that are not fully valid read the coarser level
 
-            def fill(c0, a0, need, c_up=c_up, fx=fx, fy=fy, x0=x0, x1=x1, y0=y0, y1=y1, w1=w1):
-                up = ((1 - fx) * (1 - fy)) * _tap(m, c_up, y0 * w1 + x0, need) \
-                    + (fx * (1 - fy)) * _tap(m, c_up, y0 * w1 + x1, need) \
-                    + ((1 - fx) * fy) * _tap(m, c_up, y1 * w1 + x0, need) \
-                    + (fx * fy) * _tap(m, c_up, y1 * w1 + x1, need)
-                return a0 * c0 + (1.0 - a0) * up
+            def fill(c0, a0, need, c_up=c_up, taps=taps, w1=w1):
+                return _push(m, c0, a0, need, c_up, taps, w1)
 
             if lv > 0 or not branch:
                 new_ups.append(fill(c0, a0, need))
@@ -162,15 +158,20 @@ def _lazy_finest(m, w0: int, h0: int, w1: int, h1: int, c, v, read, c_up):
         a = dr.gather(type(v), v, idx)  # (evaluated by push_pull_many: a gather, not a load in place)
         a0 = dr.select(a, 1.0, 0.0) if isinstance(v, m.Bool) else a
         cf = dr.select(a, c0, 0.0) if isinstance(v, m.Bool) else _weighed(c0, a)
-        x0, x1, y0, y1, fx, fy = _upsample_taps(m, w0, h0, w1, h1)
-        need = a0 < 1.0
-        up = ((1 - fx) * (1 - fy)) * _tap(m, c_up, y0 * w1 + x0, need) \
-            + (fx * (1 - fy)) * _tap(m, c_up, y0 * w1 + x1, need) \
-            + ((1 - fx) * fy) * _tap(m, c_up, y1 * w1 + x0, need) \
-            + (fx * fy) * _tap(m, c_up, y1 * w1 + x1, need)
-        u = a0 * cf + (1.0 - a0) * up
+        u = _push(m, cf, a0, a0 < 1.0, c_up, _upsample_taps(m, w0, h0, w1, h1), w1)
         return dr.select(a, c0, u) if isinstance(v, m.Bool) else dr.select(a < 1.0, u, c0)
     return form
+
+
+def _push(m, c0, a0, need, c_up, taps, w1: int):
+    """One push step: ``a0·c0 + (1 − a0)·up``, ``up`` the bilinear upsample of the coarser level
+    ``c_up`` (``w1`` wide) at the taps of :func:`_upsample_taps`, read only where ``need``."""
+    x0, x1, y0, y1, fx, fy = taps
+    up = ((1 - fx) * (1 - fy)) * _tap(m, c_up, y0 * w1 + x0, need) \
+        + (fx * (1 - fy)) * _tap(m, c_up, y0 * w1 + x1, need) \
+        + ((1 - fx) * fy) * _tap(m, c_up, y1 * w1 + x0, need) \
+        + (fx * fy) * _tap(m, c_up, y1 * w1 + x1, need)
+    return a0 * c0 + (1.0 - a0) * up
 
 
 def _weighed(c, a):

@@ -10,7 +10,7 @@ from __future__ import annotations
 import drjit as dr
 
 from .context import Context
-from .kernels import MaterialArrays, angle_deg
+from .kernels import angle_deg
 from .options import UNSURE_TURN
 from .packets import gather as packed_at
 from .taps import TAU_DIFFUSE, Taps
@@ -90,10 +90,10 @@ def node_unsure(m, unsure, taps: Taps, tn, cand):
     = ``(at, the parent's turn)``: :func:`unsure_at`, :func:`warped_normal_turn`): ``min(turn / at,
     1)``, ``turn`` the larger of the parent's normal turn per new pixel and half the node's own
     across the taps at ``p*`` (:func:`normal_turn` of their normals ``tn``). A reflected node
-    (``unsure`` the material arrays): 0, its ``sub`` also where it was not found and the old hit at
-    the parent's flow spawns a child (:func:`refracted_sub`; ``composite.unread_refracted``)."""
-    if isinstance(unsure, MaterialArrays):  # (a lane array: the select has the lanes' width)
-        return dr.select(cand, m.Float(0.0), m.Float(0.0))
+    (``unsure`` None): 0, its ``sub`` also where it was not found and the old hit at the parent's
+    flow spawns a child (:func:`refracted_sub`; ``composite.unread_refracted``)."""
+    if unsure is None:
+        return dr.zeros(m.Float, dr.width(cand))
     at, par_turn = unsure
     turn = dr.maximum(par_turn, 0.5 * normal_turn(taps, tn))
     return dr.select(cand, dr.minimum(turn / at, 1.0), 0.0)

@@ -204,7 +204,7 @@ def _put(m, n_pix: int, ln: Lanes, val):
 
 
 def _warped_geometry(ctx: Context, ln: Lanes, old: OldNode, taps: Taps, omega, cand, child_inside,
-                     unsure=None) -> dict:
+                     unsure=None, sub_mats=None) -> dict:
     """An internal node's warped geometry at ``p*`` on the lanes (its children need it); with
     ``old.sub``, also ``sub``: the node's subtree radiance as the old view saw it, read through the
     parent's flow (as a leaf whose hit is refractive, see ``Warper``'s leaf_flow), else at ``p*``,
@@ -213,7 +213,8 @@ def _warped_geometry(ctx: Context, ln: Lanes, old: OldNode, taps: Taps, omega, c
     turn)`` per lane: :mod:`specwarp.client.parallax`'s ``unsure_at``, ``warped_normal_turn``),
     also ``unsure``: the share of ``sub`` in the node's subtree radiance, ``min(turn / at, 1)`` with
     ``turn`` the larger of the parent's normal turn and half the node's own across the taps at
-    ``p*`` (``parallax.normal_turn``); ``unsure`` the material arrays: a reflected node (``parallax.node_unsure``)."""
+    ``p*`` (``parallax.normal_turn``); with ``sub_mats`` (the material arrays: a reflected node),
+    ``unsure`` 0 and ``sub`` also where it was not found (``parallax.node_unsure``, ``refracted_sub``)."""
     m, n_pix = ctx.m, ctx.n
     # (the four taps' normals, read once: the interpolated normal and, for ``unsure``, its turn)
     tn = taps.values(m.Array3f, old.normal)
@@ -223,14 +224,14 @@ def _warped_geometry(ctx: Context, ln: Lanes, old: OldNode, taps: Taps, omega, c
     out = dict(P=taps.lerp_p(old.P), inf=taps.nearest_inf() & cand, dir_in=omega,
                material=dr.select(cand, taps.nearest(m.UInt32, old.material), 0), normal=nn,
                inside=child_inside & cand)
-    if unsure is not None:
+    if unsure is not None or sub_mats is not None:
         out["unsure"] = node_unsure(m, unsure, taps, tn, cand)
     if old.sub is not None:
-        if unsure is None:
+        if unsure is None and sub_mats is None:
             nt = Taps(ctx, old.key, ln.p_d.x, ln.p_d.y, TAU_DIFFUSE, cand, pk=old.pk)
             out["sub"] = dr.select(cand & nt.valid, nt.lerp(m.Array3f, old.sub), taps.lerp(m.Array3f, old.sub))
         else:  # also where it was not found (−1 where the parent's flow has no tap)
-            out["sub"] = refracted_sub(ctx, old, ln, taps, cand, unsure if isinstance(unsure, MaterialArrays) else None)
+            out["sub"] = refracted_sub(ctx, old, ln, taps, cand, sub_mats)
     return out
 
 
@@ -381,10 +382,12 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     if share is not None and sibling is None:
         res.sibling_needed = ln.sibling_needed
     if old.material is not None:  # an internal node: its children need its warped geometry
-        unsure = None if hole_naive is None else mats  # (a reflected node: ``parallax.node_unsure``)
-        if event == "T" and hole_naive is not None:
+        unsure = sub_mats = None  # (with a new camera: the old subtree also where it was not found)
+        if hole_naive is not None and event == "T":
             unsure = (unsure_at(cam_old, cam_new, ln, eps_deg), warped_normal_turn(ctx, parent, ln))
-        fields.update(_warped_geometry(ctx, ln, old, taps, omega, cand, child_inside, unsure))
+        elif hole_naive is not None:  # (a reflected node: ``parallax.node_unsure``)
+            sub_mats = mats
+        fields.update(_warped_geometry(ctx, ln, old, taps, omega, cand, child_inside, unsure, sub_mats))
     return _result(m, N, ln, res, fields)
 
 
