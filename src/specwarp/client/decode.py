@@ -68,14 +68,15 @@ def specular_positions(ctx: Context, mats: MaterialArrays, event: str, parent: O
     return P, d, inf, inside, ok
 
 
-def upload_rgb(m, flat, n: int, valid=None, z=None, planes: bool = True):
+def upload_rgb(m, flat, n: int, valid=None, z=None, planes: bool = True, key: bool = False):
     """An uploaded interleaved ``(r, g, b)`` image (``flat``: 3·n Float) as an Array3f with
     non-finite values set to 0 (and, with ``valid`` (an evaluated (n) Bool), 0 where not valid:
     a decoded node's colour). Where ``n`` is a multiple of 8, each lane reads the 24 floats of 8
     pixels as three packets (and their 8 ``valid`` as one) and writes each channel as one packet
     (instead of three stride-3 gathers per pixel); bit-identical. With ``z`` (block layout only)
     also the colour and the key ``select(valid, z, -1)`` interleaved per pixel: ``(rgb, ck)``;
-    ``planes=False``: ``ck`` alone (the colour and the key only inside it)."""
+    ``planes=False``: ``ck`` alone (the colour and the key only inside it); ``key=True``: the key
+    as a plane of its own instead of ``ck``: ``(rgb, key)`` (the root's)."""
     if n % BLOCK:
         rgb = finite3(m, dr.unravel(m.Array3f, flat))
         return rgb if valid is None else dr.select(valid, rgb, 0.0)
@@ -96,8 +97,10 @@ def upload_rgb(m, flat, n: int, valid=None, z=None, planes: bool = True):
     if z is None:
         return rgb
     zz = dr.gather(m.ArrayXf, z, lane, shape=(BLOCK, L))
-    key = [dr.select(ok[i], zz[i], -1.0) for i in range(BLOCK)]
-    ck = dr.ravel(m.ArrayXf(*[x for i in range(BLOCK) for x in (ch[0][i], ch[1][i], ch[2][i], key[i])]))
+    kv = [dr.select(ok[i], zz[i], -1.0) for i in range(BLOCK)]
+    if key:
+        return rgb, dr.ravel(m.ArrayXf(*kv))
+    ck = dr.ravel(m.ArrayXf(*[x for i in range(BLOCK) for x in (ch[0][i], ch[1][i], ch[2][i], kv[i])]))
     return (rgb, ck) if planes else ck
 
 
@@ -125,26 +128,30 @@ class Decoded:
 
 def _root_node(ctx: Context, cam: CamParams, up) -> OldNode:
     """Stage 1 on the uploaded root ``(rgb, z, valid, material)`` (``rgb``: the interleaved
-    upload, 3·N Float); non-positive depths are invalid."""
+    upload, 3·N Float); non-positive (and NaN) depths are invalid. ``z`` stays the uploaded array
+    (its readers read it only where ``valid``, where it is positive: no kernel writes a copy);
+    the key is written by the colour's kernel, which reads the depths as packets."""
     m = ctx.m
     rgb, z, valid, mat = up
-    z = dr.select(valid & ~(z > 0.0), 0.0, z)
-    valid = valid & (z > 0.0) & ~dr.isnan(z)
+    valid = valid & (z > 0.0)
     P, d, inf = decode_positions(ctx, cam, z, valid)
     ctx.mark("decode_positions", d, valid)  # (kernels of at most MAX_OUTPUTS outputs)
     ctx.mark("decode_positions", P, inf)
-    root = OldNode(valid=valid, key=dr.select(valid, z, -1.0), z=z, inf=inf, P=P, dir_in=d,
-                   rgb=_colour(ctx, rgb, valid), material=mat, inside=dr.zeros(m.Bool, ctx.n))
-    ctx.mark("decode_positions", root.key, root.z)
-    return root
+    if ctx.n % BLOCK == 0:
+        rgb, key = _colour(ctx, rgb, valid, z, key=True)
+    else:
+        rgb, key = _colour(ctx, rgb, valid), dr.select(valid, z, -1.0)
+        ctx.mark("decode_positions", key)
+    return OldNode(valid=valid, key=key, z=z, inf=inf, P=P, dir_in=d, rgb=rgb, material=mat,
+                   inside=dr.zeros(m.Bool, ctx.n))
 
 
-def _colour(ctx: Context, flat, valid, z=None, planes: bool = True):
+def _colour(ctx: Context, flat, valid, z=None, planes: bool = True, key: bool = False):
     """A node's colour from its interleaved upload, 0 where not ``valid`` (evaluated first): one
     kernel of packet loads and stores (:func:`upload_rgb`) instead of an upload of the channels and
     a second pass that masks them (720p, three nodes: 1.3 ms less)."""
     ctx.mark("upload", valid)
-    rgb = upload_rgb(ctx.m, flat, ctx.n, valid, z, planes)
+    rgb = upload_rgb(ctx.m, flat, ctx.n, valid, z, planes, key)
     ctx.mark("upload", *(rgb if isinstance(rgb, tuple) else (rgb,)))
     return rgb
 

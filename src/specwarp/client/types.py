@@ -27,7 +27,7 @@ class OldNode:
 
     Attributes:
         valid: the node exists here. key: the node's Z where valid and -1 elsewhere (fetch guard).
-        z: ray length from the parent hit (+inf = environment).
+        z: ray length from the parent hit (+inf = environment), as uploaded (read only where valid).
         inf: ``z == +inf``. P: world position of the hit, or the unit ray direction where ``inf``.
         dir_in: unit direction of the ray that hit it. rgb: radiance.
             A leaf child (N a multiple of 8) has ``P``, ``dir_in``, ``rgb``, ``key`` and ``inside``
