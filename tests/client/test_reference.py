@@ -147,9 +147,12 @@ def test_old_composite_matches_twin(scenes, name):
     assert np.abs(got - want).max() < 1e-5 * max(1.0, np.abs(want).max())
 
 
-@pytest.mark.parametrize("size,frac", [((37, 23), None), ((64, 32), None), ((37, 23), "weights")])
+@pytest.mark.parametrize("size,frac", [((37, 23), None), ((64, 32), None), ((37, 23), "weights"), ((64, 36), "weights"),
+                                        ((64, 36), None)])
 def test_push_pull_matches_twin(backend_name, size, frac):
-    """Stage 6: push–pull of a random image with 60 % holes (or fractional weights) within 1e-5."""
+    """Stage 6: push–pull of a random image with 60 % holes (or fractional weights) within 1e-5
+    (odd widths: a gather per pixel; even widths: a block row's pixel pair as one packet load, an
+    odd height's last block row half outside)."""
     import drjit as dr
 
     from specwarp import backend
