@@ -29,12 +29,19 @@ def same_fields(a, b, full=(None, None)) -> list[str]:
     def node(prep, fn, p):
         return prep.nodes[p] if fn is None else fn(prep, p)
 
+    def bits(name, x):
+        if name == "pn":  # (the root's geometry packets: 12 floats per pixel, as 3 arrays or in 16)
+            if isinstance(x, tuple):
+                return np.concatenate([np.asarray(a).reshape(-1, 4) for a in x], axis=1).tobytes()
+            return np.asarray(x).reshape(-1, 16)[:, :12].tobytes()
+        return np.asarray(x).tobytes()
+
     bad = []
     for p in a.nodes:
         na, nb = node(a, full[0], p), node(b, full[1], p)
         for f in dataclasses.fields(na):
             x, y = getattr(na, f.name), getattr(nb, f.name)
-            if (x is None) != (y is None) or (x is not None and np.asarray(x).tobytes() != np.asarray(y).tobytes()):
+            if (x is None) != (y is None) or (x is not None and bits(f.name, x) != bits(f.name, y)):
                 bad.append(f"{p}.{f.name}")
     for f in ("old_composite", "old_composite_k"):
         if np.asarray(getattr(a, f)).tobytes() != np.asarray(getattr(b, f)).tobytes():

@@ -152,8 +152,11 @@ def test_frozen_prepare_replays_across_trees(trees):
                 x, y = getattr(a.nodes[p], f), getattr(b.nodes[p], f)
                 assert (x is None) == (y is None), (name, p, f)
                 if x is not None:
-                    xv = dr.ravel(x).numpy() if dr.depth_v(x) > 1 else x.numpy()
-                    yv = dr.ravel(y).numpy() if dr.depth_v(y) > 1 else y.numpy()
+                    if isinstance(x, tuple):  # (pn: three packet arrays)
+                        xv, yv = (np.concatenate([a.numpy() for a in t]) for t in (x, y))
+                    else:
+                        xv = dr.ravel(x).numpy() if dr.depth_v(x) > 1 else x.numpy()
+                        yv = dr.ravel(y).numpy() if dr.depth_v(y) > 1 else y.numpy()
                     same = np.array_equal(_bits(xv), _bits(yv)) if xv.dtype == np.float32 else np.array_equal(xv, yv)
                     assert same, (name, p, f)
         assert np.array_equal(_bits(a.old_composite_k.numpy()), _bits(b.old_composite_k.numpy())), name

@@ -307,14 +307,15 @@ def _interleave(ctx: Context, mats: MaterialArrays, paths, nodes):
         root.spec_old = so
         ctx.mark("specular_positions", comp_k, so)
     else:  # (spec_old in the free slots: the root read's taps load 3 packets; formed in that kernel)
-        # 16 floats per pixel (the 4th packet unused): a power-of-two interleave is one packet store
-        # per lane, 12 channels were 12 strided stores (720p: 8.5 against 4.5 ms); one cache line.
-        # Formed by the composite's kernel, from its values (the same bits as read back from
-        # comp_k): the geometry and colours are read once for both packets
+        # three packet arrays (one 16-byte store each per lane; 12 channels as one array were 12
+        # strided stores, 16 with a packet of zeros 64 bytes per pixel), formed by the composite's
+        # kernel from its values (the same bits as read back from comp_k): the geometry and
+        # colours are read once for all four packets
         zero = m.Float(0.0) * root.key
-        root.pn = interleave(m, [root.P.x, root.P.y, root.P.z, so.x, root.normal.x, root.normal.y, root.normal.z, so.y,
-                                 so.z, zero, zero, zero, zero, zero, zero, zero])
-        ctx.mark("specular_positions", comp_k, root.pn)
+        root.pn = tuple(interleave(m, c) for c in ([root.P.x, root.P.y, root.P.z, so.x],
+                                                   [root.normal.x, root.normal.y, root.normal.z, so.y],
+                                                   [so.z, zero, zero, zero]))
+        ctx.mark("specular_positions", comp_k, *root.pn)
     ctx.mark("specular_positions", *(nd.normal for nd in nodes.values() if nd.normal is not None))
     return comp_k
 

@@ -232,7 +232,7 @@ def _geometry_at(ctx: Context, cam_new: CamParams, root: OldNode, taps: Taps, in
     """The root's warped hit, new view ray, normal (facing the ray) and old specular part."""
     m = ctx.m
     if root.pn is not None:  # three packets per tap: (P, s.x), (normal, s.y), (s.z, …)
-        a, b, c = taps.lerp_packets(root.pn, 3, stride=4)  # (16 floats per pixel: one cache line)
+        a, b, c = (taps.lerp_packets(x, 1)[0] for x in root.pn)
         P, n, s = m.Array3f(a.x, a.y, a.z), m.Array3f(b.x, b.y, b.z), m.Array3f(a.w, b.w, c.x)
     else:
         P, n = taps.lerp(m.Array3f, root.P), taps.lerp(m.Array3f, root.normal)

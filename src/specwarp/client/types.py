@@ -41,9 +41,8 @@ class OldNode:
             together by the fetches (:class:`~specwarp.client.taps.Taps` ``pk``).
         ck: (4N) a child's ``rgb`` and ``key`` interleaved per pixel (its colour reads: a leaf's
             :class:`~specwarp.client.taps.Taps` read both in one packet per tap).
-        pn: (16N) the root's ``P``, ``normal`` and ``spec_old`` interleaved per pixel as four
-            packets ``(P, s.x), (normal, s.y), (s.z, 0, 0, 0), (0, 0, 0, 0)`` (its geometry read;
-            one 64-byte cache line per pixel).
+        pn: three (4N) Float: the root's ``P``, ``normal`` and ``spec_old`` interleaved per pixel
+            as the packets ``(P, s.x)``, ``(normal, s.y)``, ``(s.z, 0, 0, 0)`` (its geometry read).
         spec_old: the root only, where it has no ``pn`` (which carries it): the old composite minus
             the root's own colour (its children's contribution at the old view); ``pk`` then
             interleaves the old composite (as it does with ``pn``).
@@ -61,7 +60,7 @@ class OldNode:
     inside: Bool | None = None
     pk: Float | None = None
     ck: Float | None = None
-    pn: Float | None = None
+    pn: tuple | None = None
     spec_old: Array3f | None = None
     #: an internal child node: its subtree radiance at the old view (``I(p)`` of the old composite)
     sub: Array3f | None = None
