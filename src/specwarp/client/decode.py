@@ -127,10 +127,9 @@ class Decoded:
 
 
 def _root_node(ctx: Context, cam: CamParams, up) -> OldNode:
-    """Stage 1 on the uploaded root ``(rgb, z, valid, material)`` (``rgb``: the interleaved
-    upload, 3·N Float); non-positive (and NaN) depths are invalid. ``z`` stays the uploaded array
-    (its readers read it only where ``valid``, where it is positive: no kernel writes a copy);
-    the key is written by the colour's kernel, which reads the depths as packets."""
+    """Stage 1 on the uploaded root ``(rgb, z, valid, material)`` (``rgb``: 3·N Float, interleaved);
+    non-positive and NaN depths are invalid. ``z`` stays the upload (read only where ``valid``: no
+    copy), the key is written by the colour's kernel (the depths as packets)."""
     m = ctx.m
     rgb, z, valid, mat = up
     valid = valid & (z > 0.0)
@@ -160,18 +159,17 @@ def _child_node(ctx: Context, mats: MaterialArrays, event: str, parent: OldNode,
     """Stage 3 on an uploaded child ``(rgb, z, valid, material)`` of the decoded ``parent``.
     ``leaf`` (and N a multiple of 8): its position, colour and key only inside its packets ``pk``
     and ``ck``, and no direction or ``inside`` (no consumer of the prepared tree reads them field by
-    field; :func:`full_node` forms them again where one does)."""
+    field; :func:`full_node` forms them again where one does); its masks and ``pk`` are lazy,
+    evaluated with its sibling's (:func:`_leaves`), and ``ck`` is not formed yet."""
     rgb, z, valid, mat = up
     valid = valid & (z > 0.0) & ~dr.isnan(z)
     P, d, inf, inside, ok = specular_positions(ctx, mats, event, parent, z, valid)
     valid = ok  # (``ok`` includes ``valid``; the same variable as ``inf``'s and ``P``'s, evaluated once)
     if leaf and ctx.n % BLOCK == 0:
-        # one kernel: the direction, the masks and (P, key) interleaved; then the colour's packets
-        # (no P, dir_in, rgb, key or inside planes: 41 bytes per pixel less)
+        # the direction, the masks and (P, key) interleaved (no P, dir_in, rgb, key or inside
+        # planes: 41 bytes per pixel less)
         pk = interleave(ctx.m, [P.x, P.y, P.z, dr.select(valid, z, -1.0)])
-        ctx.mark("specular_positions", valid, inf, pk)
-        ck = _colour(ctx, rgb, valid, z, planes=False)
-        return OldNode(valid=valid, key=None, z=z, inf=inf, P=None, dir_in=None, rgb=None, material=mat, pk=pk, ck=ck)
+        return OldNode(valid=valid, key=None, z=z, inf=inf, P=None, dir_in=None, rgb=None, material=mat, pk=pk)
     ctx.mark("specular_positions", d, valid)  # (the colour's upload reads the mask)
     if ctx.n % BLOCK == 0:
         rgb, ck = _colour(ctx, rgb, valid, z)
@@ -205,10 +203,9 @@ def _with_given(nd: OldNode, rec, given):
     return dr.select(n_ok, n_up, rec)
 
 
-#: the most full-size arrays one decode kernel writes (an Array3f is 3): on the 2-core AMD EPYC
-#: (Zen 3) of this project a kernel writing more ran 5–15× slower, its streaming stores no longer
-#: combining (one multiply into k Float images at 720p: 4 → 0.8 ms, 5 → 1.2, 6 → 1.6, 7 → 19 ms
-#: with the machine loaded; quiet, the step was at 8 → 12 outputs, 2 → 19 ms)
+#: the most full-size arrays one decode kernel writes (an Array3f is 3; :func:`_leaves` 6): on the
+#: 2-core AMD EPYC (Zen 3) a kernel writing more ran 5–15× slower, its streaming stores no longer
+#: combining (one multiply into k Float images at 720p: 4 → 0.8 ms, 5 → 1.2, 6 → 1.6, 7 → 19 ms)
 MAX_OUTPUTS = 4
 
 
@@ -227,10 +224,10 @@ def decode_tree(ctx: Context, up: dict, cam: CamParams, mats: MaterialArrays, pa
                 leaf_flow: str = "parent", normals: dict | None = None) -> Decoded:
     """Stages 1–3 of an uploaded tree (``up``: {path: (rgb (3N) Float: the interleaved colours,
     z Float, valid Bool, material UInt32 or None)}): each node's colour (:func:`upload_rgb`), root
-    positions, normals of the ``internal`` nodes (``normals``: given ones, {path: Array3f}),
-    specular positions, the leaves' refractive masks and pixel counts, the
-    interleaved copies the fetches read, and the old composite. Everything after the normals is per
-    pixel, evaluated as kernels of at most :data:`MAX_OUTPUTS` outputs (see :func:`_mark_node`)."""
+    positions, normals of the ``internal`` nodes (``normals``: given ones, {path: Array3f}), specular
+    positions, the leaves' refractive masks and pixel counts, the interleaved copies the fetches
+    read, and the old composite. Everything after the normals is per pixel, evaluated as kernels of
+    few outputs (:data:`MAX_OUTPUTS`, :func:`_mark_node`, :func:`_leaves`)."""
     m = ctx.m
     nodes: dict[str, OldNode] = {"D": _root_node(ctx, cam, up["D"])}
     leaf_refr, leaf_mat = {}, {}
@@ -256,6 +253,7 @@ def decode_tree(ctx: Context, up: dict, cam: CamParams, mats: MaterialArrays, pa
                 leaf_refr[p] = nd.valid & ~nd.inf & ((kind == KIND_DIELECTRIC) | (kind == KIND_THIN))
                 leaf_mat[p] = nd.material
             nd.material = None
+    _leaves(ctx, nodes, up)
     for nd in nodes.values():
         _mark_node(ctx, nd)
     # (a reduction is a side effect, run by the next evaluation whatever it is: here the masks')
@@ -267,6 +265,17 @@ def decode_tree(ctx: Context, up: dict, cam: CamParams, mats: MaterialArrays, pa
     ctx.mark("specular_positions", *leaf_refr.values(), counts)
     comp_k = _interleave(ctx, mats, paths, nodes)
     return Decoded(nodes=nodes, comp_k=comp_k, leaf_refr=leaf_refr, leaf_mat=leaf_mat, counts=counts)
+
+
+def _leaves(ctx: Context, nodes: dict, up: dict) -> None:
+    """The masks and ``pk`` of a parent's leaves (:func:`_child_node`) in one kernel (its fields read
+    once; 6 outputs), then each one's colour packets ``ck``."""
+    leaves = [p for p, nd in nodes.items() if nd.pk is not None and nd.ck is None and p != "D"]
+    for par in dict.fromkeys(parent_of(p) for p in leaves):
+        sib = [p for p in leaves if parent_of(p) == par]
+        ctx.mark("specular_positions", *(a for p in sib for a in (nodes[p].valid, nodes[p].inf, nodes[p].pk)))
+        for p in sib:
+            nodes[p].ck = _colour(ctx, up[p][0], nodes[p].valid, nodes[p].z, planes=False)
 
 
 def _interleave(ctx: Context, mats: MaterialArrays, paths, nodes):
@@ -326,12 +335,8 @@ def as_view(ctx: Context, nodes: dict, mats: MaterialArrays, p: str) -> NewNode:
     nd = nodes[p]
     if nd.rgb is None:
         nd = replace(nd, rgb=_packet3(ctx.m, nd.ck, ctx.n))
-    par = parent_of(p)
-    if par is None:
-        needed = ctx.m.Bool(nd.valid) | True
-    else:
-        pn = nodes[par]
-        needed = pn.valid & mats.has_child(pn.material, p[-1], pn.valid)
+    par = nodes.get(parent_of(p))
+    needed = ctx.m.Bool(nd.valid) | True if par is None else par.valid & mats.has_child(par.material, p[-1], par.valid)
     return NewNode(valid=nd.valid, needed=needed, loc=None, P=nd.P, inf=nd.inf, dir_in=nd.dir_in, rgb=nd.rgb,
                    material=nd.material, normal=nd.normal, inside=nd.inside)
 
