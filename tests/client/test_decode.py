@@ -1,7 +1,8 @@
 """The fast decode (issue 13) against the reference code paths, on real renders: the block-layout
 normals (``specwarp.client.normals.block_normals``) bit-identical to ``normals.raw_normals`` +
 ``normals.blur_normals`` (everywhere, and on the 3×3 neighbourhood of the used pixels when only those
-are formed); the packet upload of the colours against NumPy."""
+are formed); the packet upload of the colours against NumPy; the root's ray directions in the
+block layout against ``CamParams.ray_dir``."""
 from __future__ import annotations
 
 import numpy as np
@@ -133,6 +134,31 @@ def test_upload_rgb_bit_identical_and_sanitised(backend_name, n):
     valid[0] = True
     got = np.stack([np.asarray(c.numpy()) for c in upload_rgb(m, flat, n, m.Bool(valid))], -1)
     assert np.array_equal(_bits(got), _bits(np.where(valid[:, None], want, 0.0).astype(np.float32)))
+
+
+def test_block_ray_dirs_bit_identical(backend_name):
+    """The root's ray directions in the block layout (``upload.block_ray_dirs``) are
+    ``CamParams.ray_dir`` at the pixel centres bit for bit, and its mask is ``valid & (z > 0)``
+    (NaN, 0, negative and +inf depths among them)."""
+    from specwarp import backend
+    from specwarp.camera import Camera
+    from specwarp.client.kernels import CamParams, pixel_grid
+    from specwarp.client.upload import block_ray_dirs
+
+    m = backend.dr_module()
+    cam = Camera.look_at([0.3, 1.7, 4.1], [-0.2, 0.1, -1.0], fov_y_deg=53.0, width=W, height=H)
+    cp = CamParams.upload(m, cam)
+    rng = np.random.default_rng(5)
+    z = rng.uniform(-1.0, 9.0, W * H).astype(np.float32)
+    z[::7], z[::11], z[::13] = np.nan, np.inf, 0.0
+    valid = rng.random(W * H) < 0.8
+    d, ok = block_ray_dirs(m, cp, W, H, m.Float(z), m.Bool(valid))
+    _, x, y = pixel_grid(m, W, H)
+    want = cp.ray_dir(x, y)
+    for c in range(3):
+        assert np.array_equal(_bits(d[c].numpy()), _bits(want[c].numpy()))
+    with np.errstate(invalid="ignore"):
+        assert np.array_equal(ok.numpy(), valid & (z > 0))
 
 
 def test_frozen_prepare_replays_across_trees(trees):

@@ -1,8 +1,9 @@
 """The decode (paper §3.3, docs/conventions.md §4): stage 1, root positions
 ``Wd = eye + Z·dir(pixel)``; stage 3, specular positions ``Ws = W_parent + Z_s·reflect/refract(v, n, η)``;
 a whole tree's decode (:func:`decode_tree`: positions, normals, specular positions, the old
-composite, the interleaved copies the fetches read); the upload of a node's colours. Stage 2, the
-normals, is :mod:`specwarp.client.normals`.
+composite, the interleaved copies the fetches read). Stage 2, the normals, is
+:mod:`specwarp.client.normals`; the block-layout kernels on the uploaded planes (a node's colour,
+the root's ray directions) are :mod:`specwarp.client.upload`.
 """
 from __future__ import annotations
 
@@ -14,10 +15,11 @@ import drjit as dr
 from ..raytree import child_path, parent_of
 from .composite import node_radiance
 from .context import Context
-from .kernels import (KIND_DIELECTRIC, KIND_DIFFUSE, KIND_THIN, CamParams, MaterialArrays, finite3,
-                      interleave, pixel_grid, reflect, refract, total)
+from .kernels import (KIND_DIELECTRIC, KIND_DIFFUSE, KIND_THIN, CamParams, MaterialArrays, interleave,
+                      pixel_grid, reflect, refract, total)
 from .normals import BLOCK, reconstruct_normals
 from .normals_fit import fit_normals
+from .upload import block_ray_dirs, upload_rgb
 from .types import Array3f, Bool, Float, NewNode, OldNode, UInt32
 
 
@@ -27,16 +29,21 @@ def decode_positions(ctx: Context, cam, z, valid):
     Args:
         z: (N) Float ray length from the eye, +inf = environment. valid: (N) Bool.
     Returns:
-        ``(P, dir, inf)``: Array3f position (or unit direction where ``inf``), Array3f unit ray
-        direction, Bool.
+        ``(P, dir, inf, valid)``: Array3f position (or unit direction where ``inf``), Array3f unit
+        ray direction, Bool, and ``valid & (z > 0)`` (non-positive and NaN depths are invalid). The
+        directions in the block layout where the width is a multiple of 8
+        (:func:`~specwarp.client.upload.block_ray_dirs`, the same bits).
     """
     m, width, height = ctx.m, ctx.width, ctx.height
-    _, x, y = pixel_grid(m, width, height)
-    d = cam.ray_dir(x, y)
+    if width % BLOCK == 0:
+        d, valid = block_ray_dirs(m, cam, width, height, z, valid)
+    else:
+        _, x, y = pixel_grid(m, width, height)
+        d, valid = cam.ray_dir(x, y), valid & (z > 0.0)
     inf = valid & dr.isinf(z)
     zz = dr.select(valid & ~inf, z, 0.0)
     P = dr.select(inf, d, cam.eye + zz * d)
-    return P, d, inf
+    return P, d, inf, valid
 
 
 def specular_direction(ctx: Context, mats: MaterialArrays, event: str, v, n, mat, inside, active=True):
@@ -68,42 +75,6 @@ def specular_positions(ctx: Context, mats: MaterialArrays, event: str, parent: O
     return P, d, inf, inside, ok
 
 
-def upload_rgb(m, flat, n: int, valid=None, z=None, planes: bool = True, key: bool = False):
-    """An uploaded interleaved ``(r, g, b)`` image (``flat``: 3·n Float) as an Array3f with
-    non-finite values set to 0 (and, with ``valid`` (an evaluated (n) Bool), 0 where not valid:
-    a decoded node's colour). Where ``n`` is a multiple of 8, each lane reads the 24 floats of 8
-    pixels as three packets (and their 8 ``valid`` as one) and writes each channel as one packet
-    (instead of three stride-3 gathers per pixel); bit-identical. With ``z`` (block layout only)
-    also the colour and the key ``select(valid, z, -1)`` interleaved per pixel: ``(rgb, ck)``;
-    ``planes=False``: ``ck`` alone (the colour and the key only inside it); ``key=True``: the key
-    as a plane of its own instead of ``ck``: ``(rgb, key)`` (the root's)."""
-    if n % BLOCK:
-        rgb = finite3(m, dr.unravel(m.Array3f, flat))
-        return rgb if valid is None else dr.select(valid, rgb, 0.0)
-    L = n // BLOCK
-    lane = dr.arange(m.UInt32, L)
-    v = []
-    for k in range(3):
-        a = dr.gather(m.ArrayXf, flat, lane * 3 + k, shape=(BLOCK, L))
-        v += [a[i] for i in range(BLOCK)]
-    ok = None if valid is None else dr.gather(m.ArrayXb, valid, lane, shape=(BLOCK, L))
-    ch = []
-    for c in range(3):
-        vals = [dr.select(dr.isfinite(x), x, 0.0) for x in (v[3 * i + c] for i in range(BLOCK))]
-        if ok is not None:
-            vals = [dr.select(ok[i], x, 0.0) for i, x in enumerate(vals)]
-        ch.append(vals)
-    rgb = m.Array3f(*(dr.ravel(m.ArrayXf(*vals)) for vals in ch)) if planes or z is None else None
-    if z is None:
-        return rgb
-    zz = dr.gather(m.ArrayXf, z, lane, shape=(BLOCK, L))
-    kv = [dr.select(ok[i], zz[i], -1.0) for i in range(BLOCK)]
-    if key:
-        return rgb, dr.ravel(m.ArrayXf(*kv))
-    ck = dr.ravel(m.ArrayXf(*[x for i in range(BLOCK) for x in (ch[0][i], ch[1][i], ch[2][i], kv[i])]))
-    return (rgb, ck) if planes else ck
-
-
 # =================================================================================== the whole tree
 @dataclass
 class Decoded:
@@ -132,8 +103,7 @@ def _root_node(ctx: Context, cam: CamParams, up) -> OldNode:
     copy), the key is written by the colour's kernel (the depths as packets)."""
     m = ctx.m
     rgb, z, valid, mat = up
-    valid = valid & (z > 0.0)
-    P, d, inf = decode_positions(ctx, cam, z, valid)
+    P, d, inf, valid = decode_positions(ctx, cam, z, valid)
     ctx.mark("decode_positions", d, valid)  # (kernels of at most MAX_OUTPUTS outputs)
     ctx.mark("decode_positions", P, inf)
     if ctx.n % BLOCK == 0:
