@@ -32,6 +32,25 @@ def parallax_px(cam_old, cam_new, w, zs):
     return dr.select(f0 & fv, dr.sqrt(dr.square(x0 - xv) + dr.square(y0 - yv)), 1e9)
 
 
+def rigidity(cam_old, cam_new, ln, zs_d, p, cand, agree_px: float, agree_mode: str):
+    """How rigidly a child node moves with its parent on each lane of its solve (``ln``, the
+    ``specular_flow.Lanes``; ``zs_d`` its ray length at the parent's flow; ``p``, ``cand`` the
+    solve's ``p*`` and the lanes read there), in [0, 1] (see
+    :func:`specwarp.client.composite.keep_naive_where_rigid`); None where the rule is off."""
+    if agree_px <= 0:
+        return None
+    if agree_mode == "parallax" and cam_new is not None:
+        # the parallax between the surface point and the node's virtual image (on the old eye's
+        # ray through it, at most Z_s behind it) in the new image, in pixels (f·|t|·(1/d −
+        # 1/(d + Z_s)) for a sideways move; much less for a move along the ray, as forward); 0
+        # for a pure rotation, whatever the solver found
+        par = parallax_px(cam_old, cam_new, ln.w, zs_d)
+        # (on every needed lane: one the solve skipped, as total internal reflection, too)
+        return dr.select(ln.act, dr.clip(2.0 - par * (1.0 / agree_px), 0.0, 1.0), 0.0)
+    # the solve stayed within agree_px of the parent's flow
+    return dr.select(cand, dr.clip(2.0 - dr.norm(p - ln.p_d) * (1.0 / agree_px), 0.0, 1.0), 0.0)
+
+
 def parallax_deg(cam_old, cam_new, w):
     """The largest parallax (degrees, seen from the new eye) between the surface point ``w`` and a
     virtual image anywhere behind it on the old eye's ray through it (at infinity): the angle

@@ -12,7 +12,8 @@ import drjit as dr
 from .decode import specular_direction
 from .kernels import CamParams, MaterialArrays, angle_deg, lane_sums
 from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG, LEAF_EDGE_PX
-from .parallax import node_unsure, parallax_deg, parallax_px, refracted_sub, unsure_at, warped_normal_turn
+from .parallax import (node_unsure, parallax_deg, parallax_px, refracted_sub, rigidity, unsure_at,
+                       warped_normal_turn)
 from .specular_solve import (GN_TOL_DEG, _direction_at, _direction_from_taps, _direction_jacobian, flat_parent,
                              _direction_jacobian_from_taps, _start_jacobian, refracted_start, refraction_eta, solve_gd, solve_gn)
 from .taps import TAU_ACROSS, TAU_DIFFUSE, TAU_SPECULAR, Taps
@@ -51,13 +52,15 @@ def initial_guess(ctx: Context, cam_old: CamParams, old: OldNode, event: str, w,
     s_ok = has_z & dr.select(zs_inf, front_d, front)
     p_s = dr.select(s_ok, p_s, p_d)
 
-    if jacobian:
+    big = 180.0  # (Δ where a start has no valid fetch)
+    if jacobian:  # (the blend: its direction, Jacobian, ok and Δ, formed in its branch below)
         def fetch(q, a):
-            return _direction_jacobian(ctx, old, w, q, a)
+            d_, jx_, jy_, ok_ = _direction_jacobian(ctx, old, w, q, a)
+            return d_, jx_, jy_, ok_, dr.select(ok_, angle_deg(d_, omega), big)
     else:
         def fetch(q, a):
             d_, ok_ = _direction_at(ctx, old, w, q, a)
-            return d_, None, None, ok_
+            return d_, None, None, ok_, dr.select(ok_, angle_deg(d_, omega), big)
     # the diffuse guess reads the same taps as Z_s, the specular guess its own; their Jacobians are
     # formed from those taps only where the solver needs them (below)
     d_d, ok_d = _direction_from_taps(ctx, taps, old, w, active)
@@ -66,7 +69,6 @@ def initial_guess(ctx: Context, cam_old: CamParams, old: OldNode, event: str, w,
         d_s, _, _, ok_s = _direction_jacobian_from_taps(ctx, taps_s, old, w, active & s_ok)
     else:
         d_s, ok_s = _direction_from_taps(ctx, taps_s, old, w, active & s_ok)
-    big = 180.0
     e_d = dr.select(ok_d, angle_deg(d_d, omega), big)
     e_s = dr.select(ok_s, angle_deg(d_s, omega), big)
     if out is not None:  # Δ of the parent flow's candidate (``p_d``), for the tests and eval (1e9: none)
@@ -80,13 +82,12 @@ def initial_guess(ctx: Context, cam_old: CamParams, old: OldNode, event: str, w,
 
         def skip(q, a):
             z3 = m.Array3f(0.0)
-            return z3, z3, z3, m.Bool(False) & a
+            return z3, z3, z3, m.Bool(False) & a, m.Float(big)
 
-        d_b, jxb, jyb, ok_b = dr.if_stmt(args=(p_b, need), cond=need, true_fn=fetch, false_fn=skip,
-                                         label="initial guess blend")
+        d_b, jxb, jyb, ok_b, e_b = dr.if_stmt(args=(p_b, need), cond=need, true_fn=fetch, false_fn=skip,
+                                              label="initial guess blend")
     else:
-        d_b, jxb, jyb, ok_b = fetch(p_b, active)
-    e_b = dr.select(ok_b, angle_deg(d_b, omega), big)
+        d_b, jxb, jyb, ok_b, e_b = fetch(p_b, active)
     p0, e0, d0, ok0 = p_b, e_b, d_b, ok_b
     wins = []
     for pc, ec, dc, okc in ((p_d, e_d, d_d, ok_d), (p_s, e_s, d_s, ok_s)):
@@ -164,34 +165,23 @@ def _solve(ctx: Context, cam_old, old, event, ln: Lanes, omega, act, solver, max
     raise ValueError(solver)  # validated at the boundary
 
 
-def _rigidity(cam_old, cam_new, ln: Lanes, zs_d, p, cand, agree_px: float, agree_mode: str):
-    """How rigidly the node moves with its parent on each lane, in [0, 1] (see
-    :func:`specwarp.client.composite.keep_naive_where_rigid`); None where the rule is off."""
-    if agree_px <= 0:
-        return None
-    if agree_mode == "parallax" and cam_new is not None:
-        # the parallax between the surface point and the node's virtual image (on the old eye's
-        # ray through it, at most Z_s behind it) in the new image, in pixels (f·|t|·(1/d −
-        # 1/(d + Z_s)) for a sideways move; much less for a move along the ray, as forward); 0
-        # for a pure rotation, whatever the solver found
-        par = parallax_px(cam_old, cam_new, ln.w, zs_d)
-        # (on every needed lane: one the solve skipped, as total internal reflection, too)
-        return dr.select(ln.act, dr.clip(2.0 - par * (1.0 / agree_px), 0.0, 1.0), 0.0)
-    # the solve stayed within agree_px of the parent's flow
-    return dr.select(cand, dr.clip(2.0 - dr.norm(p - ln.p_d) * (1.0 / agree_px), 0.0, 1.0), 0.0)
-
-
 def _hole_naive(cam_old, cam_new, ln: Lanes, conv, eps_deg: float):
     """The share of the naive warp's value where the node is needed but its solve did not reach
     Δ < ε (unverified: a best candidate with a larger Δ, or a hole that push–pull would fill from
     its neighbours, across silhouettes): 1 where the most parallax the naive value can have against
     any virtual image behind the parent's hit (:func:`~specwarp.client.parallax.parallax_deg`; ``|t|/d`` for a sideways move)
     is below ``eps_deg``, blended out linearly up to twice that; None without a new camera. Part of
-    the parallax rule (``agree_mode="parallax"``, ``agree_px > 0``; measured: docs/client.md)."""
+    the parallax rule (``agree_mode="parallax"``, ``agree_px > 0``; measured: docs/client.md).
+    (Formed in a symbolic ``if``: most SIMD packets have no such lane.)"""
     if cam_new is None:
         return None
-    ang = parallax_deg(cam_old, cam_new, ln.w)
-    return dr.select(ln.act & ~conv, dr.clip(2.0 - ang * (1.0 / eps_deg), 0.0, 1.0), 0.0)
+    miss = ln.act & ~conv
+
+    def share(w):
+        return dr.clip(2.0 - parallax_deg(cam_old, cam_new, w) * (1.0 / eps_deg), 0.0, 1.0)
+
+    return dr.select(miss, dr.if_stmt(args=(ln.w,), cond=miss, true_fn=share, false_fn=lambda w: dr.zeros(type(w.x)),
+                                      label="hole naive"), 0.0)
 
 
 def _put(m, n_pix: int, ln: Lanes, val):
@@ -365,7 +355,7 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     delta = dr.select(act, e, 1e9)
     it_f = m.Float(dr.select(act, it, 0))
     valid, loc = cand, p
-    rigid = _rigidity(cam_old, cam_new, ln, ig_out["zs"], p, cand, agree_px, agree_mode)
+    rigid = rigidity(cam_old, cam_new, ln, ig_out["zs"], p, cand, agree_px, agree_mode)
     if use_par is not None:
         valid, conv, rgb, loc, delta, it_f, rigid = _with_leaf_read(leaf[1], use_par, rgb_l, ln.p_d, cand, conv, rgb,
                                                                     p, delta, it_f, rigid)
