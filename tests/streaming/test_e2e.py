@@ -431,3 +431,52 @@ def test_client_survives_corrupt_frames_and_a_server_restart(tmp_path):
     assert all(r["tree_seq"] is not None and r["warp_ms"] is not None for r in after)
     assert any(not r["connected"] for r in after)
     assert s["rss_end_bytes"] - s["rss_start_bytes"] < 200 * 2**20
+
+
+def test_server_started_by_a_killed_parent_stops_by_itself():
+    """``specwarp view`` starts ``specwarp serve`` with SPECWARP_PARENT_PID: when the viewer is
+    killed (SIGKILL, no chance to stop its child), the orphaned server notices within ~0.5 s and
+    shuts down as on SIGTERM instead of rendering on for nobody. A parent that stays alive keeps it."""
+    import subprocess
+    import sys
+
+    from conftest import subprocess_env
+
+    launcher = ("import os, subprocess, sys, time\n"
+                "env = dict(os.environ, SPECWARP_PARENT_PID=str(os.getpid()))\n"
+                "p = subprocess.Popen([sys.executable, '-m', 'specwarp', 'serve', sys.argv[1], '--host', '127.0.0.1',"
+                " '--port', '0', '--width', '32', '--height', '18', '--fps', '1', '--quiet'], env=env)\n"
+                "print(p.pid, flush=True)\n"
+                "time.sleep(600)\n")
+    parent = subprocess.Popen([sys.executable, "-c", launcher, SCENE], stdout=subprocess.PIPE, text=True,
+                              env=subprocess_env())
+    try:
+        pid = int(parent.stdout.readline())
+        deadline = time.monotonic() + 90
+        line = ""
+        while time.monotonic() < deadline and "listening" not in line:
+            line = parent.stdout.readline()  # serve's stdout is the launcher's
+        assert "listening" in line, "serve did not start"
+
+        def running() -> bool:
+            try:
+                with open(f"/proc/{pid}/stat") as f:
+                    return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+            except FileNotFoundError:
+                return False
+
+        time.sleep(1.5)
+        assert running(), "serve stopped while its parent was alive"
+        parent.kill()
+        parent.wait(10)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and running():
+            time.sleep(0.2)
+        assert not running(), "the orphaned server is still running 30 s after its parent was killed"
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except (ProcessLookupError, UnboundLocalError):
+            pass

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import signal
 import sys
 
@@ -159,6 +160,24 @@ def _setup_logging(quiet: bool = False) -> None:
     logging.getLogger("websockets").setLevel(logging.WARNING)
 
 
+PARENT_ENV = "SPECWARP_PARENT_PID"  #: set by ``specwarp view`` for its server: stop when that process is gone
+
+
+async def _watch_parent(pid: int, stop, period_s: float = 0.5) -> None:
+    """Set ``stop`` once this process's parent is no longer ``pid``: the process that started it
+    exited or was killed (SIGKILL included), and it was re-parented. The server then shuts down as
+    on SIGTERM instead of rendering on for nobody."""
+    import asyncio
+
+    while not stop.is_set():
+        if os.getppid() != pid:
+            logging.getLogger("specwarp.serve").warning("the process that started this server (%d) is gone: "
+                                                        "stopping", pid)
+            stop.set()
+            return
+        await asyncio.sleep(period_s)
+
+
 def run_serve(args) -> int:
     import asyncio
 
@@ -188,13 +207,19 @@ def run_serve(args) -> int:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
+        parent = os.environ.get(PARENT_ENV, "")
+        watch = loop.create_task(_watch_parent(int(parent), stop)) if parent.isdigit() else None
 
         def ready(srv):
             print(json.dumps({"listening": f"ws://{cfg.host}:{srv.port}", "scene": srv.info.name,
                               "width": cfg.width, "height": cfg.height, "fps": cfg.fps,
                               "workers": len(srv.pool.workers), "worker_backend": srv.pool.kind}), flush=True)
 
-        return await run_server(cfg, ready=ready, stop=stop, stats_path=args.stats, duration=args.duration)
+        try:
+            return await run_server(cfg, ready=ready, stop=stop, stats_path=args.stats, duration=args.duration)
+        finally:
+            if watch is not None:
+                watch.cancel()
 
     st = asyncio.run(main())
     if args.json:

@@ -55,6 +55,7 @@ class ServerProcess:
         env = dict(os.environ)
         src = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
+        env["SPECWARP_PARENT_PID"] = str(os.getpid())  # it stops by itself if this process is killed
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
                                      text=True, env=env)
         threading.Thread(target=self._drain_stderr, name="specwarp-view-serve-stderr", daemon=True).start()
