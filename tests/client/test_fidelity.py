@@ -324,3 +324,30 @@ def test_childless_reflected_node_at_depth_2_reads_as_the_depth_1_leaf(backend_n
     assert spec.sum() > 150, int(spec.sum())
     naive = warper.warp(prep, cam2, method="naive").image
     assert psnr_box2(new.composite, img[2], spec) >= psnr_box2(new.composite, naive, spec) - 0.1
+
+
+def test_children_of_a_refracted_node_solve_longer(curved):
+    """``gn``'s cap on the children of a refracted node (``specular_solve.GN_MAX_ITER_REFRACTED``,
+    10; 6 elsewhere): the glass ball at depth 2, 10 % sideways, 160×90 — its TT leaf's old locations
+    lie farther from the start than a mirror's. Measured: TT converged 77.7 % with the cap 6 (
+    ``Warper(max_iter=6)``) -> 86.7 %, mean iterations 4.4 -> 5.1, ours − naive on the specular
+    pixels after the 2×2 filter +4.43 -> +4.55 dB. Asserted: the cap itself, TT converged at least
+    5 points more than with 6, and the gain over naive not lower (within 0.02 dB)."""
+    from specwarp.client import Warper
+    from specwarp.client.specular_solve import GN_MAX_ITER, GN_MAX_ITER_REFRACTED
+    from specwarp.server import render
+
+    warper, cases = curved
+    sc, cam, old, prep = cases["glass-sphere"]
+    assert (warper.iterations("gn", "T"), warper.iterations("gn", "TT"), warper.iterations("gn", "TR")) == \
+        (GN_MAX_ITER, GN_MAX_ITER_REFRACTED, GN_MAX_ITER_REFRACTED)
+    assert warper.iterations("gd", "TT") == 10 and Warper(W, H, max_iter=3).iterations("gn", "TT") == 3
+    cam2 = move(cam, sc.scale, "side10")
+    new = render(sc, cam2, depth=2)
+    ref, spec = new.composite, new.tree.root_specular_mask()
+    six = Warper(W, H, max_iter=GN_MAX_ITER)
+    r10, r6 = warper.warp(prep, cam2), six.warp(six.prepare(old.tree), cam2)
+    naive = warper.warp(prep, cam2, method="naive").image
+    assert r10.iterations["TT"] <= GN_MAX_ITER_REFRACTED and r10.converged["TT"] >= r6.converged["TT"] + 0.05
+    g10, g6 = (psnr_box2(ref, r.image, spec) - psnr_box2(ref, naive, spec) for r in (r10, r6))
+    assert g10 >= g6 - 0.02, (g10, g6)

@@ -58,7 +58,7 @@ def test_named_statistics_give_the_fractions(pool):
     for p in prep.paths:
         assert 0.0 <= res.converged[p] <= 1.0 and res.converged[p] + res.holes[p] == pytest.approx(1.0)
     for p in prep.paths[1:]:
-        assert 0.0 <= res.iterations[p] <= wp.iterations("gn")
+        assert 0.0 <= res.iterations[p] <= wp.iterations("gn", p)
     naive = wp.warp(prep, moved(cam, sc.scale), method="naive")
     assert set(naive.converged) == {"D"} and not naive.iterations
     assert wp.warp(prep, cam, method="none").converged == {}

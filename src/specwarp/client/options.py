@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .specular_solve import GN_MAX_ITER
+from .specular_solve import GN_MAX_ITER, GN_MAX_ITER_REFRACTED
 
 METHODS = ("ours", "diffuse", "naive", "none")
 SOLVERS = ("gn", "gd")
@@ -116,8 +116,11 @@ class WarpOptions:
     agree_mode: str = AGREE_MODE
     unverified_share: float = UNVERIFIED_SHARE
 
-    def iterations(self, solver: str) -> int:
-        """The iteration cap of ``solver``: ``max_iter``, or its default (``gd`` 10, ``gn`` ``GN_MAX_ITER``)."""
+    def iterations(self, solver: str, path: str = "") -> int:
+        """The iteration cap of ``solver`` on the node ``path``: ``max_iter``, or its default (``gd``
+        10, ``gn`` ``GN_MAX_ITER``, ``GN_MAX_ITER_REFRACTED`` below a refracted node)."""
         if self.max_iter is not None:
             return self.max_iter
-        return GN_MAX_ITER if solver == "gn" else 10
+        if solver != "gn":
+            return 10
+        return GN_MAX_ITER_REFRACTED if path[-2:-1] == "T" else GN_MAX_ITER

@@ -116,7 +116,7 @@ class Stages:
         spec_leaf = inp.leaf_specular.get(p)
         leaf = (spec_leaf, opts.leaf_flow) if spec_leaf is not None and opts.leaf_flow != "specular" else None
         share = "T" if p[-1] == "R" and sibling_first(p[:-1] + "T", inp.nodes) == p else None
-        nw = specular_flow(ctx, mats, inp.cam_old, p[-1], parent, old, solver, opts.eps_deg, opts.iterations(solver),
+        nw = specular_flow(ctx, mats, inp.cam_old, p[-1], parent, old, solver, opts.eps_deg, opts.iterations(solver, p),
                            px_tol=opts.px_tol, leaf=leaf, share=share, sibling=sibling, parent_delta=parent_delta,
                            cam_new=inp.cam_new, fallback_deg=opts.fallback_deg, agree_px=opts.agree_px,
                            agree_mode=opts.agree_mode)

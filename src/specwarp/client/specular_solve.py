@@ -30,6 +30,15 @@ GN_MU_MAX = 10.0
 #: chrome-sphere Δ<1° 95.8 % (95.9); the PSNR table within 0.02 dB
 GN_MAX_ITER = 6
 
+#: ``gn``'s default iteration cap on the children of a refracted node (TT, TR, … of a depth ≥ 2
+#: tree). A small glass ball images a minified, inverted room behind itself, so its TT leaf's old
+#: locations move tens of pixels across a map that turns several degrees per pixel, and the solve
+#: walks farther than a mirror's. Measured (320×180, benchmarks/unseen_scenes.py, the three 25-px
+#: balls at depth 2, 10 % sideways, ours − naive on the specular pixels, unfiltered / 2×2): cap 6
+#: +0.70 / +0.52, 8 +1.19 / +1.45, 10 +1.25 / +1.49, 12 +1.25 / +1.49, 16 +1.26 / +1.49. Depth-1
+#: trees have no such node.
+GN_MAX_ITER_REFRACTED = 10
+
 
 #: ``gn`` stops a lane below this Δ (degrees)
 GN_TOL_DEG = 0.01

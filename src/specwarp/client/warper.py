@@ -73,7 +73,8 @@ class Warper:
         backend: ``"llvm"``, ``"cuda"`` or None (the default choice of :mod:`specwarp.backend`).
         eps_deg: the solver's acceptance threshold ε (paper: 1°).
         max_iter: the solver's iteration cap; None (default): the paper's 10 gradient steps for
-            ``gd``, ``specular_solve.GN_MAX_ITER`` (6) for ``gn``.
+            ``gd``, ``specular_solve.GN_MAX_ITER`` (6) for ``gn`` (``GN_MAX_ITER_REFRACTED``, 10, on the
+            children of a refracted node).
         fpi_iterations: fixed-point iterations of the diffuse flow.
         frozen: record each (method, solver) once with ``dr.freeze`` and replay it (no per-frame
             Python tracing; only total timings). The default, so every warp of the package
@@ -132,10 +133,10 @@ class Warper:
     leaf_flow = property(lambda self: self.options.leaf_flow)
     px_tol = property(lambda self: self.options.px_tol)
 
-    def iterations(self, solver: str) -> int:
-        """The iteration cap of ``solver``: ``max_iter``, or its default (``gd`` 10, ``gn``
-        ``specular_solve.GN_MAX_ITER``)."""
-        return self.options.iterations(solver)
+    def iterations(self, solver: str, path: str = "") -> int:
+        """The iteration cap of ``solver`` on the node ``path``: ``max_iter``, or its default (``gd``
+        10, ``gn`` ``specular_solve.GN_MAX_ITER``, ``GN_MAX_ITER_REFRACTED`` below a refracted node)."""
+        return self.options.iterations(solver, path)
 
     # ------------------------------------------------------------------ upload + decode
     def prepare(self, tree: RayTree, normals: dict | None = None) -> Prepared:
