@@ -73,6 +73,16 @@ AGREE_MODE = "parallax"
 #: docs/client.md, "Never worse than naive")
 UNSURE_TURN = 3.0
 AGREE_MODES = ("parallax", "distance")
+#: part of the parallax rule: a node whose parent is itself a specular node (RR, RT, TR, TT, ...)
+#: moves off its parent's flow ``p_d`` (the node moving with its parent) only as far as the solve's
+#: move is significant against the error the reconstructed normals put on its new direction ``ω``
+#: (``parallax.shrink_to_parent``): the parent's normal error is modelled as ``NORMAL_ERR·turn²``
+#: degrees, ``turn`` the parent's warped normal turn per new pixel (degrees): a 7×7 blur's error
+#: grows with the square of the field's turn across its window, and such a parent's normals are
+#: reconstructed from positions placed along estimated normals (measured 7× to 100× further off
+#: than the root's on the same bodies, docs/evaluation.md). Measured: docs/client.md, "Never worse
+#: than naive"; the same rule on the root's children (0.02) is in docs/evaluation.md (not kept)
+NORMAL_ERR = 0.14
 #: the share of its own value that a pixel of a node keeps in the hole filling where the node was
 #: read at an *unverified* candidate (Δ ≥ ε: a leaf's best candidate, :data:`FALLBACK_DEG`, or an
 #: internal node's whose hit there spawns no child); the rest is push–pull's estimate from the

@@ -11,7 +11,7 @@ import drjit as dr
 
 from .context import Context
 from .kernels import angle_deg
-from .options import UNSURE_TURN
+from .options import NORMAL_ERR, UNSURE_TURN
 from .packets import gather as packed_at
 from .taps import TAU_DIFFUSE, Taps
 from .types import NewNode
@@ -134,3 +134,19 @@ def refracted_sub(ctx: Context, old, ln, taps: Taps, cand, mats=None):
         return dr.select(nt.valid, at_pd, hole)
     spawns = mats.has_child(nt.nearest(m.UInt32, old.material), "R", nt.valid & ~cand)
     return dr.select(cand, dr.select(nt.valid, at_pd, hole), dr.select(spawns, at_pd, -1.0))
+
+
+def shrink_to_parent(ctx: Context, parent: NewNode, ln, p, e, e_d, act, event: str, refr=None):
+    """The solve's ``(p*, Δ)`` of a node whose ``parent`` is a specular node, shrunk towards the
+    parent's flow ``ln.p_d`` (Δ there: ``e_d``) where the move is not significant against the error
+    the reconstructed normals put on ``ω``: ``σ = g·NORMAL_ERR·turn²`` degrees (``turn``:
+    :func:`warped_normal_turn`; ``g`` = dω/dn: 2 for a reflection, ``|1 − η₁/η₂|`` for a refraction,
+    ``refr[0]``; :data:`~specwarp.client.options.NORMAL_ERR`); the solve's share
+    ``s = clip(Δ(p_d)/σ − 1, 0, 1)``: ``p_d`` where ``Δ(p_d) ≤ σ`` (there ``p_d`` agrees with ``ω``
+    as well as its error allows, and a move with the parent is immune to the normals' error),
+    ``p*`` beyond ``2σ``; Δ along the segment as a cone's, ``(1 − s)·Δ(p_d) + s·Δ(p*)`` (the read
+    location's: kept at a ``p_d`` with Δ ≥ ε, the lane counts as unverified). Returns ``(p, Δ, turn)``."""
+    turn = warped_normal_turn(ctx, parent, ln)
+    sig = (NORMAL_ERR * turn * turn) * (2.0 if event == "R" else dr.abs(1.0 - refr[0]))
+    s = dr.select(act & (e_d < 1e8) & (sig > 0.0), dr.clip(e_d / dr.maximum(sig, 1e-12) - 1.0, 0.0, 1.0), 1.0)
+    return ln.p_d + s * (p - ln.p_d), dr.select(s < 1.0, (1.0 - s) * e_d + s * e, e), turn

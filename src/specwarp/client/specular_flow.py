@@ -12,7 +12,7 @@ import drjit as dr
 from .decode import specular_direction
 from .kernels import CamParams, MaterialArrays, angle_deg, lane_sums
 from .options import AGREE_MODE, AGREE_PX, FALLBACK_DEG, LEAF_EDGE_PX
-from .parallax import (node_unsure, parallax_deg, parallax_px, refracted_sub, rigidity, unsure_at,
+from .parallax import (node_unsure, parallax_deg, parallax_px, refracted_sub, rigidity, shrink_to_parent, unsure_at,
                        warped_normal_turn)
 from .specular_solve import (GN_TOL_DEG, _direction_at, _direction_from_taps, _direction_jacobian, flat_parent,
                              _direction_jacobian_from_taps, _start_jacobian, refracted_start, refraction_eta, solve_gd, solve_gn)
@@ -347,6 +347,9 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     refr = None if event != "T" else (refraction_eta(mats, ln.mat, ln.inside, act),
                                       flat_parent(ctx, parent, ln.idx, ln.n, act))
     p, e, it = _solve(ctx, cam_old, old, event, ln, omega, act, solver, max_iter, px_tol, ig_out, refr)
+    turn = None  # (the parallax rule: a move within the normals' error stays at a specular parent's flow)
+    if cam_new is not None and agree_px > 0 and agree_mode == "parallax" and parent.lanes is not None:
+        p, e, turn = shrink_to_parent(ctx, parent, ln, p, e, ig_out["e_d"], act, event, refr)
     conv, cand, taps, leaf_ck = _candidates(ctx, mats, old, p, e, act, eps_deg, fallback_deg)
     rgb = dr.select(cand, _colour_at(m, taps, old, leaf_ck), 0.0)
     if cam_new is not None and (old.material is None or old.sub is not None):
@@ -374,7 +377,7 @@ def specular_flow(ctx: Context, mats: MaterialArrays, cam_old: CamParams, event:
     if old.material is not None:  # an internal node: its children need its warped geometry
         unsure = sub_mats = None  # (with a new camera: the old subtree also where it was not found)
         if hole_naive is not None and event == "T":
-            unsure = (unsure_at(cam_old, cam_new, ln, eps_deg), warped_normal_turn(ctx, parent, ln))
+            unsure = (unsure_at(cam_old, cam_new, ln, eps_deg), warped_normal_turn(ctx, parent, ln) if turn is None else turn)
         elif hole_naive is not None:  # (a reflected node: ``parallax.node_unsure``)
             sub_mats = mats
         fields.update(_warped_geometry(ctx, ln, old, taps, omega, cand, child_inside, unsure, sub_mats))
