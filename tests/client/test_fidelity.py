@@ -253,6 +253,42 @@ def test_parallax_of_a_virtual_image_closed_form(backend_name):
     assert float(parallax_px(old, turned, w, m.Float(z))[0]) == pytest.approx(0.0, abs=1e-3)
 
 
+def test_shrink_to_parent_closed_form(backend_name, monkeypatch):
+    """``parallax.shrink_to_parent`` (a node below a specular node): with the parent's normal turn
+    ``turn`` per pixel, σ = g·NORMAL_ERR·turn² (g = 2 for a reflection, |1 − η| for a refraction); a
+    lane keeps ``p_d`` and its Δ where Δ(p_d) ≤ σ, takes the solve's ``(p*, Δ*)`` where Δ(p_d) ≥ 2σ,
+    and the share s = Δ(p_d)/σ − 1 of the move between (Δ linear in s); inactive lanes, a parent flow
+    without a Δ (1e9), and a flat parent (turn 0) keep the solve. Exact to float32 rounding."""
+    from types import SimpleNamespace
+
+    from specwarp.client import Warper, parallax
+    from specwarp.client.options import NORMAL_ERR
+
+    m = Warper(W, H).m
+    turn = [2.0, 2.0, 2.0, 2.0, 2.0, 0.0, 2.0, 2.0]
+    e_d = [0.1, 0.5, 1.5, 1.2, 3.0, 0.1, 0.1, 1e9]
+    act = [True, True, True, True, True, True, False, True]
+    monkeypatch.setattr(parallax, "warped_normal_turn", lambda ctx, parent, ln: m.Float(turn))
+    n = len(turn)
+    ln = SimpleNamespace(p_d=m.Array2f([10.0] * n, [20.0] * n))
+    p = m.Array2f([14.0] * n, [17.0] * n)
+    e = m.Float([0.05] * n)
+    for event, g, refr in (("R", 2.0, None), ("T", abs(1.0 - 1.5), (m.Float([1.5] * n),))):
+        px, de, tr = parallax.shrink_to_parent(None, None, ln, p, e, m.Float(e_d), m.Bool(act), event, refr)
+        px, de = np.array(px), np.array(de)
+        assert np.array_equal(np.array(tr), np.float32(turn))
+        for i in range(n):
+            sig = g * NORMAL_ERR * turn[i] ** 2
+            s = 1.0 if (not act[i] or e_d[i] >= 1e8 or sig == 0) else min(max(e_d[i] / sig - 1.0, 0.0), 1.0)
+            want_p = (10.0 + s * 4.0, 20.0 - s * 3.0)
+            want_e = (1.0 - s) * e_d[i] + s * 0.05 if s < 1.0 else 0.05
+            assert px[:, i] == pytest.approx(want_p, abs=1e-5), (event, i, s)
+            assert de[i] == pytest.approx(want_e, rel=1e-5, abs=1e-7), (event, i, s)
+        if event == "R":  # the cases cover all three branches: kept, shared, solved
+            shares = [min(max(e_d[i] / (g * NORMAL_ERR * turn[i] ** 2) - 1, 0), 1) for i in range(5)]
+            assert shares[0] == 0.0 and 0.0 < shares[2] < 1.0 and shares[4] == 1.0
+
+
 @pytest.mark.parametrize("name", ["chrome-sphere", "glass-sphere"])
 def test_forward_move_not_worse_than_naive(curved, name):
     """5 % forward (the eye moves along its view ray): the parallax of the rigid and unverified-node
