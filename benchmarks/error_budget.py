@@ -10,8 +10,9 @@ Oracles (all from :func:`specwarp.server.render` of the old or the new view, noi
 * ``geometry``  the exact position and normal of the root hit at the new view (so the reflected /
                 refracted direction ω and the Fresnel weights are exact), ours' flow otherwise.
 * ``fresnel``   the renderer's composite weights of every child node at the new view.
-* ``nodes``     the renderer's colour of every child node at the new view (valid where the new
-                view has the node): the whole specular flow, its solver and its hole filling.
+* ``nodes``     the renderer's subtree radiance of every child of the root at the new view
+                (``rgb + Σ w·I`` of the nodes below it; valid where the new view has the node):
+                the whole specular flow, its solver and its hole filling, at any depth.
 * ``all``       flow + geometry + fresnel + nodes: what is left is the root's hole filling.
 
 The oracle columns run with the rigid-subtree rule off (``Warper(agree_px=0)``, column
@@ -103,10 +104,15 @@ def oracle_stages_class():
             nw = replace(packets.unpack(ctx.m, ctx.n, nw), packets=None)
             o = self.oracle
             if "nodes" in o and p in o["nodes"]:
-                rgb, ok = o["nodes"][p]
-                nw.valid = ok & nw.needed
-                nw.converged = nw.valid  # (the renderer's colour is verified: the fill keeps all of it)
-                nw.rgb = dr.select(nw.valid, rgb, 0.0)
+                if o["nodes"][p] is None:  # (below a child of the root: inside its subtree radiance)
+                    nw.valid = nw.converged = ctx.m.Bool(False) & nw.needed
+                    nw.rgb = ctx.m.Array3f(0.0)
+                else:
+                    rgb, ok = o["nodes"][p]
+                    nw.valid = ok & nw.needed
+                    nw.converged = nw.valid  # (the renderer's colour is verified: the fill keeps all of it)
+                    nw.rgb = dr.select(nw.valid, rgb, 0.0)
+                    nw.sub = nw.unsure = None  # (exact: no old subtree stands in for its children)
             if "geometry" in o and p in o["geometry"] and nw.normal is not None:
                 P, n, ok = o["geometry"][p]
                 ok = ok & nw.valid
@@ -145,7 +151,22 @@ def upload_oracles(m, names, old, new, cam_old, cam_new):
     if "fresnel" in names:
         o["fresnel"] = {p: f3(w) for p, w in new.weights.items()}
     if "nodes" in names:
-        o["nodes"] = {p: (f3(nd.rgb), b1(nd.valid)) for p, nd in new.tree.nodes.items() if p != "D"}
+        # a child of the root takes the renderer's whole subtree radiance I(p) = rgb(p) + Σ_c w_c·I(c)
+        # (the new view's composite below it), and the nodes below it contribute nothing: their
+        # geometry and needed pixels would otherwise come from ours' warp of their parent, so that a
+        # parent ours did not find would drop its subtree (depth 2 on glass: the oracle 8 dB below ours)
+        t = new.tree
+
+        def subtree(p):
+            nd = t.nodes[p]
+            rad = np.where(nd.valid[..., None], nd.rgb, 0.0).astype(np.float32)
+            for c in t.children(p):
+                if c in t.nodes:
+                    rad = rad + new.weights[c] * subtree(c)
+            return rad
+
+        o["nodes"] = {p: ((f3(subtree(p)), b1(nd.valid)) if len(p) == 1 else None)
+                      for p, nd in t.nodes.items() if p != "D"}
     return o
 
 
