@@ -16,7 +16,8 @@ pixel wherever any leaf was not found (what a client without the new view could 
     PYTHONPATH=src python benchmarks/exact_locations.py [--scenes small-glass,far-mirrors] [--size 320x180]
         [--depth 0] [--motions sideways:0.1,sideways:0.03] [--json out.json]
 
-``--depth 0``: each scene at the depth of its row in docs/evaluation.md (small-glass 2, others 1).
+Needs scipy (its k-d tree; ``pip install -e '.[test]'``). ``--depth 0``: each scene at the depth
+of its row in docs/evaluation.md (small-glass 2, others 1).
 Scenes: those of ``benchmarks/unseen_scenes.py`` (both sets). Prints the PSNR (dB, display values,
 unfiltered / 2×2 box filter) of naive, ours and both oracles over the specular pixels and per root
 material (the objects).
@@ -167,6 +168,11 @@ def main() -> int:
     ap.add_argument("--motions", default="sideways:0.1,sideways:0.03")
     ap.add_argument("--json")
     a = ap.parse_args()
+    try:
+        import scipy.spatial  # noqa: F401  (the matching's k-d tree)
+    except ImportError:
+        print("error: benchmarks/exact_locations.py needs scipy: pip install -e '.[test]'", file=sys.stderr)
+        return 2
     w, h = map(int, a.size.split("x"))
     print("| scene | depth | motion | pixels | naive | ours | oracle | strict |\n|---|---:|---|---|---:|---:|---:|---:|")
     C.write_json(a.json, run(a.scenes.split(","), (w, h), a.depth, a.motions.split(",")))

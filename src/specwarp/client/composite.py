@@ -93,18 +93,22 @@ def rigid_share(ctx: Context, paths, nodes: dict, agree_mode: str = AGREE_MODE, 
     children's ``rigid`` and ``hole_naive`` read from their packets there (the same values:
     SIMD packets where no child is needed load none of them)."""
     m = ctx.m
-    rootw = nodes["D"]
     kids = [p for p in paths if p != "D"]
     if not kids or any(nodes[p].rigid is None for p in kids):
         return None
+    anyk = dr.zeros(m.Bool, ctx.n)
+    for p in kids:
+        anyk |= nodes[p].needed
+    where = nodes["D"].valid & anyk
     if reread:
-        anyk = dr.zeros(m.Bool, ctx.n)
-        for p in kids:
-            anyk |= nodes[p].needed
-        return _rigid_where(ctx, kids, nodes, agree_mode, rootw.valid & anyk)
+        return _rigid_where(m, ctx.n, kids, nodes, agree_mode, where)
+    return dr.select(where, _share(m, kids, nodes, agree_mode), 0.0)
+
+
+def _share(m, kids, nodes: dict, agree_mode: str):
+    """:func:`rigid_share` before its mask: ``max(min rigid, max hole_naive)`` over the needed ``kids``."""
     a = m.Float(1.0)
     hole = m.Float(0.0)
-    anyk = dr.zeros(m.Bool, ctx.n)
     for p in kids:
         nw = nodes[p]
         # (each node against its parent: the product over a path is its rigidity against the root)
@@ -112,18 +116,16 @@ def rigid_share(ctx: Context, paths, nodes: dict, agree_mode: str = AGREE_MODE, 
         a = dr.minimum(a, dr.select(nw.needed, r, 1.0))
         if nw.hole_naive is not None:  # a needed node not found (specular_flow._hole_naive)
             hole = dr.maximum(hole, dr.select(nw.needed, nw.hole_naive, 0.0))
-        anyk |= nw.needed
-    return dr.select(rootw.valid & anyk, dr.maximum(a, hole), 0.0)
+    return dr.maximum(a, hole)
 
 
 @dr.syntax
-def _rigid_where(ctx: Context, kids, nodes: dict, agree_mode: str, cond):
-    """:func:`rigid_share` where ``cond`` (a symbolic ``if``; its reads formed inside), 0 elsewhere."""
-    m = ctx.m
+def _rigid_where(m, n: int, kids, nodes: dict, agree_mode: str, cond):
+    """:func:`_share` where ``cond`` (a symbolic ``if``; the children's ``rigid`` and ``hole_naive``
+    read from their packets inside it), 0 elsewhere."""
     share = m.Float(0.0)
     if dr.hint(cond, label="rigid share"):
-        share = rigid_share(ctx, ["D", *kids], {"D": nodes["D"], **{p: reread(m, ctx.n, nodes[p], ("rigid", "hole_naive"))
-                                                              for p in kids}}, agree_mode)
+        share = _share(m, kids, {p: reread(m, n, nodes[p], ("rigid", "hole_naive")) for p in kids}, agree_mode)
     return share
 
 

@@ -180,8 +180,8 @@ def _hole_naive(cam_old, cam_new, ln: Lanes, conv, eps_deg: float):
     def share(w):
         return dr.clip(2.0 - parallax_deg(cam_old, cam_new, w) * (1.0 / eps_deg), 0.0, 1.0)
 
-    return dr.select(miss, dr.if_stmt(args=(ln.w,), cond=miss, true_fn=share, false_fn=lambda w: dr.zeros(type(w.x)),
-                                      label="hole naive"), 0.0)
+    return dr.if_stmt(args=(ln.w,), cond=miss, true_fn=share, false_fn=lambda w: dr.zeros(type(w.x), dr.width(w)),
+                      label="hole naive")
 
 
 def _put(m, n_pix: int, ln: Lanes, val):
